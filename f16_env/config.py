@@ -1,0 +1,141 @@
+"""Validated configuration shared by :class:`F16LateralEnv` and :class:`F16LateralVectorEnv`."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Any, Callable
+
+import numpy as np
+
+from f16_env.dynamics import as_theta_rows
+from f16_env.model import ACTION_LIMITS_DEG, G_SIGN_DEFAULT, N_STATE, THETA_TRUE, check_g_sign
+from f16_env.references import Reference, make_reference
+
+__all__ = ["EnvConfig", "make_config", "noise_covariance", "DEFAULT_ENVELOPE", "DEFAULT_STATE_COST"]
+
+# Safe envelope |beta|, |phi| (rad), |p_s|, |r_s| (rad/s): far outside the seed's small-angle
+# flight but inside what the linearised aerodynamics can claim to describe.
+DEFAULT_ENVELOPE = (1.0, 3.0, 10.0, 10.0)
+DEFAULT_STATE_COST = (1.0, 1.0, 0.1, 0.1)  # per rad^2 (beta, phi) and (rad/s)^2 (p_s, r_s)
+DEFAULT_ACTION_COST = 0.01  # per unit normalised action squared
+
+
+def noise_covariance(noise_cov: Any, name: str = "noise_cov") -> np.ndarray:
+    """Return the sensor-noise covariance R (4x4) from a scalar, a 4-vector or a 4x4 matrix.
+
+    Raises
+    ------
+    ValueError
+        Unless the result is finite, symmetric and positive semi-definite (0 means no noise).
+
+    Examples
+    --------
+    >>> noise_covariance(0.1).diagonal().tolist()
+    [0.1, 0.1, 0.1, 0.1]
+    """
+    try:
+        arr = np.asarray(noise_cov, dtype=float)
+    except (TypeError, ValueError):
+        raise ValueError(f"`{name}` must be a scalar, a 4-vector or a 4x4 matrix, got {noise_cov!r}") from None
+    if arr.ndim == 0:
+        cov = float(arr) * np.eye(N_STATE)
+    elif arr.shape == (N_STATE,):
+        cov = np.diag(arr)
+    elif arr.shape == (N_STATE, N_STATE):
+        cov = arr.copy()
+    else:
+        raise ValueError(f"`{name}` must be a scalar, a 4-vector or a 4x4 matrix, got shape {arr.shape}")
+    if not np.all(np.isfinite(cov)):
+        raise ValueError(f"`{name}` must be finite, got {noise_cov!r}")
+    if not np.allclose(cov, cov.T, rtol=0, atol=1e-12 * max(1.0, np.abs(cov).max())):
+        raise ValueError(f"`{name}` must be symmetric, got {cov.tolist()}")
+    eig_min = float(np.linalg.eigvalsh(cov).min())
+    if eig_min < -1e-12 * max(1.0, np.abs(cov).max()):
+        raise ValueError(f"`{name}` must be positive semi-definite (0 means no noise); smallest eigenvalue {eig_min:.3g}")
+    return cov
+
+
+def _cholesky_psd(cov: np.ndarray) -> np.ndarray:
+    """Lower factor L with L L^T = cov, also for singular (e.g. zero) covariances."""
+    w, v = np.linalg.eigh(cov)
+    factor = v * np.sqrt(np.clip(w, 0.0, None))
+    _, r = np.linalg.qr(factor.T)  # factor factor^T = r^T r, r upper-triangular
+    lower = r.T
+    return np.ascontiguousarray(lower * np.sign(np.where(np.diag(lower) == 0, 1.0, np.diag(lower))))
+
+
+def _positive_vector(name: str, value: Any, size: int, allow_zero: bool = False) -> np.ndarray:
+    arr = np.broadcast_to(np.asarray(value, dtype=float), (size,)).copy() if np.ndim(value) == 0 else np.asarray(value, dtype=float)
+    bad = arr.shape != (size,) or not np.all(np.isfinite(arr)) or np.any(arr < 0 if allow_zero else arr <= 0)
+    if bad:
+        rule = "non-negative" if allow_zero else "positive"
+        raise ValueError(f"`{name}` must be a {rule} finite scalar or {size}-vector, got {value!r}")
+    return arr
+
+
+@dataclass(frozen=True)
+class EnvConfig:
+    """Validated environment settings (see :class:`f16_env.env.F16LateralEnv` for meanings)."""
+
+    dt: float
+    noise_cov: np.ndarray
+    noise_chol: np.ndarray
+    action_limits: np.ndarray
+    g_sign: float
+    theta: np.ndarray
+    theta_rows: np.ndarray
+    reference_factory: Callable[[], Reference]
+    initial_state_range: np.ndarray
+    envelope: np.ndarray
+    state_cost: np.ndarray
+    action_cost: np.ndarray
+
+
+def make_config(
+    *,
+    dt: float = 0.01,
+    noise_cov: Any = 0.1,
+    reference: Any = "square",
+    reference_kwargs: dict | None = None,
+    action_limits: Any = ACTION_LIMITS_DEG,
+    g_sign: float = G_SIGN_DEFAULT,
+    theta: Any = None,
+    initial_state_range: Any = 0.05,
+    envelope: Any = DEFAULT_ENVELOPE,
+    state_cost: Any = DEFAULT_STATE_COST,
+    action_cost: Any = DEFAULT_ACTION_COST,
+) -> EnvConfig:
+    """Validate the environment's arguments; every error names the argument and the value.
+
+    Raises
+    ------
+    ValueError, TypeError
+        For any invalid argument.
+    """
+    if not isinstance(dt, (int, float, np.floating)) or not np.isfinite(dt) or not 0 < dt <= 0.1:
+        raise ValueError(f"`dt` must be a number in (0, 0.1] s, got {dt!r}")
+    cov = noise_covariance(noise_cov)
+    kwargs = dict(reference_kwargs or {})
+    make_reference(reference, **kwargs)  # validate now, not at the first reset
+
+    def factory() -> Reference:
+        ref = make_reference(reference, **kwargs)
+        return ref if not isinstance(reference, Reference) else reference
+
+    theta_arr = np.array(THETA_TRUE if theta is None else theta, dtype=float)
+    if theta_arr.shape != THETA_TRUE.shape or not np.all(np.isfinite(theta_arr)):
+        raise ValueError(f"`theta` must be None or a finite vector of 22 parameters (Table II order), got shape {theta_arr.shape}")
+    return EnvConfig(
+        dt=float(dt),
+        noise_cov=cov,
+        noise_chol=_cholesky_psd(cov),
+        action_limits=_positive_vector("action_limits", action_limits, 2),
+        g_sign=check_g_sign(g_sign),
+        theta=theta_arr,
+        theta_rows=as_theta_rows(theta_arr, 1),
+        reference_factory=factory,
+        initial_state_range=_positive_vector("initial_state_range", initial_state_range, N_STATE, allow_zero=True),
+        envelope=_positive_vector("envelope", envelope, N_STATE),
+        state_cost=_positive_vector("state_cost", state_cost, N_STATE, allow_zero=True),
+        action_cost=_positive_vector("action_cost", action_cost, 2, allow_zero=True),
+    )

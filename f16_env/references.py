@@ -1,0 +1,334 @@
+"""Reference trajectories ``x_d(t)`` for the environment.
+
+A reference is a pure function of time once reset (so every sub-environment of a vector env can
+evaluate its own clock), vectorised: ``reference(t)`` with ``t`` of shape ``(...)`` returns
+``(..., 4)`` in state units (rad, rad/s). Only the roll angle ``phi`` (index 1) is commanded by the
+named references; the other entries are 0, as in the seed.
+
+Names accepted by :func:`make_reference`:
+
+========== =============================================================================
+name       reference (roll angle, rad)
+========== =============================================================================
+square     the seed's: square wave of ``amplitude`` (1 rad) and ``frequency`` (0.1 Hz)
+           through the prefilter ``bandwidth / (s + bandwidth)`` (30 rad/s)
+sine       ``amplitude * sin(2 pi frequency t)`` (0.5 rad, 0.1 Hz)
+step       ``amplitude`` from ``start`` on (0.5 rad at 1 s), prefiltered
+doublet    ``+amplitude`` on [start, start + width), ``-amplitude`` on the next ``width``
+           (0.5 rad, 1 s, 2 s), prefiltered
+random     piecewise-constant levels uniform in ``[-amplitude, amplitude]`` (0.8 rad), each
+           held ``hold`` s (5 s), drawn at reset from the env's ``np_random``, prefiltered
+constant   ``value`` (a 4-vector, default zeros)
+========== =============================================================================
+
+Any callable ``t -> 4-vector`` is accepted too (:class:`CallableReference`). Prefiltered
+references are computed in closed form: the response of the first-order filter to a
+piecewise-constant signal, exact between switches and summed over the switches of the last
+``40 / bandwidth`` s (older ones contribute below ``e^-40``).
+"""
+
+from __future__ import annotations
+
+from typing import Any, Callable
+
+import numpy as np
+
+__all__ = [
+    "Reference",
+    "SquareReference",
+    "SineReference",
+    "StepReference",
+    "DoubletReference",
+    "RandomStepReference",
+    "ConstantReference",
+    "CallableReference",
+    "make_reference",
+    "REFERENCE_NAMES",
+    "ReferenceTable",
+]
+
+ROLL = 1  # index of phi in the state
+
+
+class Reference:
+    """Base class: ``reference(t) -> (..., 4)``; ``reset(rng)`` draws any randomness."""
+
+    def reset(self, rng: np.random.Generator) -> None:
+        """Draw the reference's randomness (no-op for deterministic references)."""
+
+    def roll(self, t: np.ndarray) -> np.ndarray:
+        """Roll-angle reference in rad, same shape as ``t``."""
+        raise NotImplementedError
+
+    def __call__(self, t: float | np.ndarray) -> np.ndarray:
+        """Evaluate ``x_d(t)``, shape ``(..., 4)``."""
+        t = np.asarray(t, dtype=float)
+        out = np.zeros(t.shape + (4,))
+        out[..., ROLL] = self.roll(t)
+        return out
+
+
+def _positive(name: str, value: float) -> float:
+    if not np.isfinite(value) or value <= 0:
+        raise ValueError(f"`{name}` must be a positive finite number, got {value!r}")
+    return float(value)
+
+
+def _finite(name: str, value: float) -> float:
+    if not np.isfinite(value):
+        raise ValueError(f"`{name}` must be finite, got {value!r}")
+    return float(value)
+
+
+class _PiecewiseConstant(Reference):
+    """A piecewise-constant roll command, optionally through ``bandwidth / (s + bandwidth)``."""
+
+    def __init__(self, bandwidth: float | None) -> None:
+        self.bandwidth = None if bandwidth is None else _positive("bandwidth", bandwidth)
+
+    def switches(self, t_min: float, t_max: float) -> tuple[np.ndarray, np.ndarray]:
+        """Switch times in ``(t_min, t_max]`` and the jump at each (the signal is 0 before t=0)."""
+        raise NotImplementedError
+
+    def level(self, t: np.ndarray) -> np.ndarray:
+        """The unfiltered command at ``t``."""
+        raise NotImplementedError
+
+    def roll(self, t: np.ndarray) -> np.ndarray:
+        """Roll-angle reference in rad, same shape as ``t``."""
+        out = self.level(t)
+        if self.bandwidth is None or t.size == 0:
+            return out
+        memory = 40.0 / self.bandwidth  # older switches have decayed below e^-40
+        times, jumps = self.switches(float(t.min()) - memory, float(t.max()))
+        for t_s, jump in zip(times, jumps):
+            age = t - t_s
+            # Filter response to a step of `jump` at t_s: jump * (1 - e^{-a age}).
+            out = out - np.where((age >= 0) & (age < memory), jump * np.exp(-self.bandwidth * np.maximum(age, 0)), 0.0)
+        return out
+
+
+class SquareReference(_PiecewiseConstant):
+    """The seed's square wave (amplitude 1 rad, 0.1 Hz) through ``30 / (s + 30)``."""
+
+    def __init__(self, amplitude: float = 1.0, frequency: float = 0.1, bandwidth: float | None = 30.0) -> None:
+        super().__init__(bandwidth)
+        self.amplitude = _finite("amplitude", amplitude)
+        self.frequency = _positive("frequency", frequency)
+
+    def level(self, t: np.ndarray) -> np.ndarray:
+        """Unfiltered square wave: +amplitude on the first half period."""
+        half = np.floor(2.0 * self.frequency * np.maximum(t, 0.0))
+        return np.where(t >= 0, self.amplitude * (1.0 - 2.0 * (half % 2)), 0.0)
+
+    def switches(self, t_min: float, t_max: float) -> tuple[np.ndarray, np.ndarray]:
+        """Switches at multiples of the half period; the first is 0 -> +amplitude at t = 0."""
+        half_period = 0.5 / self.frequency
+        k = np.arange(max(0, int(np.floor(t_min / half_period))), int(np.floor(t_max / half_period)) + 1)
+        jumps = np.where(k == 0, self.amplitude, np.where(k % 2 == 1, -2.0, 2.0) * self.amplitude)
+        return k * half_period, jumps
+
+
+class StepReference(_PiecewiseConstant):
+    """A roll step of ``amplitude`` rad at ``start`` s, prefiltered."""
+
+    def __init__(self, amplitude: float = 0.5, start: float = 1.0, bandwidth: float | None = 30.0) -> None:
+        super().__init__(bandwidth)
+        self.amplitude = _finite("amplitude", amplitude)
+        self.start = _finite("start", start)
+
+    def level(self, t: np.ndarray) -> np.ndarray:
+        """``amplitude`` from ``start`` on."""
+        return np.where(t >= self.start, self.amplitude, 0.0)
+
+    def switches(self, t_min: float, t_max: float) -> tuple[np.ndarray, np.ndarray]:
+        """One switch at ``start``."""
+        return np.array([self.start]), np.array([self.amplitude])
+
+
+class DoubletReference(_PiecewiseConstant):
+    """``+amplitude`` for ``width`` s from ``start``, then ``-amplitude`` for ``width`` s."""
+
+    def __init__(
+        self, amplitude: float = 0.5, start: float = 1.0, width: float = 2.0, bandwidth: float | None = 30.0
+    ) -> None:
+        super().__init__(bandwidth)
+        self.amplitude = _finite("amplitude", amplitude)
+        self.start = _finite("start", start)
+        self.width = _positive("width", width)
+
+    def level(self, t: np.ndarray) -> np.ndarray:
+        """The doublet command."""
+        a, s, w = self.amplitude, self.start, self.width
+        return np.where((t >= s) & (t < s + w), a, np.where((t >= s + w) & (t < s + 2 * w), -a, 0.0))
+
+    def switches(self, t_min: float, t_max: float) -> tuple[np.ndarray, np.ndarray]:
+        """Three switches: up, down through zero, back to zero."""
+        a, s, w = self.amplitude, self.start, self.width
+        return np.array([s, s + w, s + 2 * w]), np.array([a, -2 * a, a])
+
+
+class RandomStepReference(_PiecewiseConstant):
+    """Random roll levels, uniform in ``[-amplitude, amplitude]``, each held ``hold`` s."""
+
+    def __init__(
+        self, amplitude: float = 0.8, hold: float = 5.0, horizon: float = 1000.0, bandwidth: float | None = 30.0
+    ) -> None:
+        super().__init__(bandwidth)
+        self.amplitude = _finite("amplitude", amplitude)
+        self.hold = _positive("hold", hold)
+        self.horizon = _positive("horizon", horizon)
+        self.levels = np.zeros(int(np.ceil(self.horizon / self.hold)) + 1)
+
+    def reset(self, rng: np.random.Generator) -> None:
+        """Draw new levels from ``rng`` (the env's ``np_random``)."""
+        self.levels = rng.uniform(-self.amplitude, self.amplitude, size=self.levels.shape)
+
+    def level(self, t: np.ndarray) -> np.ndarray:
+        """The level of the current hold interval (the last one is kept past ``horizon``)."""
+        idx = np.clip(np.floor(np.maximum(t, 0.0) / self.hold).astype(int), 0, self.levels.size - 1)
+        return np.where(t >= 0, self.levels[idx], 0.0)
+
+    def switches(self, t_min: float, t_max: float) -> tuple[np.ndarray, np.ndarray]:
+        """Switches at multiples of ``hold``."""
+        k = np.arange(max(0, int(np.floor(t_min / self.hold))), min(int(np.floor(t_max / self.hold)), self.levels.size - 1) + 1)
+        previous = np.where(k > 0, self.levels[np.maximum(k - 1, 0)], 0.0)
+        return k * self.hold, self.levels[k] - previous
+
+
+class SineReference(Reference):
+    """``amplitude * sin(2 pi frequency t)`` on the roll angle."""
+
+    def __init__(self, amplitude: float = 0.5, frequency: float = 0.1) -> None:
+        self.amplitude = _finite("amplitude", amplitude)
+        self.frequency = _positive("frequency", frequency)
+
+    def roll(self, t: np.ndarray) -> np.ndarray:
+        """Roll-angle reference in rad."""
+        return self.amplitude * np.sin(2.0 * np.pi * self.frequency * t)
+
+
+class ConstantReference(Reference):
+    """A constant reference ``value`` (4-vector, default zeros)."""
+
+    def __init__(self, value: Any = (0.0, 0.0, 0.0, 0.0)) -> None:
+        value = np.asarray(value, dtype=float)
+        if value.shape != (4,) or not np.all(np.isfinite(value)):
+            raise ValueError(f"`value` must be a finite 4-vector, got {value!r}")
+        self.value = value
+
+    def __call__(self, t: float | np.ndarray) -> np.ndarray:
+        """Evaluate ``x_d(t)``, shape ``(..., 4)``."""
+        t = np.asarray(t, dtype=float)
+        return np.broadcast_to(self.value, t.shape + (4,)).copy()
+
+
+class CallableReference(Reference):
+    """Wraps a user function ``t (float) -> 4-vector``; its output is checked at every call."""
+
+    def __init__(self, function: Callable[[float], Any]) -> None:
+        if not callable(function):
+            raise TypeError(f"`reference` must be a name or a callable, got {type(function).__name__}")
+        self.function = function
+
+    def __call__(self, t: float | np.ndarray) -> np.ndarray:
+        """Evaluate ``x_d(t)``, shape ``(..., 4)``."""
+        t = np.asarray(t, dtype=float)
+        out = np.array([np.asarray(self.function(float(ti)), dtype=float) for ti in t.reshape(-1)])
+        if out.shape != (t.size, 4) or not np.all(np.isfinite(out)):
+            raise ValueError(f"the reference callable must return a finite 4-vector, got {out.reshape(t.shape + (-1,))!r}")
+        return out.reshape(t.shape + (4,))
+
+
+_NAMED = {
+    "square": SquareReference,
+    "sine": SineReference,
+    "step": StepReference,
+    "doublet": DoubletReference,
+    "random": RandomStepReference,
+    "constant": ConstantReference,
+}
+REFERENCE_NAMES = tuple(_NAMED)
+
+
+def make_reference(reference: str | Callable | Reference, **kwargs: Any) -> Reference:
+    """Build a reference from a name (with its keyword arguments), a callable, or pass one through.
+
+    Raises
+    ------
+    ValueError
+        If the name is unknown, or keyword arguments are given with a callable.
+    TypeError
+        If a keyword argument is not accepted by the named reference.
+
+    Examples
+    --------
+    >>> make_reference("square")(0.0).tolist()
+    [0.0, 0.0, 0.0, 0.0]
+    >>> round(float(make_reference("square")(4.9)[1]), 6)
+    1.0
+    """
+    if isinstance(reference, Reference):
+        if kwargs:
+            raise ValueError(f"`reference_kwargs` cannot be used with a Reference instance, got {kwargs}")
+        return reference
+    if isinstance(reference, str):
+        if reference not in _NAMED:
+            raise ValueError(f"`reference` must be one of {list(_NAMED)} or a callable, got {reference!r}")
+        try:
+            return _NAMED[reference](**kwargs)
+        except TypeError as err:
+            raise TypeError(f"`reference_kwargs` for {reference!r}: {err}") from None
+    if kwargs:
+        raise ValueError(f"`reference_kwargs` cannot be used with a callable reference, got {kwargs}")
+    return CallableReference(reference)
+
+
+class ReferenceTable:
+    """Values of a reference on an env's time grid ``t_k = k * dt``, computed a chunk at a time.
+
+    Evaluating the closed-form prefilter at every step would cost more than the aircraft's
+    integration; a table of the next ``chunk`` steps makes the per-step cost an index.
+
+    Parameters
+    ----------
+    reference : Reference
+        The reference to tabulate.
+    dt : float
+        Step of the grid, s.
+    envelope : array of shape (4,)
+        The env's safe envelope; a reference outside it raises ``ValueError``.
+    chunk : int
+        Number of steps tabulated at once.
+    """
+
+    def __init__(self, reference: Reference, dt: float, envelope: np.ndarray, chunk: int = 1000) -> None:
+        self.reference = reference
+        self.dt = dt
+        self.envelope = np.asarray(envelope, dtype=float)
+        self.chunk = chunk
+        self._start = 0
+        self._values = np.zeros((0, 4))
+
+    def reset(self, rng: np.random.Generator) -> None:
+        """Reset the reference's randomness and forget the table."""
+        self.reference.reset(rng)
+        self._values = np.zeros((0, 4))
+
+    def at(self, k: int) -> np.ndarray:
+        """The reference at step ``k`` (a read-only view, shape (4,))."""
+        offset = k - self._start
+        if not 0 <= offset < len(self._values):
+            self._start = k
+            values = np.ascontiguousarray(self.reference((k + np.arange(self.chunk)) * self.dt), dtype=np.float64)
+            outside = np.abs(values) > self.envelope
+            if outside.any():
+                step, idx = np.argwhere(outside)[0]
+                raise ValueError(
+                    f"the reference leaves the safe envelope at t = {(k + step) * self.dt:.3f} s: "
+                    f"entry {idx} = {values[step, idx]:.4g}, envelope {self.envelope[idx]:.4g}"
+                )
+            values.setflags(write=False)
+            self._values = values
+            offset = 0
+        return self._values[offset]
