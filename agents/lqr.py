@@ -78,7 +78,7 @@ class LQRPolicy:
     --------
     >>> policy = LQRPolicy()
     >>> policy(np.zeros(4), np.array([0.0, 0.1, 0.0, 0.0])).round(3)
-    array([-0.457,  0.064])
+    array([-0.457,  0.064], dtype=float32)
     """
 
     def __init__(self, K: npt.ArrayLike = K_SEED, *, action_limits: npt.ArrayLike = ACTION_LIMITS_DEG) -> None:

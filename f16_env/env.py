@@ -26,7 +26,8 @@ def observation_bounds(config: EnvConfig) -> np.ndarray:
     twice the envelope plus 50 noise standard deviations, which Gaussian noise does not reach.
     """
     sigma = np.sqrt(np.diag(config.noise_cov))
-    return np.concatenate([2.0 * config.envelope + 50.0 * sigma, config.envelope]).astype(np.float32)
+    high = np.concatenate([2.0 * config.envelope + 50.0 * sigma, config.envelope])
+    return np.minimum(high, np.finfo(np.float32).max).astype(np.float32)
 
 
 class F16LateralEnv(gym.Env[np.ndarray, np.ndarray]):

@@ -1,0 +1,204 @@
+"""F16Lateral-v0: API checkers, noise statistics, determinism, bad input, termination, rendering."""
+import gymnasium as gym
+import numpy as np
+import pytest
+from gymnasium.utils.env_checker import check_env
+
+import f16_env
+from f16_env.dynamics import rk4_step
+from f16_env.model import THETA_TRUE
+
+
+def make(**kwargs):
+    return gym.make("F16Lateral-v0", **kwargs)
+
+
+def test_gymnasium_and_sb3_checkers():
+    check_env(make().unwrapped, skip_render_check=False)
+    sb3_checker = pytest.importorskip("stable_baselines3.common.env_checker")
+    with __import__("warnings").catch_warnings():
+        __import__("warnings").simplefilter("error")  # SB3's warnings mean "will train badly"
+        sb3_checker.check_env(make())
+
+
+def test_registered_defaults():
+    env = make()
+    assert env.spec.max_episode_steps == f16_env.MAX_EPISODE_STEPS == 10_000
+    assert env.unwrapped.dt == 0.01
+    np.testing.assert_array_equal(env.unwrapped.noise_cov, 0.1 * np.eye(4))
+    np.testing.assert_array_equal(env.unwrapped.action_limits, [21.5, 30.0])
+    assert env.unwrapped.g_sign == -1.0
+
+
+def test_step_matches_rk4_and_noise_is_added():
+    env = make(noise_cov=0.0)
+    _, info = env.reset(seed=0, options={"x0": [0.1, 0.2, -0.1, 0.05]})
+    action = np.array([0.5, -0.25], dtype=np.float32)
+    obs, reward, terminated, truncated, info2 = env.step(action)
+    expected = rk4_step(info["state"][None], (action * np.array([21.5, 30.0]))[None], 0.01, THETA_TRUE, -1.0)[0]
+    np.testing.assert_allclose(info2["state"], expected, atol=1e-12)
+    np.testing.assert_allclose(obs[:4], expected, atol=1e-6)  # float32 observation, no noise
+    np.testing.assert_allclose(info2["applied_action"], [10.75, -7.5])
+    assert info2["time"] == pytest.approx(0.01)
+    assert isinstance(reward, float) and reward <= 0 and not terminated and not truncated
+
+
+def test_actions_are_clipped_to_the_box():
+    env = make()
+    env.reset(seed=0)
+    _, _, _, _, info = env.step(np.array([5.0, -3.0]))
+    np.testing.assert_allclose(info["applied_action"], [21.5, -30.0])
+
+
+@pytest.mark.parametrize(
+    "noise_cov, expected",
+    [(0.1, 0.1 * np.eye(4)), ([0.1, 0.2, 0.05, 0.3], np.diag([0.1, 0.2, 0.05, 0.3])),
+     (np.array([[0.2, 0.05, 0, 0], [0.05, 0.1, 0, 0], [0, 0, 0.3, 0.1], [0, 0, 0.1, 0.2]]), None)],
+)  # fmt: skip
+def test_noise_statistics(noise_cov, expected):
+    env = make(noise_cov=noise_cov)
+    expected = np.asarray(noise_cov) if expected is None else expected
+    env.reset(seed=1)
+    errors = []
+    for _ in range(20_000):
+        obs, _, terminated, _, info = env.step(np.zeros(2, dtype=np.float32))
+        errors.append(info["measurement"] - info["state"])
+        if terminated:
+            env.reset()
+    errors = np.array(errors)
+    np.testing.assert_allclose(errors.mean(0), 0, atol=0.02)
+    np.testing.assert_allclose(np.cov(errors.T), expected, atol=0.012)
+    np.testing.assert_allclose(errors[:, :], np.asarray(errors), atol=0)  # float64 in info
+
+
+def test_zero_noise_means_exact_measurement():
+    env = make(noise_cov=0.0)
+    _, info = env.reset(seed=0)
+    np.testing.assert_array_equal(info["measurement"], info["state"])
+
+
+def test_seeded_runs_repeat_exactly():
+    def run(seed):
+        env = make(reference="random")
+        obs, _ = env.reset(seed=seed)
+        out = [obs]
+        rng = np.random.default_rng(0)
+        for _ in range(300):
+            out.append(env.step(rng.uniform(-1, 1, 2).astype(np.float32))[0])
+        return np.array(out)
+
+    np.testing.assert_array_equal(run(7), run(7))
+    assert not np.array_equal(run(7), run(8))
+
+
+@pytest.mark.parametrize(
+    "action, message",
+    [([np.nan, 0.0], "must be finite"), ([np.inf, 0.0], "must be finite"), ([0.0], r"must have shape \(2,\)"),
+     ([[0.0, 0.0]], r"must have shape \(2,\)"), ("ab", "must be numeric")],
+)  # fmt: skip
+def test_bad_actions_raise_and_lose_nothing(action, message):
+    env = make()
+    env.reset(seed=0)
+    before = env.unwrapped._x.copy()
+    with pytest.raises(ValueError, match=message):
+        env.step(action)
+    np.testing.assert_array_equal(env.unwrapped._x, before)
+    env.step(np.zeros(2))  # still usable
+
+
+@pytest.mark.parametrize(
+    "kwargs, message",
+    [({"noise_cov": -0.1}, "positive semi-definite"), ({"noise_cov": [[1, 2], [2, 1]]}, "shape"),
+     ({"noise_cov": np.diag([1, 1, 1, -1.0])}, "positive semi-definite"),
+     ({"noise_cov": np.array([[1, 0.5, 0, 0], [0, 1, 0, 0], [0, 0, 1, 0], [0, 0, 0, 1.0]])}, "symmetric"),
+     ({"noise_cov": np.nan}, "finite"), ({"dt": 0}, "`dt`"), ({"dt": 1.0}, "`dt`"),
+     ({"reference": "zigzag"}, "`reference` must be one of"), ({"reference": 3}, "`reference` must be a name"),
+     ({"reference": "square", "reference_kwargs": {"freq": 1}}, "`reference_kwargs`"),
+     ({"reference": "square", "reference_kwargs": {"frequency": -1}}, "`frequency`"),
+     ({"action_limits": (0, 30)}, "`action_limits`"), ({"g_sign": 2}, "`g_sign`"),
+     ({"theta": np.zeros(3)}, "`theta`"), ({"initial_state_range": -1}, "`initial_state_range`"),
+     ({"envelope": (1, 1, 1)}, "`envelope`"), ({"render_mode": "ascii"}, "`render_mode`")],
+)  # fmt: skip
+def test_bad_constructor_arguments(kwargs, message):
+    with pytest.raises((ValueError, TypeError), match=message):
+        make(**kwargs)
+
+
+def test_bad_reset_options():
+    env = make()
+    with pytest.raises(ValueError, match="unknown `options` keys"):
+        env.reset(options={"x_0": np.zeros(4)})
+    with pytest.raises(ValueError, match="finite 4-vector"):
+        env.reset(options={"x0": [0, 0, np.nan, 0]})
+
+
+def test_reference_outside_envelope_raises():
+    env = make(reference=lambda t: [0.0, 5.0, 0.0, 0.0])
+    with pytest.raises(ValueError, match="leaves the safe envelope"):
+        env.reset(seed=0)
+
+
+def test_leaving_the_envelope_terminates_with_reason():
+    env = make(g_sign=f16_env.G_SIGN_LITERAL, noise_cov=0.0)  # the literal sign: the seed's K diverges
+    from agents.lqr import LQRPolicy
+
+    policy = LQRPolicy()
+    _, info = env.reset(seed=0, options={"x0": [0.05, 0.0, 0.0, 0.0]})
+    for k in range(2000):
+        _, _, terminated, _, info = env.step(policy(info["state"], info["reference"]))
+        if terminated:
+            break
+    assert terminated, "the literal g sign should diverge under the seed's K"
+    assert "left the safe envelope" in info["termination_reason"]
+    assert np.all(np.isfinite(info["state"]))
+
+
+def test_divergence_keeps_last_finite_state():
+    theta = np.array(THETA_TRUE)
+    theta[7] = -1e200  # absurd roll damping: the RK4 step overflows to inf/NaN at once
+    env = make(theta=theta, noise_cov=0.0)
+    env.reset(seed=0, options={"x0": [0.1, 0.1, 1.0, 0.1]})
+    for _ in range(50):
+        obs, _, terminated, _, info = env.step(np.ones(2))
+        if terminated:
+            break
+    assert terminated and info["termination_reason"].startswith("diverged")
+    assert np.all(np.isfinite(obs)) and np.all(np.isfinite(info["state"]))
+
+
+def test_info_keys_from_reset_and_step():
+    env = make()
+    _, info = env.reset(seed=0)
+    keys = {"state", "measurement", "reference", "applied_action", "time"}
+    assert keys <= set(info)
+    np.testing.assert_array_equal(info["applied_action"], 0.0)
+    _, _, _, _, info = env.step(np.zeros(2))
+    assert keys <= set(info) and info["state"].dtype == np.float64
+
+
+def test_observation_holds_measurement_and_reference():
+    env = make()
+    obs, info = env.reset(seed=0)
+    for _ in range(100):
+        obs, _, _, _, info = env.step(np.zeros(2))
+    np.testing.assert_allclose(obs[:4], info["measurement"], rtol=1e-6)
+    np.testing.assert_allclose(obs[4:], info["reference"], rtol=1e-6)
+    assert obs.dtype == np.float32 and env.observation_space.contains(obs)
+
+
+def test_truncation_by_time_limit():
+    env = make(max_episode_steps=5)
+    env.reset(seed=0)
+    flags = [env.step(np.zeros(2))[3] for _ in range(5)]
+    assert flags == [False] * 4 + [True]
+
+
+def test_rgb_render_draws_a_picture():
+    env = make(render_mode="rgb_array")
+    env.reset(seed=0)
+    for _ in range(50):
+        env.step(np.zeros(2))
+    frame = env.render()
+    assert frame.ndim == 3 and frame.shape[2] == 3 and frame.dtype == np.uint8
+    assert frame.std() > 10  # not a blank canvas
+    env.close()

@@ -1,0 +1,68 @@
+"""The LQR baseline: gain against the Riccati equation, closed-loop stability, tracking."""
+import gymnasium as gym
+import numpy as np
+import pytest
+from scipy.linalg import solve_continuous_are
+
+import f16_env  # noqa: F401
+from agents.lqr import LQRPolicy, effective_input_matrix, lqr_gain
+from f16_env.model import A_MATRIX, K_SEED
+
+
+def test_scalar_lqr_matches_closed_form():
+    # dx/dt = a x + b u, cost q x^2 + r u^2: s = r (a + sqrt(a^2 + b^2 q / r)) / b^2, k = b s / r.
+    a, b, q, r = 0.5, 2.0, 3.0, 0.7
+    s = r * (a + np.sqrt(a**2 + b**2 * q / r)) / b**2
+    k = lqr_gain(np.diag([a, -1, -1, -1]), np.array([[b, 0], [0, 1], [0, 0], [0, 0]]),
+                 np.diag([q, 1, 1, 1]), np.diag([r, 1]))  # fmt: skip
+    assert k[0, 0] == pytest.approx(b * s / r, rel=1e-10)
+
+
+def test_gain_from_model_satisfies_riccati_and_stabilises():
+    policy = LQRPolicy.from_model()
+    b = effective_input_matrix()
+    q, r = np.diag([1.0, 100.0, 1.0, 1.0]), 0.01 * np.eye(2)
+    s = solve_continuous_are(A_MATRIX, b, q, r)
+    np.testing.assert_allclose(policy.K, np.linalg.solve(r, b.T @ s), rtol=1e-10)
+    for gamma in (0.0, 0.5, 1.0):
+        assert np.linalg.eigvals(A_MATRIX - effective_input_matrix(gamma=gamma) @ policy.K).real.max() < 0
+
+
+def test_seed_gain_is_default_and_maps_to_normalised_action():
+    policy = LQRPolicy()
+    np.testing.assert_array_equal(policy.K, K_SEED)
+    x_hat = np.array([0.01, -0.02, 0.0, 0.01])
+    u_deg = -K_SEED @ x_hat
+    np.testing.assert_allclose(policy(x_hat, np.zeros(4)), np.clip(u_deg / [21.5, 30.0], -1, 1), rtol=1e-6)
+    action, state = policy.predict(np.concatenate([x_hat, np.zeros(4)]).astype(np.float32))
+    assert state is None and action.shape == (2,) and action.dtype == np.float32
+    batch, _ = policy.predict({"x_hat": np.zeros((3, 4)), "reference": np.zeros((3, 4))})
+    assert batch.shape == (3, 2)
+
+
+@pytest.mark.parametrize("K, message", [(np.zeros((4, 2)), r"`K` must have shape \(2, 4\)"), (np.full((2, 4), np.nan), "finite")])
+def test_bad_gain(K, message):
+    with pytest.raises(ValueError, match=message):
+        LQRPolicy(K)
+
+
+def test_bad_weights():
+    with pytest.raises(ValueError, match="`R` must be symmetric positive definite"):
+        lqr_gain(A_MATRIX, effective_input_matrix(), np.eye(4), np.zeros((2, 2)))
+    with pytest.raises(ValueError, match=r"`Q` must have shape \(4, 4\)"):
+        lqr_gain(A_MATRIX, effective_input_matrix(), np.eye(3), np.eye(2))
+
+
+def test_noise_free_lqr_tracks_the_square_wave():
+    env = gym.make("F16Lateral-v0", noise_cov=0.0)
+    policy = LQRPolicy()
+    _, info = env.reset(seed=0, options={"x0": np.zeros(4)})
+    late = []
+    for k in range(1, 3001):
+        _, _, terminated, _, info = env.step(policy(info["state"], info["reference"]))
+        assert not terminated
+        if k % 500 == 498:  # late in each 5 s half period
+            late.append((info["state"][1], info["reference"][1]))
+    for phi, phi_d in late:
+        assert abs(phi_d) == pytest.approx(1.0, abs=1e-6)
+        assert abs(phi - phi_d) < 0.03 * abs(phi_d)  # within 3 %

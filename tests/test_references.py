@@ -1,0 +1,66 @@
+"""References: closed-form prefilter against a step-by-step exact discretisation; names; errors."""
+import numpy as np
+import pytest
+
+from f16_env.references import REFERENCE_NAMES, ReferenceTable, make_reference
+
+
+def simulate_prefilter(levels, dt, bandwidth):
+    decay = np.exp(-bandwidth * dt)
+    out, y = [], 0.0
+    for level in levels:
+        out.append(y)
+        y = decay * y + (1 - decay) * level  # exact for a level held over the step
+    return np.array(out)
+
+
+@pytest.mark.parametrize("name", ["square", "step", "doublet", "random"])
+def test_prefiltered_references_match_exact_discretisation(name):
+    ref = make_reference(name)
+    ref.reset(np.random.default_rng(0))
+    t = np.arange(0, 60, 0.01)
+    expected = simulate_prefilter(ref.level(t), 0.01, 30.0)
+    np.testing.assert_allclose(ref(t)[:, 1], expected, atol=1e-12)
+    assert np.all(ref(t)[:, [0, 2, 3]] == 0)
+
+
+def test_square_wave_is_the_seeds():
+    ref = make_reference("square")
+    t = np.array([4.9, 9.9, 14.9])
+    np.testing.assert_allclose(ref(t)[:, 1], [1, -1, 1], atol=1e-12)
+
+
+def test_sine_and_constant_and_callable():
+    np.testing.assert_allclose(make_reference("sine", amplitude=0.3, frequency=0.25)(1.0)[1], 0.3)
+    np.testing.assert_array_equal(make_reference("constant", value=[0, 0.2, 0, 0])(np.zeros(3))[:, 1], [0.2] * 3)
+    ref = make_reference(lambda t: [0, np.sin(t), 0, 0])
+    np.testing.assert_allclose(ref(np.array([0.5, 1.0]))[:, 1], np.sin([0.5, 1.0]))
+
+
+def test_random_reference_draws_from_the_given_generator():
+    ref = make_reference("random")
+    ref.reset(np.random.default_rng(1))
+    a = ref(np.arange(0, 50, 0.5))
+    ref.reset(np.random.default_rng(1))
+    np.testing.assert_array_equal(a, ref(np.arange(0, 50, 0.5)))
+    ref.reset(np.random.default_rng(2))
+    assert not np.array_equal(a, ref(np.arange(0, 50, 0.5)))
+
+
+def test_table_matches_direct_evaluation_across_chunks():
+    ref = make_reference("square")
+    table = ReferenceTable(ref, 0.01, np.array([1, 3, 10, 10.0]), chunk=64)
+    for k in [0, 63, 64, 500, 501, 2000]:
+        np.testing.assert_allclose(table.at(k), ref(k * 0.01), atol=1e-14)
+
+
+def test_errors():
+    assert set(REFERENCE_NAMES) == {"square", "sine", "step", "doublet", "random", "constant"}
+    with pytest.raises(ValueError, match="`reference` must be one of"):
+        make_reference("triangle")
+    with pytest.raises(ValueError, match="finite 4-vector"):
+        make_reference(lambda t: [0, 1])(0.0)
+    with pytest.raises(ValueError, match="`value`"):
+        make_reference("constant", value=[1, 2])
+    with pytest.raises(ValueError, match="`bandwidth`"):
+        make_reference("step", bandwidth=-3)
