@@ -1,0 +1,172 @@
+"""Base class of the estimator wrappers: hand the agent an estimate instead of the measurement.
+
+Every estimator wrapper (:class:`estimators.CLOEWrapper`, the Kalman baselines, the low-pass
+filter, ...) shares one output contract:
+
+- observation ``"dict"`` (default): ``{"x_hat": (4,), "reference": (4,)}`` plus
+  ``"theta_hat": (p,)`` for estimators that identify parameters; ``"flat"``: one float32 Box
+  ``[x_hat, reference, theta_hat]`` (so the first 8 entries are always ``[x_hat, x_d]``, the
+  layout :class:`agents.lqr.LQRPolicy` reads);
+- ``info["x_hat"]`` (and ``info["theta_hat"]`` where there is one) next to the env's own keys,
+  from ``reset`` as well as ``step``.
+
+``reset`` clears the estimator's per-episode state (the filter) and keeps what it learned
+(parameters) unless ``options={"reset_estimator": True}``. A non-finite estimate is never
+returned: the wrapper ends the episode (``terminated=True``) with ``info["termination_reason"]``
+and returns the last finite estimate.
+"""
+
+from __future__ import annotations
+
+from typing import Any, Final
+
+import gymnasium as gym
+import numpy as np
+from gymnasium import spaces
+
+__all__ = ["EstimatorWrapper", "OBSERVATION_MODES"]
+
+OBSERVATION_MODES: Final = ("dict", "flat")
+_N_STATE: Final = 4
+
+
+class EstimatorWrapper(gym.Wrapper, gym.utils.RecordConstructorArgs):
+    """Replace the measurement ``z`` in the observation by an estimate ``x_hat``.
+
+    Subclasses implement :meth:`_reset_estimator` and :meth:`_update_estimator` and expose
+    :attr:`x_hat` (and :attr:`theta_hat` when ``n_params > 0``); they may override
+    :meth:`_env_action` (e.g. to add an excitation) and :meth:`_estimator_info`.
+
+    Parameters
+    ----------
+    env : gymnasium.Env
+        An ``F16Lateral-v0`` environment (possibly wrapped); its ``info`` must carry
+        ``"measurement"``, ``"reference"``, ``"applied_action"`` and ``"state"``.
+    observation : {"dict", "flat"}
+        Dict observation (for ``MultiInputPolicy``) or one flat Box (for ``MlpPolicy``).
+    n_params : int
+        Length of ``theta_hat`` (0: the estimator identifies no parameters).
+    theta_bound : float or array of shape (n_params,)
+        Bound of the ``theta_hat`` box in the observation space.
+    """
+
+    def __init__(
+        self,
+        env: gym.Env,
+        *,
+        observation: str = "dict",
+        n_params: int = 0,
+        theta_bound: float | np.ndarray = 1e3,
+        **record_kwargs: Any,
+    ) -> None:
+        gym.utils.RecordConstructorArgs.__init__(self, observation=observation, **record_kwargs)
+        if observation not in OBSERVATION_MODES:
+            raise ValueError(f"`observation` must be one of {list(OBSERVATION_MODES)}, got {observation!r}")
+        inner = env.observation_space
+        if not isinstance(inner, spaces.Box) or inner.shape != (2 * _N_STATE,):
+            raise ValueError(f"`env` must be an F16Lateral-v0 env with an (8,) Box observation, got {inner}")
+        gym.Wrapper.__init__(self, env)
+        self.observation_mode: Final = observation
+        self.n_params: Final = int(n_params)
+        self.training = True
+        high_x = inner.high[:_N_STATE].astype(np.float32)
+        high_ref = inner.high[_N_STATE:].astype(np.float32)
+        high_theta = np.broadcast_to(np.asarray(theta_bound, dtype=np.float32), (self.n_params,))
+        parts = {"x_hat": spaces.Box(-high_x, high_x, dtype=np.float32), "reference": spaces.Box(-high_ref, high_ref, dtype=np.float32)}
+        if self.n_params:
+            parts["theta_hat"] = spaces.Box(-high_theta, high_theta, dtype=np.float32)
+        if observation == "dict":
+            self.observation_space = spaces.Dict(parts)
+        else:
+            high = np.concatenate([b.high for b in parts.values()])
+            self.observation_space = spaces.Box(-high, high, dtype=np.float32)
+        self._last_x_hat = np.zeros(_N_STATE)
+        self._last_theta_hat = np.zeros(self.n_params)
+        self._reference = np.zeros(_N_STATE)
+
+    # -- hooks for subclasses ------------------------------------------------------------------
+    @property
+    def x_hat(self) -> np.ndarray:
+        """The current state estimate, (4,)."""
+        raise NotImplementedError
+
+    @property
+    def theta_hat(self) -> np.ndarray | None:
+        """The current parameter estimate, (n_params,), or None."""
+        return None
+
+    def _reset_estimator(self, info: dict, *, reset_parameters: bool) -> None:
+        """Start a new episode from the env's reset ``info``."""
+        raise NotImplementedError
+
+    def _update_estimator(self, info: dict) -> None:
+        """Absorb one env step (``info["applied_action"]``, ``info["measurement"]``, ...)."""
+        raise NotImplementedError
+
+    def _env_action(self, action: Any) -> Any:
+        """The action passed on to the env (identity by default)."""
+        return action
+
+    def _estimator_info(self) -> dict[str, Any]:
+        """Extra ``info`` entries of the estimator."""
+        return {}
+
+    # -- Gymnasium API -------------------------------------------------------------------------
+    def reset(self, *, seed: int | None = None, options: dict | None = None) -> tuple[Any, dict]:
+        """Reset the env and the estimator's filter; ``options["reset_estimator"]`` also resets Theta_hat."""
+        options = dict(options or {})
+        reset_parameters = bool(options.pop("reset_estimator", False))
+        obs, info = self.env.reset(seed=seed, options=options or None)
+        self._reset_estimator(info, reset_parameters=reset_parameters)
+        self._reference = np.asarray(info["reference"], dtype=float)
+        return self._finish(info)[0], info
+
+    def step(self, action: Any) -> tuple[Any, float, bool, bool, dict]:
+        """Step the env and update the estimate with its measurement."""
+        _, reward, terminated, truncated, info = self.env.step(self._env_action(action))
+        self._update_estimator(info)
+        self._reference = np.asarray(info["reference"], dtype=float)
+        obs, diverged = self._finish(info)
+        if diverged and not terminated:
+            terminated = True
+            info["termination_reason"] = diverged
+        return obs, reward, terminated, truncated, info
+
+    def _finish(self, info: dict) -> tuple[Any, str]:
+        """Build the observation, fill ``info`` and guard against non-finite estimates."""
+        x_hat = np.asarray(self.x_hat, dtype=float)
+        theta_hat = self.theta_hat
+        reason = ""
+        if not np.all(np.isfinite(x_hat)):
+            reason = f"estimator diverged: non-finite x_hat {x_hat.tolist()}; the last finite estimate is returned"
+            x_hat = self._last_x_hat
+        else:
+            self._last_x_hat = x_hat.copy()
+        if self.n_params:
+            theta_hat = np.asarray(theta_hat, dtype=float)
+            if not np.all(np.isfinite(theta_hat)):
+                reason = reason or "estimator diverged: non-finite theta_hat; the last finite estimate is returned"
+                theta_hat = self._last_theta_hat
+            else:
+                self._last_theta_hat = theta_hat.copy()
+        info["x_hat"] = x_hat.copy()
+        if self.n_params:
+            info["theta_hat"] = theta_hat.copy()
+        info.update(self._estimator_info())
+        return self._observation(x_hat, theta_hat), reason
+
+    def _observation(self, x_hat: np.ndarray, theta_hat: np.ndarray | None) -> Any:
+        space = self.observation_space
+        if self.observation_mode == "dict":
+            obs = {"x_hat": _clip32(x_hat, space["x_hat"]), "reference": _clip32(self._reference, space["reference"])}
+            if self.n_params:
+                obs["theta_hat"] = _clip32(theta_hat, space["theta_hat"])
+            return obs
+        parts = [x_hat, self._reference] + ([theta_hat] if self.n_params else [])
+        return _clip32(np.concatenate(parts), space)
+
+
+def _clip32(value: np.ndarray, box: spaces.Box) -> np.ndarray:
+    # An estimate can stray past the box only when the aircraft itself has left the envelope;
+    # clipping keeps the observation inside the declared space.
+    return np.clip(np.asarray(value, dtype=np.float32), box.low, box.high)
