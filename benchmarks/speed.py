@@ -1,0 +1,92 @@
+"""Throughput benchmark: env steps per second, raw and under each wrapper, as ratios in one run.
+
+Usage::
+
+    python -m benchmarks.speed [--steps 20000] [--repeats 5]
+
+Every configuration is timed ``repeats`` times, interleaved (so drifts of the machine hit all of
+them alike); the table reports the median steps/s and its ratio to the raw ``F16Lateral-v0``
+measured in the same run. ``Pendulum-v1`` through ``gym.make`` is the reference point of issue #2.
+"""
+
+from __future__ import annotations
+
+import argparse
+import time
+from typing import Callable, Sequence
+
+import gymnasium as gym
+import numpy as np
+
+import f16_env  # noqa: F401
+
+__all__ = ["configurations", "measure", "main"]
+
+
+def _wrapped(factory: Callable[[gym.Env], gym.Env]) -> Callable[[], gym.Env]:
+    return lambda: factory(gym.make("F16Lateral-v0"))
+
+
+def configurations() -> dict[str, Callable[[], gym.Env]]:
+    """Name -> env factory for every configuration this version can build."""
+    configs: dict[str, Callable[[], gym.Env]] = {
+        "Pendulum-v1": lambda: gym.make("Pendulum-v1"),
+        "F16Lateral-v0 (raw)": lambda: gym.make("F16Lateral-v0"),
+    }
+    try:
+        from estimators import CLOEWrapper
+
+        configs["CLOEWrapper(case E, default law)"] = _wrapped(lambda e: CLOEWrapper(e, case="E"))
+        configs["CLOEWrapper(case E, gradient)"] = _wrapped(lambda e: CLOEWrapper(e, case="E", law="gradient"))
+        configs["CLOEWrapper(case D)"] = _wrapped(lambda e: CLOEWrapper(e, case="D"))
+    except ImportError:
+        pass
+    try:
+        from estimators.baseline_wrappers import EKFWrapper, LowPassWrapper
+
+        configs["EKFWrapper(true)"] = _wrapped(lambda e: EKFWrapper(e, model="true"))
+        configs["EKFWrapper(joint)"] = _wrapped(lambda e: EKFWrapper(e, model="joint"))
+        configs["LowPassWrapper"] = _wrapped(lambda e: LowPassWrapper(e))
+    except ImportError:
+        pass
+    return configs
+
+
+def measure(make_env: Callable[[], gym.Env], steps: int, seed: int = 0) -> float:
+    """Steps per second of one env over ``steps`` steps of a fixed small action."""
+    env = make_env()
+    action = np.full(env.action_space.shape, 0.05, dtype=np.float32)
+    env.reset(seed=seed)
+    for _ in range(100):  # warm-up: numba compilation, caches
+        env.step(action)
+    env.reset(seed=seed)
+    start = time.perf_counter()
+    for _ in range(steps):
+        _, _, terminated, truncated, _ = env.step(action)
+        if terminated or truncated:
+            env.reset()
+    return steps / (time.perf_counter() - start)
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    """Print the throughput table (markdown)."""
+    parser = argparse.ArgumentParser(prog="python -m benchmarks.speed", description=__doc__.splitlines()[0])
+    parser.add_argument("--steps", type=int, default=20_000)
+    parser.add_argument("--repeats", type=int, default=5)
+    args = parser.parse_args(argv)
+    configs = configurations()
+    rates: dict[str, list[float]] = {name: [] for name in configs}
+    for _ in range(args.repeats):
+        for name, factory in configs.items():
+            rates[name].append(measure(factory, args.steps))
+    raw = float(np.median(rates["F16Lateral-v0 (raw)"]))
+    print(f"| configuration | median steps/s ({args.repeats} runs of {args.steps}) | us/step | ratio to raw F16Lateral-v0 |")
+    print("|---|---:|---:|---:|")
+    for name, values in rates.items():
+        med = float(np.median(values))
+        print(f"| {name} | {med:,.0f} | {1e6 / med:.1f} | {med / raw:.2f} |")
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
