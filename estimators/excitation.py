@@ -338,8 +338,8 @@ class PRBS(Excitation):
     Examples
     --------
     >>> sig = PRBS(dim=2, amplitude=3.0, clock_period=0.1)
-    >>> sorted(set(np.round(sig(np.arange(0, 50, 0.01)).ravel(), 6)))
-    [-3.0, 3.0]
+    >>> np.unique(sig(np.arange(0, 50, 0.01)))
+    array([-3.,  3.])
     """
 
     def __init__(self, dim: int = 2, amplitude: npt.ArrayLike = 1.0, clock_period: float = 0.2, order: int = 9) -> None:
