@@ -1,0 +1,170 @@
+"""Accuracy of the Kalman-filter baselines on the seed's scenario (seeded; prints a table).
+
+Scenario (seed §VI): 100 Hz, R = 0.1 I, the seed's LQR ``u = -K_SEED (z - x_d)`` acting on the
+noisy measurement (or, with ``--loop estimate``, on each filter's own estimate), surface limits
++-21.5 / +-30 deg, the seed's square-wave roll reference (amplitude 1 rad, 0.1 Hz, prefilter
+30/(s+30)), x0 = 0, 100 s. The plant is simulated directly with :mod:`f16_env.dynamics`
+(``z_k = x_k + omega_k``, ``u_k`` held over ``[t_k, t_k + dt]``).
+
+Metric: attenuation = RMSE(x_hat - x) / RMSE(z - x) over the second half of the episode; for the
+joint EKF also the parameter error |Theta_hat_i - Theta_i| / |Theta_i| (median, max, in %) and the
+share of parameters within 3 of the filter's own standard deviations.
+
+Usage::
+
+    python -m benchmarks.bench_kalman [--seeds 0 1 2] [--duration 100] [--loop z|estimate]
+"""
+
+from __future__ import annotations
+
+import argparse
+import time
+from typing import Callable
+
+import numpy as np
+
+from estimators.ekf_models import make_f16_ekf
+from estimators.kalman import BatchEKF, FilterDivergenceError
+from estimators.lowpass import LowPassFilter
+from estimators.smoother import ekf_rts_smooth
+from f16_env.dynamics import rk4_step
+from f16_env.model import ACTION_LIMITS_DEG, G_SIGN_DEFAULT, K_SEED, THETA_TRUE
+from f16_env.references import SquareReference
+
+DT = 0.01  # s
+
+
+def simulate(
+    *,
+    seed: int,
+    duration: float = 100.0,
+    noise_cov: float = 0.1,
+    estimator: Callable[[np.ndarray, np.ndarray, np.ndarray], np.ndarray] | None = None,
+) -> dict[str, np.ndarray]:
+    """Fly the seed's scenario; the LQR acts on ``z`` or, given ``estimator``, on its output.
+
+    ``estimator(z_k, u_{k-1}, xd_{k-1}) -> x_hat_k`` is called once per step (the first call
+    with ``u = xd = nan``-free zeros).
+    """
+    rng = np.random.default_rng(seed)
+    n = int(round(duration / DT))
+    t = np.arange(n + 1) * DT
+    xd = SquareReference()(t)
+    lim = np.asarray(ACTION_LIMITS_DEG)
+    chol = np.sqrt(noise_cov)
+    x = np.zeros((n + 1, 4))
+    z = np.zeros((n + 1, 4))
+    u = np.zeros((n + 1, 2))
+    xh = np.zeros((n + 1, 4))
+    for k in range(n + 1):
+        z[k] = x[k] + chol * rng.standard_normal(4)
+        if estimator is None:
+            xh[k] = z[k]
+        else:
+            xh[k] = estimator(z[k], u[k - 1] if k else np.zeros(2), xd[k - 1] if k else xd[0])
+        u[k] = np.clip(-K_SEED @ (xh[k] - xd[k]), -lim, lim)
+        if k < n:
+            x[k + 1] = rk4_step(x[k][None], u[k][None], DT, THETA_TRUE, G_SIGN_DEFAULT)[0]
+    return {"t": t, "x": x, "z": z, "u": u, "xd": xd, "x_hat": xh}
+
+
+def attenuation(x_hat: np.ndarray, x: np.ndarray, z: np.ndarray) -> float:
+    """RMSE(x_hat - x) / RMSE(z - x) over the second half of the arrays (time on axis 0)."""
+    h = x.shape[0] // 2
+    return float(np.sqrt(np.mean((x_hat[h:] - x[h:]) ** 2)) / np.sqrt(np.mean((z[h:] - x[h:]) ** 2)))
+
+
+def ekf_estimator(ekf: BatchEKF, use_input: bool) -> Callable[[np.ndarray, np.ndarray, np.ndarray], np.ndarray]:
+    """Wrap an F-16 EKF as ``estimator(z_k, u_{k-1}, xd_{k-1})`` (update with z_0 first)."""
+    state = {"first": True}
+
+    def step(z_k: np.ndarray, u_prev: np.ndarray, xd_prev: np.ndarray) -> np.ndarray:
+        if not state["first"]:
+            ekf.predict((u_prev if use_input else xd_prev)[None])
+        state["first"] = False
+        ekf.update(z_k[None])
+        return ekf.x[0, :4].copy()
+
+    return step
+
+
+def run_offline(sim: dict[str, np.ndarray], ekf: BatchEKF, use_input: bool) -> np.ndarray:
+    """Run ``ekf`` over recorded data; returns x_hat of shape (n + 1, 4)."""
+    est = ekf_estimator(ekf, use_input)
+    n = sim["z"].shape[0]
+    out = np.empty((n, 4))
+    for k in range(n):
+        out[k] = est(sim["z"][k], sim["u"][k - 1] if k else np.zeros(2), sim["xd"][k - 1] if k else sim["xd"][0])
+    return out
+
+
+def theta_scores(ekf: BatchEKF) -> tuple[float, float, float]:
+    """(median %, max %, share within 3 sigma) of the joint EKF's Theta_hat."""
+    th = ekf.x[0, 4:]
+    sd = np.sqrt(np.diag(ekf.P[0])[4:])
+    err = np.abs(th - THETA_TRUE) / np.abs(THETA_TRUE) * 100
+    return float(np.median(err)), float(np.max(err)), float(np.mean(np.abs(th - THETA_TRUE) <= 3 * sd))
+
+
+CONFIGS: dict[str, dict] = {
+    "EKF true (Q=1e-8 I, default)": dict(model="true"),
+    "EKF true (Q=1e-12 I)": dict(model="true", process_noise=1e-12),
+    "EKF true (Q=1e-4 I)": dict(model="true", process_noise=1e-4),
+    "EKF true, no input": dict(model="true", use_input=False),
+    "EKF nominal (default)": dict(model="nominal"),
+    "EKF nominal, no input": dict(model="nominal", use_input=False),
+    "EKF joint (default)": dict(model="joint"),
+    "EKF joint, no input": dict(model="joint", use_input=False),
+}
+
+
+def main(argv: list[str] | None = None) -> None:
+    """Print the accuracy table."""
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--seeds", type=int, nargs="+", default=[0, 1, 2])
+    ap.add_argument("--duration", type=float, default=100.0)
+    ap.add_argument("--loop", choices=("z", "estimate"), default="z", help="what the LQR acts on")
+    args = ap.parse_args(argv)
+    rows: dict[str, list] = {}
+    t0 = time.perf_counter()
+    for seed in args.seeds:
+        base = simulate(seed=seed, duration=args.duration) if args.loop == "z" else None
+        for name, cfg in CONFIGS.items():
+            use_input = cfg.get("use_input", True)
+            ekf = make_f16_ekf(**cfg)
+            try:
+                if base is None:
+                    sim = simulate(seed=seed, duration=args.duration, estimator=ekf_estimator(ekf, use_input))
+                    xh = sim["x_hat"]
+                else:
+                    sim, xh = base, run_offline(base, ekf, use_input)
+                a = attenuation(xh, sim["x"], sim["z"])
+            except FilterDivergenceError:
+                a = float("nan")
+            th = theta_scores(ekf) if cfg["model"] == "joint" and np.isfinite(a) else None
+            rows.setdefault(name, []).append((a, th))
+        if base is not None:
+            for fc in (1.0, 3.0, 10.0):
+                lp = LowPassFilter(cutoff_hz=fc, dt=DT, dim=4)
+                xh = np.array([lp.update(zk[None])[0] for zk in base["z"]])
+                rows.setdefault(f"low-pass {fc:g} Hz", []).append((attenuation(xh, base["x"], base["z"]), None))
+            ekf = make_f16_ekf(model="true")
+            xs, _ = ekf_rts_smooth(ekf, base["z"][:, None], base["u"][:-1, None])
+            rows.setdefault("RTS smoother, true model (offline)", []).append((attenuation(xs[:, 0], base["x"], base["z"]), None))
+            rows.setdefault("raw z", []).append((1.0, None))
+    print(f"LQR on {args.loop}; seeds {args.seeds}; {args.duration:g} s at {1 / DT:g} Hz; R = 0.1 I")
+    print(f"{'estimator':40s} {'attenuation (mean [min, max])':32s} theta err % median / max, in 3 sd")
+    for name, vals in rows.items():
+        a = np.array([v[0] for v in vals])
+        s = f"{np.mean(a):.4f} [{np.min(a):.4f}, {np.max(a):.4f}]"
+        ths = [v[1] for v in vals if v[1] is not None]
+        extra = ""
+        if ths:
+            m = np.array(ths)
+            extra = f"{np.mean(m[:, 0]):.1f} / {np.mean(m[:, 1]):.0f}, {np.mean(m[:, 2]) * 100:.0f} %"
+        print(f"{name:40s} {s:32s} {extra}")
+    print(f"({time.perf_counter() - t0:.1f} s)")
+
+
+if __name__ == "__main__":
+    main()

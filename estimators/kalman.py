@@ -1,0 +1,486 @@
+"""A batched extended Kalman filter (EKF), free of Gymnasium, in the style of filterpy.
+
+Contents
+--------
+- :class:`ProcessModel` -- the protocol a process model follows (``propagate(x, u, dt)``).
+- :class:`LinearProcessModel` -- ``x_{k+1} = F x_k + B u_k`` (tests, smoother checks).
+- :class:`FunctionProcessModel` -- a process model from two callables (transition, Jacobian).
+- :class:`BatchEKF` -- the filter: separate :meth:`~BatchEKF.predict` and
+  :meth:`~BatchEKF.update`, with the filterpy attributes ``x P F Q H R y S K`` and the copies
+  ``x_prior P_prior x_post P_post``.
+- :class:`FilterDivergenceError` -- raised when the filter produces a non-finite number.
+- :func:`check_covariance` -- shape / symmetry / semi-definiteness check naming the argument.
+
+Every array carries a leading batch axis: ``x`` is ``(n_batch, dim_x)``, ``P`` is
+``(n_batch, dim_x, dim_x)``. ``Q``, ``R`` and ``H`` are shared by the whole batch. A single
+filter is a batch of one; the numerics of predict and update are numba kernels, so one step of
+a 26-state filter costs a few microseconds rather than the tens of a chain of numpy calls.
+
+Divergence policy: the filter **raises** :class:`FilterDivergenceError` as soon as ``x`` or
+``P`` would become non-finite (or the innovation covariance ``S`` stops being positive
+definite); the state it held before the failing call is kept, so the caller can inspect or
+reset it. It never returns NaN silently.
+
+References
+----------
+.. [1] R. Labbe, "Kalman and Bayesian Filters in Python", 2020 (filterpy), ch. 7 and 11.
+.. [2] D. Simon, "Optimal State Estimation", Wiley 2006, eqs. (5.19) and (13.43)-(13.47).
+.. [3] R. S. Bucy and P. D. Joseph, "Filtering for Stochastic Processes with Applications to
+       Guidance", 1968 (the Joseph form of the covariance update).
+"""
+
+from __future__ import annotations
+
+import math
+from typing import Callable, Protocol
+
+import numba
+import numpy as np
+import numpy.typing as npt
+
+__all__ = [
+    "ProcessModel",
+    "LinearProcessModel",
+    "FunctionProcessModel",
+    "BatchEKF",
+    "FilterDivergenceError",
+    "check_covariance",
+]
+
+Array = npt.NDArray[np.float64]
+
+
+class FilterDivergenceError(FloatingPointError):
+    """The filter produced a non-finite state or covariance, or a singular innovation covariance."""
+
+
+def check_covariance(
+    value: npt.ArrayLike, name: str, dim: int, *, definite: bool = False, batch: int | None = None
+) -> Array:
+    """Return ``value`` as a float64 covariance, raising unless it is a valid one.
+
+    Parameters
+    ----------
+    value : array_like of shape (dim, dim), or (batch, dim, dim) when ``batch`` is given
+        The candidate covariance.
+    name : str
+        The argument's name, used in the error messages (e.g. ``"Q"``).
+    dim : int
+        The required size.
+    definite : bool, default False
+        Require positive definiteness instead of semi-definiteness.
+    batch : int or None
+        When given, a stack of ``batch`` matrices is accepted as well (returned as is), and a
+        single matrix is returned with shape ``(dim, dim)``.
+
+    Returns
+    -------
+    ndarray of shape (dim, dim) or (batch, dim, dim)
+
+    Raises
+    ------
+    ValueError
+        On a wrong shape, non-finite entries, asymmetry (beyond 1e-9 relative) or a negative
+        eigenvalue (beyond rounding).
+    """
+    m = np.array(value, dtype=np.float64)
+    shapes = [(dim, dim)] + ([(batch, dim, dim)] if batch is not None else [])
+    if m.shape not in shapes:
+        allowed = " or ".join(str(s) for s in shapes)
+        raise ValueError(f"`{name}` must have shape {allowed}, got {m.shape}")
+    if not np.all(np.isfinite(m)):
+        raise ValueError(f"`{name}` must be finite, got non-finite entries")
+    scale = max(float(np.max(np.abs(m))), 1e-300)
+    asym = float(np.max(np.abs(m - np.swapaxes(m, -1, -2))))
+    if asym > 1e-9 * scale:
+        raise ValueError(f"`{name}` must be symmetric, got max |{name} - {name}^T| = {asym:.3g}")
+    eig_min = float(np.min(np.linalg.eigvalsh(m)))
+    kind = "positive definite" if definite else "positive semi-definite"
+    if (definite and eig_min <= 0.0) or eig_min < -1e-12 * scale * dim:
+        raise ValueError(f"`{name}` must be {kind}, got smallest eigenvalue {eig_min:.3g}")
+    return m
+
+
+class ProcessModel(Protocol):
+    """What :class:`BatchEKF` needs from a process model.
+
+    Attributes
+    ----------
+    dim_x : int
+        State size.
+    dim_u : int
+        Size of the exogenous input the model is driven by (0 for none).
+    """
+
+    dim_x: int
+    dim_u: int
+
+    def propagate(self, x: Array, u: Array, dt: float) -> tuple[Array, Array]:
+        """Advance the mean one step and return the transition Jacobian.
+
+        Parameters
+        ----------
+        x : ndarray of shape (n_batch, dim_x)
+        u : ndarray of shape (n_batch, dim_u)
+            Input held over the step.
+        dt : float
+            Step, s.
+
+        Returns
+        -------
+        x_next : ndarray of shape (n_batch, dim_x)
+        F : ndarray of shape (n_batch, dim_x, dim_x)
+            ``d x_next / d x``.
+        """
+        ...
+
+
+class LinearProcessModel:
+    """The linear model ``x_{k+1} = F x_k + B u_k`` (``dt`` is ignored: F, B are discrete).
+
+    Parameters
+    ----------
+    F : array_like of shape (dim_x, dim_x)
+        Discrete transition matrix.
+    B : array_like of shape (dim_x, dim_u), optional
+        Discrete input matrix; none means ``dim_u = 0``.
+    """
+
+    def __init__(self, F: npt.ArrayLike, B: npt.ArrayLike | None = None) -> None:
+        F = np.array(F, dtype=np.float64)
+        if F.ndim != 2 or F.shape[0] != F.shape[1]:
+            raise ValueError(f"`F` must be a square matrix, got shape {F.shape}")
+        B = np.zeros((F.shape[0], 0)) if B is None else np.array(B, dtype=np.float64)
+        if B.ndim != 2 or B.shape[0] != F.shape[0]:
+            raise ValueError(f"`B` must have shape ({F.shape[0]}, dim_u), got {B.shape}")
+        self.F, self.B = F, B
+        self.dim_x, self.dim_u = F.shape[0], B.shape[1]
+
+    def propagate(self, x: Array, u: Array, dt: float) -> tuple[Array, Array]:
+        """See :meth:`ProcessModel.propagate`."""
+        x_next = x @ self.F.T + u @ self.B.T
+        return x_next, np.broadcast_to(self.F, (x.shape[0],) + self.F.shape)
+
+
+class FunctionProcessModel:
+    """A process model from a transition function and its Jacobian.
+
+    Parameters
+    ----------
+    fx : callable ``(x (n, dim_x), u (n, dim_u), dt) -> (n, dim_x)``
+        Transition over one step with ``u`` held.
+    F_jacobian : callable ``(x, u, dt) -> (n, dim_x, dim_x)``
+        Its Jacobian with respect to ``x``.
+    dim_x, dim_u : int
+        State and input sizes.
+    """
+
+    def __init__(
+        self,
+        fx: Callable[[Array, Array, float], Array],
+        F_jacobian: Callable[[Array, Array, float], Array],
+        *,
+        dim_x: int,
+        dim_u: int,
+    ) -> None:
+        if not callable(fx) or not callable(F_jacobian):
+            raise TypeError(f"`fx` and `F_jacobian` must be callable, got {type(fx)} and {type(F_jacobian)}")
+        self.fx, self.F_jacobian = fx, F_jacobian
+        self.dim_x, self.dim_u = int(dim_x), int(dim_u)
+
+    def propagate(self, x: Array, u: Array, dt: float) -> tuple[Array, Array]:
+        """See :meth:`ProcessModel.propagate`."""
+        return self.fx(x, u, dt), self.F_jacobian(x, u, dt)
+
+
+# ----------------------------------------------------------------------------------------------
+# numba kernels (batch-first, shared Q, H, R)
+
+
+@numba.njit(cache=True)
+def _predict_cov(F, P, Q, out):
+    """P^- = F P F^T + Q (Simon (5.19)); symmetrised. Returns False on a non-finite entry."""
+    ok = True
+    for i in range(P.shape[0]):
+        Pi = F[i] @ P[i] @ F[i].T + Q
+        out[i] = 0.5 * (Pi + Pi.T)
+        for a in range(Pi.shape[0]):
+            for b in range(Pi.shape[1]):
+                if not math.isfinite(Pi[a, b]):
+                    ok = False
+    return ok
+
+
+@numba.njit(cache=True)
+def _update(x, P, z, H, R, x_out, P_out, y_out, S_out, K_out):
+    """Measurement update with the Joseph form; returns False on a failure (see BatchEKF.update)."""
+    dim_x = x.shape[1]
+    eye = np.eye(dim_x)
+    HT = np.ascontiguousarray(H.T)
+    for i in range(x.shape[0]):
+        y = z[i] - H @ x[i]  # innovation
+        PHt = P[i] @ HT
+        S = H @ PHt + R  # innovation covariance
+        S = 0.5 * (S + S.T)
+        # positive-definiteness of S, by its Cholesky factor (numba raises on failure)
+        for a in range(S.shape[0]):
+            if not (S[a, a] > 0.0) or not math.isfinite(S[a, a]):
+                return False
+        K = np.linalg.solve(S, PHt.T).T  # K = P H^T S^-1 (S symmetric)
+        xi = x[i] + K @ y
+        IKH = eye - K @ H
+        # Joseph form (I - KH) P (I - KH)^T + K R K^T: stays symmetric positive semi-definite
+        # in floating point and remains valid for a non-optimal K, unlike (I - KH) P, which can
+        # lose definiteness when P is far larger than R (the joint filter's wide parameter
+        # prior) [3], [1, ch. 7].
+        Pi = IKH @ P[i] @ IKH.T + K @ R @ K.T
+        Pi = 0.5 * (Pi + Pi.T)
+        for a in range(dim_x):
+            if not math.isfinite(xi[a]):
+                return False
+            for b in range(dim_x):
+                if not math.isfinite(Pi[a, b]):
+                    return False
+        x_out[i] = xi
+        P_out[i] = Pi
+        y_out[i] = y
+        S_out[i] = S
+        K_out[i] = K
+    return True
+
+
+class BatchEKF:
+    """Batched extended Kalman filter with a linear measurement ``z = H x + v``, ``v ~ N(0, R)``.
+
+    Parameters
+    ----------
+    process_model : ProcessModel
+        Transition and Jacobian over one step (see :class:`ProcessModel`).
+    H : array_like of shape (dim_z, dim_x)
+        Measurement matrix, e.g. ``[I_4, 0]`` to measure the first four entries of an augmented
+        state.
+    R : array_like of shape (dim_z, dim_z)
+        Measurement noise covariance (symmetric positive semi-definite).
+    Q : array_like of shape (dim_x, dim_x)
+        Process noise covariance per step (symmetric positive semi-definite).
+    x0 : array_like of shape (dim_x,) or (n_batch, dim_x)
+        Initial mean.
+    P0 : array_like of shape (dim_x, dim_x) or (n_batch, dim_x, dim_x)
+        Initial covariance.
+    dt : float
+        Step of :meth:`predict`, s.
+    n_batch : int, optional
+        Batch size; default: from ``x0`` (1 when ``x0`` is a vector).
+
+    Attributes
+    ----------
+    x : ndarray (n_batch, dim_x)
+        Current estimate (prior after :meth:`predict`, posterior after :meth:`update`).
+    P : ndarray (n_batch, dim_x, dim_x)
+        Its covariance.
+    x_prior, P_prior : ndarray
+        Copies after the last :meth:`predict`.
+    x_post, P_post : ndarray
+        Copies after the last :meth:`update`.
+    F : ndarray (n_batch, dim_x, dim_x)
+        Transition Jacobian of the last predict.
+    y : ndarray (n_batch, dim_z)
+        Innovation ``z - H x^-`` of the last update.
+    S : ndarray (n_batch, dim_z, dim_z)
+        Innovation covariance ``H P^- H^T + R``.
+    K : ndarray (n_batch, dim_x, dim_z)
+        Kalman gain.
+    log_likelihood, mahalanobis : ndarray (n_batch,)
+        Of the last innovation, computed lazily.
+
+    Raises
+    ------
+    ValueError
+        On a shape mismatch or an invalid covariance (the message names the argument).
+    FilterDivergenceError
+        From :meth:`predict` / :meth:`update` when the filter would become non-finite.
+
+    Examples
+    --------
+    >>> kf = BatchEKF(process_model=LinearProcessModel([[1.0]]), H=[[1.0]], R=[[1.0]],
+    ...               Q=[[0.0]], x0=[0.0], P0=[[1.0]], dt=1.0)
+    >>> kf.update(np.array([[2.0]]))
+    >>> kf.x, kf.P
+    (array([[1.]]), array([[[0.5]]]))
+    """
+
+    def __init__(
+        self,
+        *,
+        process_model: ProcessModel,
+        H: npt.ArrayLike,
+        R: npt.ArrayLike,
+        Q: npt.ArrayLike,
+        x0: npt.ArrayLike,
+        P0: npt.ArrayLike,
+        dt: float,
+        n_batch: int | None = None,
+    ) -> None:
+        for attr in ("dim_x", "dim_u", "propagate"):
+            if not hasattr(process_model, attr):
+                raise TypeError(f"`process_model` must have `{attr}` (see ProcessModel), got {type(process_model)}")
+        self.process_model = process_model
+        self.dim_x, self.dim_u = int(process_model.dim_x), int(process_model.dim_u)
+        H = np.array(H, dtype=np.float64)
+        if H.ndim != 2 or H.shape[1] != self.dim_x:
+            raise ValueError(f"`H` must have shape (dim_z, {self.dim_x}), got {H.shape}")
+        self.H = np.ascontiguousarray(H)
+        self.dim_z = H.shape[0]
+        self.R = R  # validated by the setters
+        self.Q = Q
+        if not (isinstance(dt, (int, float, np.floating)) and math.isfinite(dt) and dt > 0):
+            raise ValueError(f"`dt` must be a positive finite float (s), got {dt!r}")
+        self.dt = float(dt)
+        x0 = np.array(x0, dtype=np.float64)
+        if n_batch is None:
+            n_batch = 1 if x0.ndim == 1 else x0.shape[0]
+        if not isinstance(n_batch, (int, np.integer)) or n_batch < 1:
+            raise ValueError(f"`n_batch` must be a positive int, got {n_batch!r}")
+        self.n_batch = int(n_batch)
+        self.reset(x0=x0, P0=P0)
+
+    # -- covariances, validated on assignment --------------------------------------------------
+    @property
+    def Q(self) -> Array:
+        """Process noise covariance per step, (dim_x, dim_x)."""
+        return self._Q
+
+    @Q.setter
+    def Q(self, value: npt.ArrayLike) -> None:
+        self._Q = np.ascontiguousarray(check_covariance(value, "Q", self.dim_x))
+
+    @property
+    def R(self) -> Array:
+        """Measurement noise covariance, (dim_z, dim_z)."""
+        return self._R
+
+    @R.setter
+    def R(self, value: npt.ArrayLike) -> None:
+        self._R = np.ascontiguousarray(check_covariance(value, "R", self.dim_z))
+
+    def reset(self, *, x0: npt.ArrayLike, P0: npt.ArrayLike) -> None:
+        """Restart the filter from ``x0``, ``P0`` (shapes as in the constructor)."""
+        n, d = self.n_batch, self.dim_x
+        x0 = np.array(x0, dtype=np.float64)
+        if x0.shape not in ((d,), (n, d)):
+            raise ValueError(f"`x0` must have shape ({d},) or ({n}, {d}), got {x0.shape}")
+        if not np.all(np.isfinite(x0)):
+            raise ValueError("`x0` must be finite")
+        P0 = check_covariance(P0, "P0", d, batch=n)
+        self.x = np.ascontiguousarray(np.broadcast_to(x0, (n, d)), dtype=np.float64).copy()
+        self.P = np.ascontiguousarray(np.broadcast_to(P0, (n, d, d)), dtype=np.float64).copy()
+        self.x_prior, self.P_prior = self.x.copy(), self.P.copy()
+        self.x_post, self.P_post = self.x.copy(), self.P.copy()
+        self.F = np.broadcast_to(np.eye(d), (n, d, d)).copy()
+        self.y = np.zeros((n, self.dim_z))
+        self.S = np.broadcast_to(self.R, (n, self.dim_z, self.dim_z)).copy()
+        self.K = np.zeros((n, d, self.dim_z))
+        self._log_likelihood: Array | None = None
+        self._mahalanobis: Array | None = None
+
+    # -- the two steps -------------------------------------------------------------------------
+    def predict(self, u: npt.ArrayLike | None = None) -> None:
+        """Time update: ``x^- = f(x, u)``, ``P^- = F P F^T + Q`` (Simon (5.19)).
+
+        Parameters
+        ----------
+        u : array_like of shape (n_batch, dim_u), optional
+            Input held over the step (omit when ``dim_u == 0``).
+
+        Raises
+        ------
+        ValueError
+            If ``u`` has the wrong shape or is non-finite.
+        FilterDivergenceError
+            If the new mean or covariance is non-finite (the filter keeps its previous state).
+        """
+        n = self.n_batch
+        if u is None:
+            u = np.zeros((n, 0))
+        u = np.asarray(u, dtype=np.float64)
+        if u.shape != (n, self.dim_u):
+            raise ValueError(f"`u` must have shape ({n}, {self.dim_u}), got {u.shape}")
+        if not np.isfinite(u).all():
+            raise ValueError(f"`u` must be finite, got {u}")
+        x_next, F = self.process_model.propagate(self.x, u, self.dt)
+        F = np.ascontiguousarray(F, dtype=np.float64)
+        P_next = np.empty_like(self.P)
+        if not (_predict_cov(F, self.P, self._Q, P_next) and np.isfinite(x_next).all()):
+            raise FilterDivergenceError(
+                "BatchEKF.predict produced a non-finite state or covariance (rows "
+                f"{np.flatnonzero(~np.isfinite(x_next).all(axis=1)).tolist()} of x non-finite); the "
+                "model or its Jacobian blew up -- check the process model, Q and the inputs"
+            )
+        self.x, self.P, self.F = np.ascontiguousarray(x_next, dtype=np.float64), P_next, F
+        self.x_prior, self.P_prior = self.x.copy(), self.P.copy()
+
+    def update(self, z: npt.ArrayLike) -> None:
+        """Measurement update with the Joseph-form covariance (Simon (5.19), Bucy & Joseph).
+
+        ``y = z - H x^-``, ``S = H P^- H^T + R``, ``K = P^- H^T S^-1``, ``x^+ = x^- + K y``,
+        ``P^+ = (I - K H) P^- (I - K H)^T + K R K^T``.
+
+        Parameters
+        ----------
+        z : array_like of shape (n_batch, dim_z)
+            Measurement.
+
+        Raises
+        ------
+        ValueError
+            If ``z`` has the wrong shape or is non-finite.
+        FilterDivergenceError
+            If ``S`` is not positive definite or the posterior is non-finite (the filter keeps
+            its previous state).
+        """
+        n = self.n_batch
+        z = np.asarray(z, dtype=np.float64)
+        if z.shape != (n, self.dim_z):
+            raise ValueError(f"`z` must have shape ({n}, {self.dim_z}), got {z.shape}")
+        if not np.isfinite(z).all():
+            raise ValueError(f"`z` must be finite, got {z}")
+        x_new, P_new = np.empty_like(self.x), np.empty_like(self.P)
+        y, S, K = np.empty_like(self.y), np.empty_like(self.S), np.empty_like(self.K)
+        try:
+            ok = _update(self.x, self.P, np.ascontiguousarray(z), self.H, self._R, x_new, P_new, y, S, K)
+        except np.linalg.LinAlgError:
+            ok = False
+        if not ok:
+            raise FilterDivergenceError(
+                "BatchEKF.update: the innovation covariance S = H P H^T + R is not positive "
+                "definite or the posterior is non-finite; the filter has diverged"
+            )
+        self.x, self.P, self.y, self.S, self.K = x_new, P_new, y, S, K
+        self.x_post, self.P_post = self.x.copy(), self.P.copy()
+        self._log_likelihood = None
+        self._mahalanobis = None
+
+    # -- lazily computed statistics of the last innovation --------------------------------------
+    def _quad(self) -> Array:
+        return np.einsum("ni,ni->n", self.y, np.linalg.solve(self.S, self.y[..., None])[..., 0])
+
+    @property
+    def mahalanobis(self) -> Array:
+        """``sqrt(y^T S^-1 y)`` of the last update, shape (n_batch,)."""
+        if self._mahalanobis is None:
+            self._mahalanobis = np.sqrt(self._quad())
+        return self._mahalanobis
+
+    @property
+    def log_likelihood(self) -> Array:
+        """``log N(y; 0, S)`` of the last update, shape (n_batch,)."""
+        if self._log_likelihood is None:
+            _, logdet = np.linalg.slogdet(2.0 * np.pi * self.S)
+            self._log_likelihood = -0.5 * (self._quad() + logdet)
+        return self._log_likelihood
+
+    def __repr__(self) -> str:
+        return (
+            f"BatchEKF(dim_x={self.dim_x}, dim_z={self.dim_z}, dim_u={self.dim_u}, "
+            f"n_batch={self.n_batch}, dt={self.dt})"
+        )
