@@ -29,6 +29,7 @@ References
 
 from __future__ import annotations
 
+import math
 from typing import Final
 
 import numpy as np
@@ -91,13 +92,16 @@ class Excitation:
     def __call__(self, t: npt.ArrayLike) -> np.ndarray:
         """Evaluate tau at time(s) ``t`` (s), shape ``np.shape(t) + (dim,)``.
 
+        For a per-step loop over a known horizon it is cheaper to evaluate the whole time grid
+        once (``signal(np.arange(n) * dt)``) and index the table.
+
         Raises
         ------
         ValueError
             If ``t`` has a non-finite entry.
         """
         t = np.asarray(t, dtype=float)
-        if not np.all(np.isfinite(t)):
+        if not math.isfinite(t.sum()):
             raise ValueError(f"`t` must be finite, got {t!r}")
         flat = t.reshape(-1)
         return self._evaluate(flat).reshape(t.shape + (self.dim,))
@@ -206,10 +210,11 @@ class ExpSine(Excitation):
         self.phases = 2.0 * np.pi * np.outer(np.arange(self.dim), k) / (self.dim + 1)
 
     def _evaluate(self, t: np.ndarray) -> np.ndarray:
-        w = 2.0 * np.pi * self.frequencies
-        env = np.exp(-np.outer(t, self.decay))  # (n_t, n_freq)
-        arg = t[:, None, None] * w[None, None, :] + self.phases[None, :, :]  # (n_t, dim, n_freq)
-        return np.einsum("tjk,jk,tk->tj", np.sin(arg), self.amplitude, env)
+        arg = t[:, None, None] * (2.0 * np.pi * self.frequencies) + self.phases  # (n_t, dim, n_freq)
+        terms = np.sin(arg) * self.amplitude
+        if np.any(self.decay):
+            terms *= np.exp(-np.outer(t, self.decay))[:, None, :]
+        return terms.sum(axis=-1)
 
     def _draw(self, rng: np.random.Generator) -> None:
         self.phases = rng.uniform(0.0, 2.0 * np.pi, size=self.phases.shape)
@@ -291,6 +296,7 @@ class MultiSine(Excitation):
             [np.abs(np.sin(2 * np.pi * np.outer(grid, f) + ph).sum(axis=1)).max() for f, ph in zip(self.frequencies, self.phases)]
         )
         self.shifts = np.zeros(self.dim)  # time shift per channel, s
+        self._pack()
 
     def crest_factor(self) -> np.ndarray:
         """Peak / RMS of each channel, shape ``(dim,)`` (sqrt(2) for a single sinusoid)."""
@@ -298,14 +304,21 @@ class MultiSine(Excitation):
         return self._unit_peak / rms
 
     def _evaluate(self, t: np.ndarray) -> np.ndarray:
-        out = np.empty((t.size, self.dim))
-        for j, (f, ph) in enumerate(zip(self.frequencies, self.phases)):
-            arg = 2.0 * np.pi * np.outer(t + self.shifts[j], f) + ph
-            out[:, j] = np.sin(arg).sum(axis=1) * (self.amplitude[j] / self._unit_peak[j])
-        return out
+        # all harmonics of all channels at once: phase of line k of channel j at t + shift_j
+        arg = np.outer(t, self._omega) + self._phase0
+        return np.sin(arg) @ self._mix  # (n_t, n_lines) @ (n_lines, dim)
 
     def _draw(self, rng: np.random.Generator) -> None:
         self.shifts = rng.uniform(0.0, self.period, size=self.dim)
+        self._pack()
+
+    def _pack(self) -> None:
+        """Flatten the lines of every channel: angular frequencies, phases (with shifts), mixing."""
+        self._omega = 2.0 * np.pi * np.concatenate(self.frequencies)
+        channel = np.concatenate([np.full(f.size, j) for j, f in enumerate(self.frequencies)])
+        self._phase0 = np.concatenate(self.phases) + self._omega * self.shifts[channel]
+        self._mix = np.zeros((self._omega.size, self.dim))
+        self._mix[np.arange(channel.size), channel] = (self.amplitude / self._unit_peak)[channel]
 
 
 class PRBS(Excitation):

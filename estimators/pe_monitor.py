@@ -34,6 +34,8 @@ References
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 import numpy.typing as npt
 
@@ -199,9 +201,10 @@ class PEMonitor:
             raise ValueError(
                 f"`regressor` must have shape ({self.n_batch}, {self.n_params}, {self.n_out}), got {pi.shape}"
             )
-        if not np.all(np.isfinite(pi)):
+        if not math.isfinite(pi.sum()):
             raise ValueError("`regressor` must be finite")
-        sample = weighted_pe_integrand(pi) * self.dt
+        wt_pi = pi.sum(axis=1)
+        sample = np.einsum("bi,bi->b", wt_pi, wt_pi) * (self.dt / self.n_params)  # (49), dt * w^T Pi Pi^T w
         self._sum += sample - self._samples[self._ptr]
         self._samples[self._ptr] = sample
         if self._regressors is not None:
@@ -210,9 +213,13 @@ class PEMonitor:
         if self._ptr == 0:
             self._sum = self._samples.sum(axis=0)  # exact once per window: no drift
         self.count += 1
-        full = self.count >= self.n_window
-        self._min = np.where(full, np.minimum(self._min, self._sum), self._min)
-        self._max = np.where(full, np.maximum(self._max, self._sum), self._max)
+        if self.count.min() >= self.n_window:  # every window full (the usual case)
+            np.minimum(self._min, self._sum, out=self._min)
+            np.maximum(self._max, self._sum, out=self._max)
+        else:
+            full = self.count >= self.n_window
+            self._min = np.where(full, np.minimum(self._min, self._sum), self._min)
+            self._max = np.where(full, np.maximum(self._max, self._sum), self._max)
         return self._sum.copy()
 
     @property

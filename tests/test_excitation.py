@@ -20,7 +20,7 @@ def test_shapes_and_vectorisation(make):
     out = sig(t)
     assert out.shape == (3, 5, sig.dim)
     loop = np.array([[sig(t[i, j]) for j in range(5)] for i in range(3)])
-    np.testing.assert_array_equal(out, loop)  # a pure function of time, element by element
+    np.testing.assert_allclose(out, loop, rtol=0, atol=1e-12)  # a pure function of time, element by element
 
 
 @pytest.mark.parametrize("make", ALL[:3])
