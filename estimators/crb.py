@@ -43,10 +43,9 @@ References
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 from typing import Final
-
-import math
 
 import numba
 import numpy as np

@@ -9,7 +9,8 @@ from estimators.crb import (
     cramer_rao_bound,
     output_sensitivities,
 )
-from f16_env.dynamics import rk4_step
+from estimators.bases import get_basis
+from f16_env.dynamics import rk4_step, state_derivative, state_jacobian
 from f16_env.model import G_SIGN_LITERAL, K_SEED, THETA_NAMES, THETA_TRUE
 
 DT = 0.01
@@ -63,6 +64,17 @@ def test_sensitivity_matches_finite_differences_of_rk4(g_sign):
         fd[:, :, 22 + j] = (simulate(THETA_TRUE, x0 + e, inputs, g_sign=g_sign)
                             - simulate(THETA_TRUE, x0 - e, inputs, g_sign=g_sign)) / 2e-6  # fmt: skip
     np.testing.assert_allclose(sens, fd, atol=1e-7 * np.abs(fd).max())
+
+
+@pytest.mark.parametrize("g_sign", [-1.0, G_SIGN_LITERAL])
+def test_kernel_model_is_the_env_model(g_sign):
+    # the sensitivity kernel uses the case-E basis: Phi^T Theta and its Jacobian are the dynamics
+    rng = np.random.default_rng(7)
+    x, u = rng.normal(size=(9, 4)) * [0.5, 1, 2, 1], rng.normal(size=(9, 2)) * 10
+    basis = get_basis("E", g_sign=g_sign)
+    np.testing.assert_allclose(np.einsum("npj,p->nj", basis.regressor(x, u), THETA_TRUE),
+                               state_derivative(x, u, THETA_TRUE, g_sign), atol=1e-12)  # fmt: skip
+    np.testing.assert_allclose(basis.state_jacobian(x, u, THETA_TRUE), state_jacobian(x, u, THETA_TRUE, g_sign), atol=1e-12)
 
 
 def scalar_theta(a=0.0, b=0.0, c=0.0):
