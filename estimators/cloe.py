@@ -1,0 +1,756 @@
+"""The closed-loop output error (CLOE) estimator core: batch-first, free of Gymnasium.
+
+Contents
+--------
+- :class:`CLOEEstimator` -- the estimated model ``y`` (eq. 6/16), the output error ``e``
+  (eq. 10), the update law (:mod:`estimators.laws`) and the denoised state ``x_hat`` (eq. 25) for a
+  batch of independent aircraft, advanced by one fused numba kernel per step.
+
+One step ``t_k -> t_{k+1}`` (the wrapper calls :meth:`CLOEEstimator.step` once per env step with
+the measurement ``z_{k+1}``, the input applied over the step, and the reference and excitation at
+``t_{k+1}``):
+
+1. the basis input ``s_k``: the applied action ``u_k`` ("applied"), the seed's model input
+   ``v_k = -K (y_k - x_d - tau_meas) + tau_in`` ("model", eq. 27/48), ``x_d + tau`` ("reference",
+   case B) or ``tau`` ("none", case C); held over the step;
+2. predict ``y^-_{k+1}`` and the regressor ``h_{k+1}``:
+
+   - ``regressor="filter"`` (the seed): ``h`` by the exact low-pass filter (14) and ``y`` by the
+     parameterisation (16) (see :mod:`estimators.state_param`);
+   - ``regressor="sensitivity"`` (the RPEM): ``y`` by RK4 of ``Phi(y, s_k)^T Theta_hat`` and
+     ``h = dy/dTheta`` by ``dS/dt = J S + Phi^T`` with the model's Jacobian J;
+
+3. the output error ``e = x_tau - y^-`` with ``x_tau = z_{k+1} + tau_meas`` (eq. 8, 10);
+4. the law's increment ``Delta Theta``, projected onto the parameter box;
+5. ``y_{k+1} = y^- + h^T Delta Theta`` (first order in Delta Theta, the swapping term of eq. 16),
+   then the output injection ``y += k_x (x_tau - y)`` with ``k_x = 1 - e^{-ell(t) dt}``; with the
+   sensitivity regressor ``h *= (1 - k_x)`` (the injection's effect on ``dy/dTheta``);
+6. guards: a non-finite value or ``|y| > y_max`` anywhere in a row keeps that row's last finite
+   ``Theta_hat`` and covariance, re-starts its model at the measurement and counts the event in
+   :attr:`CLOEEstimator.n_guard`.
+
+References
+----------
+.. [1] A. Perrusquia and W. Guo, IEEE T-SMC: Systems 53(12), 2023, §III-V.
+.. [2] L. Ljung and T. Soderstrom, "Theory and Practice of Recursive Identification", 1983, §3.8.
+"""
+
+from __future__ import annotations
+
+import math
+from typing import Final
+
+import numba
+import numpy as np
+import numpy.typing as npt
+
+from estimators.laws import (
+    LAW_NAMES,
+    _joint_gn_row,
+    _bound_covariance_row,
+    _gradient_row,
+    _project_row,
+    _rls_row,
+)
+from estimators.bases import closed_loop_regressor_row, physical_regressor_row, rnn_regressor_row
+from estimators.state_param import _filter_coefficients, _transition_row
+from f16_env.model import K_SEED, N_STATE
+
+__all__ = ["CLOEEstimator", "INPUT_SOURCES", "TAU_SITES"]
+
+Array = npt.NDArray[np.float64]
+
+INPUT_SOURCES: Final = ("applied", "model", "reference", "none")
+TAU_SITES: Final = ("measurement", "input")
+_LAW_CODE: Final = {"gradient": (0, 0), "normalized_gradient": (0, 0), "rls": (0, 1), "rpem": (1, 2)}
+
+# Float configuration vector of the kernel.
+_DT, _LAM, _NU, _F_FINAL, _F_RATE, _INJ0, _INJ1, _INJ_T, _TRACE_MAX, _P_FLOOR, _Y_MAX, _FD, _MARGIN, _G_RATE, _P_RESET = range(15)
+
+
+@numba.njit(cache=True, inline="always")
+def _basis_input(mode, y, u, xd, taum, taui, K, out):
+    if mode == 0:  # applied
+        for j in range(out.shape[0]):
+            out[j] = u[j]
+    elif mode == 1:  # model, eq. (27)/(48)
+        for a in range(out.shape[0]):
+            acc = taui[a]
+            for j in range(4):
+                acc -= K[a, j] * (y[j] - xd[j] - taum[j])
+            out[a] = acc
+    elif mode == 2:  # reference, eq. (31)
+        for j in range(out.shape[0]):
+            out[j] = xd[j] + taum[j]
+    else:  # none, eq. (38)
+        for j in range(out.shape[0]):
+            out[j] = taum[j]
+
+
+_BASIS_CODE: Final = {"physical": 0, "closed_loop": 1, "rnn": 2}
+
+
+@numba.njit(cache=True)
+def _regressor(code, y, inp, g_sign, out):
+    """The basis regressor by code: no function-typed argument, so a call costs no type lookup."""
+    if code == 0:
+        physical_regressor_row(y, inp, g_sign, out)
+    elif code == 1:
+        closed_loop_regressor_row(y, inp, g_sign, out)
+    else:
+        rnn_regressor_row(y, inp, g_sign, out)
+
+
+@numba.njit(cache=True, inline="always")
+def _rhs(phi, theta, out):
+    for j in range(4):
+        acc = 0.0
+        for k in range(theta.shape[0]):
+            acc += phi[k, j] * theta[k]
+        out[j] = acc  # (6): dy/dt = Phi^T Theta
+
+
+@numba.njit(cache=True)
+def _cloe_step(
+    bcode, g_sign, icfg, cfg, gamma, weight, winv, lo, hi, K, reset_times,
+    y, theta, h, P, free, lfilt, t, lam_f, n_guard, e_out, pvec, growth,
+    z_next, u, xd, taum, taui, taum_next,
+):  # fmt: skip
+    """Advance every row of the batch by one step (see the module docstring)."""
+    n, p = theta.shape
+    input_mode, reg_mode, law, track_info = icfg[0], icfg[1], icfg[2], icfg[3]
+    dt, lam = cfg[_DT], cfg[_LAM]
+    m_in = u.shape[1] if input_mode == 0 else (K.shape[0] if input_mode == 1 else 4)
+    inp = np.empty(m_in)
+    inp2 = np.empty(m_in)
+    phi = np.empty((p, 4))
+    phi2 = np.empty((p, 4))
+    h_new = np.empty((p, 4))
+    th_new = np.empty(p)
+    dth = np.empty(p)
+    y_pred = np.empty(4)
+    y_new = np.empty(4)
+    ytmp = np.empty(4)
+    k1, k2, k3, k4 = np.empty(4), np.empty(4), np.empty(4), np.empty(4)
+    jac = np.empty((4, 4))
+    mm = np.empty((4, 4))
+    gg = np.empty((4, 4))
+    x_tau = np.empty(4)
+    e = np.empty(4)
+    ph = np.empty((p, 4))
+    ss = np.empty((4, 4))
+    p_old = np.empty((p, p))
+    pa_old = np.empty((p + 4, p + 4))
+    nmat = np.empty((4, p))
+    l_new = np.empty(4)
+    free_new = np.empty(4)
+    a, b, c = _filter_coefficients(lam, dt)
+    for i in range(n):
+        yi, thi, hi_, Pi = y[i], theta[i], h[i], P[i]
+        _basis_input(input_mode, yi, u[i], xd[i], taum[i], taui[i], K, inp)
+        _regressor(bcode, yi, inp, g_sign, phi)
+        if reg_mode == 0:
+            # (14) h exactly (ZOH), (16) y with l under a first-order hold (see state_param)
+            for k in range(p):
+                for j in range(4):
+                    h_new[k, j] = a * hi_[k, j] + b * phi[k, j]  # (14)
+            for j in range(4):
+                acc = a * free[i, j] + lam * (a * lfilt[i, j] + (b - c) * yi[j])
+                for k in range(p):
+                    acc += h_new[k, j] * thi[k]
+                y_pred[j] = acc / (1.0 - lam * c)  # (16), solved for y_{k+1} in l(y)
+                l_new[j] = a * lfilt[i, j] + (b - c) * yi[j] + c * y_pred[j]  # (14), FOH
+                free_new[j] = a * free[i, j]
+        else:
+            # RK4 of (6) with the basis input held, then the sensitivity dS/dt = J S + Phi^T
+            _rhs(phi, thi, k1)
+            for j in range(4):
+                ytmp[j] = yi[j] + 0.5 * dt * k1[j]
+            _regressor(bcode, ytmp, inp, g_sign, phi2)
+            _rhs(phi2, thi, k2)
+            for j in range(4):
+                ytmp[j] = yi[j] + 0.5 * dt * k2[j]
+            _regressor(bcode, ytmp, inp, g_sign, phi2)
+            _rhs(phi2, thi, k3)
+            for j in range(4):
+                ytmp[j] = yi[j] + dt * k3[j]
+            _regressor(bcode, ytmp, inp, g_sign, phi2)
+            _rhs(phi2, thi, k4)
+            for j in range(4):
+                y_pred[j] = yi[j] + dt / 6.0 * (k1[j] + 2.0 * k2[j] + 2.0 * k3[j] + k4[j])
+            for q in range(4):  # central differences, the input re-evaluated (model input)
+                step = cfg[_FD] * max(1.0, abs(yi[q]))
+                for j in range(4):
+                    ytmp[j] = yi[j]
+                ytmp[q] = yi[q] + step
+                _basis_input(input_mode, ytmp, u[i], xd[i], taum[i], taui[i], K, inp2)
+                _regressor(bcode, ytmp, inp2, g_sign, phi2)
+                _rhs(phi2, thi, k2)
+                ytmp[q] = yi[q] - step
+                _basis_input(input_mode, ytmp, u[i], xd[i], taum[i], taui[i], K, inp2)
+                _regressor(bcode, ytmp, inp2, g_sign, phi2)
+                _rhs(phi2, thi, k3)
+                for j in range(4):
+                    jac[j, q] = (k2[j] - k3[j]) / (2.0 * step)
+            _transition_row(jac, dt, mm, gg)
+            # growth rate of the model by power iteration on M (one product per step)
+            nrm = 0.0
+            for j in range(4):
+                acc = 0.0
+                for q in range(4):
+                    acc += mm[j, q] * pvec[i, q]
+                ytmp[j] = acc
+                nrm += acc * acc
+            nrm = math.sqrt(nrm)
+            if nrm > 0.0 and math.isfinite(nrm):
+                for j in range(4):
+                    pvec[i, j] = ytmp[j] / nrm
+                growth[i] = cfg[_G_RATE] * growth[i] + (1.0 - cfg[_G_RATE]) * math.log(nrm) / dt
+            else:
+                for j in range(4):
+                    pvec[i, j] = 0.5
+            for k in range(p if law != 2 else 0):
+                for j in range(4):
+                    acc = 0.0
+                    for q in range(4):
+                        acc += hi_[k, q] * mm[j, q] + phi[k, q] * gg[j, q]
+                    h_new[k, j] = acc
+            if law == 2:
+                # joint recursive Gauss-Newton over (y, Theta): the "rpem" law
+                for j in range(4):
+                    for k in range(p):
+                        acc = 0.0
+                        for q in range(4):
+                            acc += gg[j, q] * phi[k, q]
+                        nmat[j, k] = acc  # dy_{k+1}/dTheta over this step
+                for j in range(4):
+                    x_tau[j] = z_next[i, j] + taum_next[i, j]  # (8)
+                    e_out[i, j] = x_tau[j] - y_pred[j]  # (10)
+                for r in range(p + 4):
+                    for q in range(p + 4):
+                        pa_old[r, q] = Pi[r, q]
+                q_y = (cfg[_INJ1] + (cfg[_INJ0] - cfg[_INJ1]) * math.exp(-t[i] / cfg[_INJ_T])) * dt
+                ok = _joint_gn_row(y_pred, thi, mm, nmat, Pi, weight, x_tau, q_y, lam_f[i], y_new, th_new)
+                _project_row(th_new, lo, hi)
+                fine = ok
+                for r in range(p + 4):
+                    if not (Pi[r, r] > 0.0):
+                        fine = False
+                    for q in range(p + 4):
+                        if not math.isfinite(Pi[r, q]):
+                            fine = False
+                for k in range(p):
+                    if not math.isfinite(th_new[k]):
+                        fine = False
+                for j in range(4):
+                    if not math.isfinite(y_new[j]) or abs(y_new[j]) > cfg[_Y_MAX]:
+                        fine = False
+                if fine:
+                    for k in range(p):
+                        thi[k] = th_new[k]
+                    for j in range(4):
+                        yi[j] = y_new[j]
+                else:  # keep the last finite estimate; re-start the model at the measurement
+                    n_guard[i] += 1
+                    for r in range(p + 4):
+                        for q in range(p + 4):
+                            Pi[r, q] = pa_old[r, q]
+                    for j in range(4):
+                        Pi[j, j] += cfg[_P_RESET]
+                        if math.isfinite(x_tau[j]):
+                            yi[j] = x_tau[j]
+                for q in range(reset_times.shape[0]):  # covariance resetting
+                    if t[i] < reset_times[q] <= t[i] + dt:
+                        for k in range(4, p + 4):
+                            for r in range(p + 4):
+                                Pi[k, r] = 0.0
+                                Pi[r, k] = 0.0
+                            Pi[k, k] = cfg[_P_RESET]
+                lam_f[i] = cfg[_F_FINAL] + (lam_f[i] - cfg[_F_FINAL]) * cfg[_F_RATE]
+                t[i] += dt
+                continue
+        for j in range(4):
+            x_tau[j] = z_next[i, j] + taum_next[i, j]  # (8)
+            e[j] = x_tau[j] - y_pred[j]  # (10)
+            e_out[i, j] = e[j]
+        # ---- the law
+        for k in range(p):
+            for q in range(p):
+                p_old[k, q] = Pi[k, q]
+        ok = True
+        if law == 0:
+            _gradient_row(h_new, e, gamma, dt, cfg[_NU], dth)  # (18)
+            if track_info == 1:  # information matrix sum h W^-1 h^T, for theta_std
+                for k in range(p):
+                    for q in range(k, p):
+                        acc = 0.0
+                        for r1 in range(4):
+                            for r2 in range(4):
+                                acc += h_new[k, r1] * winv[r1, r2] * h_new[q, r2]
+                        Pi[k, q] += acc
+                        if q != k:
+                            Pi[q, k] += acc
+        else:
+            ok = _rls_row(h_new, e, Pi, weight, lam_f[i], dth, ph, ss)
+            for k in range(p):
+                if not Pi[k, k] > 0.0:
+                    ok = False
+            _bound_covariance_row(Pi, cfg[_TRACE_MAX], cfg[_P_FLOOR])
+        for k in range(p):
+            th_new[k] = thi[k] + dth[k]
+        _project_row(th_new, lo, hi)
+        # ---- the model after the update, and the output injection
+        ell = cfg[_INJ1] + (cfg[_INJ0] - cfg[_INJ1]) * math.exp(-t[i] / cfg[_INJ_T])
+        if reg_mode == 1:  # the injection out-runs any instability of the estimated model
+            ell = max(ell, growth[i] + cfg[_MARGIN])
+        kx = -math.expm1(-ell * dt)
+        bad_theta = not ok
+        bad_y = False
+        for j in range(4):
+            acc = y_pred[j]
+            for k in range(p):
+                acc += h_new[k, j] * (th_new[k] - thi[k])
+            inj = kx * (x_tau[j] - acc)
+            y_new[j] = acc + inj
+            if reg_mode == 0:
+                free_new[j] += inj  # keeps (16) exact with the injection in its free response
+            if not math.isfinite(y_new[j]) or abs(y_new[j]) > cfg[_Y_MAX]:
+                bad_y = True
+        if reg_mode == 1:
+            for k in range(p):
+                for j in range(4):
+                    h_new[k, j] *= 1.0 - kx
+        for k in range(p):
+            if not math.isfinite(th_new[k]):
+                bad_theta = True
+            for j in range(4):
+                if not math.isfinite(h_new[k, j]):
+                    bad_y = True
+            for q in range(p):
+                if not math.isfinite(Pi[k, q]):
+                    bad_theta = True
+        if bad_theta:  # keep the last finite estimate and covariance
+            n_guard[i] += 1
+            for k in range(p):
+                th_new[k] = thi[k]
+                for q in range(p):
+                    Pi[k, q] = p_old[k, q]
+        for k in range(p):
+            thi[k] = th_new[k]
+        if bad_y or bad_theta:  # re-start the model at the measurement
+            n_guard[i] += 1 if bad_y and not bad_theta else 0
+            for k in range(p):
+                for j in range(4):
+                    hi_[k, j] = 0.0
+            for j in range(4):
+                v = x_tau[j] if math.isfinite(x_tau[j]) else yi[j]
+                yi[j] = v
+                free[i, j] = v
+                lfilt[i, j] = 0.0
+        else:
+            for k in range(p):
+                for j in range(4):
+                    hi_[k, j] = h_new[k, j]
+            for j in range(4):
+                yi[j] = y_new[j]
+                if reg_mode == 0:
+                    free[i, j] = free_new[j]
+                    lfilt[i, j] = l_new[j]
+        if law >= 1:
+            for q in range(reset_times.shape[0]):  # covariance resetting
+                if t[i] < reset_times[q] <= t[i] + dt:
+                    for k in range(p):
+                        for r1 in range(p):
+                            Pi[k, r1] = 0.0
+                        Pi[k, k] = cfg[_P_RESET]
+            lam_f[i] = cfg[_F_FINAL] + (lam_f[i] - cfg[_F_FINAL]) * cfg[_F_RATE]
+        t[i] += dt
+
+
+def _positive(name: str, value: float, *, allow_zero: bool = False) -> float:
+    try:
+        v = float(value)
+    except (TypeError, ValueError):
+        raise TypeError(f"`{name}` must be a real number, got {value!r}") from None
+    if not math.isfinite(v) or v < 0.0 or (v == 0.0 and not allow_zero):
+        raise ValueError(f"`{name}` must be finite and {'>= 0' if allow_zero else '> 0'}, got {value!r}")
+    return v
+
+
+def _vector(name: str, value: npt.ArrayLike, size: int) -> Array:
+    arr = np.asarray(value, dtype=np.float64)
+    try:
+        arr = np.broadcast_to(arr, (size,))
+    except ValueError:
+        raise ValueError(f"`{name}` must be a scalar or have shape ({size},), got shape {arr.shape}") from None
+    if not np.all(np.isfinite(arr)):
+        raise ValueError(f"`{name}` must be finite, got {arr}")
+    return np.ascontiguousarray(arr)
+
+
+class CLOEEstimator:
+    """Batched CLOE estimator: estimated model, update law, denoised state and parameter errors.
+
+    Parameters
+    ----------
+    basis : estimators.bases.Basis
+        Regressor library (``get_basis(case)``); ``dy/dt = Phi(y, s)^T Theta``.
+    n_batch : int
+        Number of independent rows (sub-environments).
+    dt : float
+        Step, s (the env's control period).
+    law : str
+        One of ``LAW_NAMES``: ``"rpem"`` (default; sensitivity regressor, Gauss-Newton),
+        ``"rls"``, ``"normalized_gradient"`` or ``"gradient"`` (the seed's eq. 18).
+    input_source : str
+        Where the basis input comes from: ``"applied"`` (the action applied to the plant, passed
+        to :meth:`step` as ``u``), ``"model"`` (``v = -K (y - x_d - tau) (+ tau)``, eq. 27/48),
+        ``"reference"`` (``x_d + tau``, eq. 31) or ``"none"`` (``tau``, eq. 38).
+    tau_site : str
+        ``"measurement"`` (cases A-D: ``x_tau = z + tau``, ``x_hat = y - tau``, tau has 4 entries)
+        or ``"input"`` (case E: tau, 2 entries in deg, is part of the control input).
+    K : array of shape (2, 4)
+        Control gain of the ``"model"`` input, deg/rad.
+    noise_cov : float or array of shape (4,) or (4, 4)
+        Measurement covariance R; the weighting of the least-squares laws (and of ``theta_std``).
+    theta0 : array of shape (p,)
+        Initial parameter estimate (default zeros: nothing known).
+    lam : float
+        Filter gain lambda of eq. (14), 1/s (regressor ``"filter"`` only).
+    gamma : float or array of shape (p,)
+        Gain Gamma of the gradient laws (diagonal).
+    nu : float
+        Normalisation of ``"normalized_gradient"`` (``1 + nu ||h||^2``).
+    p0 : float
+        Initial covariance ``P0 = p0 I`` of the least-squares laws (units of Theta squared).
+    forgetting, forgetting_final, forgetting_time : float
+        Forgetting factor at t = 0, its final value and the time constant (s) of
+        ``lambda_f(t) = final + (initial - final) e^{-t / time}``.
+    injection, injection_final, injection_time : float
+        Output-injection rate ``ell(t) = final + (initial - final) e^{-t / time}``, 1/s.
+    theta_bound : float or array of shape (p,)
+        Projection box ``|Theta_i - theta0_i| <= theta_bound_i``.
+    trace_max : float
+        Covariance bound ``trace(P) <= trace_max``.
+    y_max : float
+        A model state beyond this (any entry) triggers the guard.
+    reset_times : sequence of float
+        Times (s since reset) at which the covariance is re-set to ``p_reset I`` (covariance
+        resetting: discards the information gathered while Theta_hat was far off).
+    p_reset : float
+        Covariance after a reset (default ``p0``).
+    injection_margin : float
+        With the sensitivity regressor the injection rate is at least the estimated model's
+        growth rate (power iteration on its transition matrix, smoothed over 0.5 s) plus this
+        margin, 1/s: the predictor stays stable whatever Theta_hat is.
+
+    Attributes
+    ----------
+    x_hat : array (n_batch, 4)
+        Denoised state, eq. (25).
+    y : array (n_batch, 4)
+        Estimated-model output.
+    theta_hat : array (n_batch, p)
+    theta_std : array (n_batch, p)
+        Standard errors ``sqrt(diag(P))`` (least-squares laws) or ``sqrt(diag(F^-1))`` from the
+        accumulated information of the filtered regressor (gradient laws; not calibrated).
+    error : array (n_batch, 4)
+        Output error e of eq. (10) before the update of the last step.
+    n_guard : array (n_batch,) of int
+        How many times the non-finite/overflow guard fired in each row.
+
+    Raises
+    ------
+    ValueError
+        On an unknown ``law``, ``input_source`` or ``tau_site``, or a gain out of range.
+    """
+
+    def __init__(
+        self,
+        basis: object,
+        *,
+        n_batch: int = 1,
+        dt: float = 0.01,
+        law: str = "rpem",
+        input_source: str = "applied",
+        tau_site: str = "input",
+        K: npt.ArrayLike = K_SEED,
+        noise_cov: npt.ArrayLike = 0.1,
+        theta0: npt.ArrayLike | None = None,
+        lam: float = 500.0,
+        gamma: npt.ArrayLike = 500.0,
+        nu: float = 0.0,
+        p0: float = 100.0,
+        forgetting: float = 0.995,
+        forgetting_final: float = 1.0,
+        forgetting_time: float = 20.0,
+        injection: float = 5.0,
+        injection_final: float = 0.5,
+        injection_time: float = 10.0,
+        theta_bound: npt.ArrayLike = 1000.0,
+        trace_max: float = 1e6,
+        y_max: float = 100.0,
+        injection_margin: float = 1.0,
+        reset_times: npt.ArrayLike = (),
+        p_reset: float | None = None,
+    ) -> None:
+        if law not in LAW_NAMES:
+            raise ValueError(f"`law` must be one of {list(LAW_NAMES)}, got {law!r}")
+        if input_source not in INPUT_SOURCES:
+            raise ValueError(f"`input_source` must be one of {list(INPUT_SOURCES)}, got {input_source!r}")
+        if tau_site not in TAU_SITES:
+            raise ValueError(f"`tau_site` must be one of {list(TAU_SITES)}, got {tau_site!r}")
+        if isinstance(n_batch, bool) or not isinstance(n_batch, (int, np.integer)) or n_batch < 1:
+            raise ValueError(f"`n_batch` must be a positive integer, got {n_batch!r}")
+        if getattr(basis, "name", None) not in _BASIS_CODE:
+            raise ValueError(f"`basis` must come from estimators.bases.get_basis (one of {list(_BASIS_CODE)}), got {basis!r}")
+        self.basis = basis
+        self._bcode = _BASIS_CODE[basis.name]
+        self.n_batch = int(n_batch)
+        self.n_params = p = int(basis.n_params)
+        self.law, self.input_source, self.tau_site = law, input_source, tau_site
+        self.dt = _positive("dt", dt)
+        self.K = np.ascontiguousarray(K, dtype=np.float64)
+        if self.K.shape != (2, N_STATE):
+            raise ValueError(f"`K` must have shape (2, 4), got {self.K.shape}")
+        m_needed = {"applied": 2, "model": 2, "reference": 4, "none": 4}[input_source]
+        if basis.input_dim != m_needed:
+            raise ValueError(
+                f"`input_source`={input_source!r} gives a {m_needed}-entry input but the basis "
+                f"{basis.name!r} takes input_dim={basis.input_dim}"
+            )
+        if input_source in ("reference", "none") and tau_site != "measurement":
+            raise ValueError(f"`input_source`={input_source!r} needs `tau_site`='measurement', got {tau_site!r}")
+        r = np.asarray(noise_cov, dtype=np.float64)
+        r = r * np.eye(N_STATE) if r.ndim == 0 else (np.diag(r) if r.ndim == 1 else r)
+        if r.shape != (N_STATE, N_STATE) or not np.all(np.isfinite(r)) or np.any(np.linalg.eigvalsh((r + r.T) / 2) <= 0):
+            raise ValueError(f"`noise_cov` must be a positive scalar, (4,) or SPD (4, 4), got {noise_cov!r}")
+        self.noise_cov = np.ascontiguousarray((r + r.T) / 2)
+        self._winv = np.ascontiguousarray(np.linalg.inv(self.noise_cov))
+        self.theta0 = np.zeros(p) if theta0 is None else _vector("theta0", theta0, p).copy()
+        bound = _vector("theta_bound", theta_bound, p)
+        if np.any(bound <= 0):
+            raise ValueError(f"`theta_bound` must be > 0, got {theta_bound!r}")
+        self._lo = np.ascontiguousarray(self.theta0 - bound)
+        self._hi = np.ascontiguousarray(self.theta0 + bound)
+        self.gamma = _vector("gamma", gamma, p)
+        if np.any(self.gamma < 0):
+            raise ValueError(f"`gamma` must be >= 0, got {gamma!r}")
+        self.p0 = _positive("p0", p0)
+        for name, val in (("forgetting", forgetting), ("forgetting_final", forgetting_final)):
+            if not 0.0 < float(val) <= 1.0:
+                raise ValueError(f"`{name}` must be in (0, 1], got {val!r}")
+        self.forgetting = float(forgetting)
+        reg_mode, law_code = _LAW_CODE[law]
+        self._icfg = np.array(
+            [INPUT_SOURCES.index(input_source), reg_mode, law_code, 1 if law_code == 0 else 0], dtype=np.int64
+        )
+        cfg = np.zeros(15)
+        cfg[_DT], cfg[_LAM] = self.dt, _positive("lam", lam)
+        cfg[_NU] = _positive("nu", nu, allow_zero=True)
+        cfg[_F_FINAL] = float(forgetting_final)
+        cfg[_F_RATE] = math.exp(-self.dt / _positive("forgetting_time", forgetting_time))
+        cfg[_INJ0] = _positive("injection", injection, allow_zero=True)
+        cfg[_INJ1] = _positive("injection_final", injection_final, allow_zero=True)
+        cfg[_INJ_T] = _positive("injection_time", injection_time)
+        cfg[_TRACE_MAX] = _positive("trace_max", trace_max)
+        cfg[_P_FLOOR] = 0.0
+        cfg[_Y_MAX] = _positive("y_max", y_max)
+        cfg[_FD] = 1e-6
+        cfg[_MARGIN] = _positive("injection_margin", injection_margin, allow_zero=True)
+        cfg[_G_RATE] = math.exp(-self.dt / 0.5)
+        cfg[_P_RESET] = self.p0 if p_reset is None else _positive("p_reset", p_reset)
+        self.reset_times = np.ascontiguousarray(np.atleast_1d(np.asarray(reset_times, dtype=np.float64)))
+        if self.reset_times.ndim != 1 or not np.all(np.isfinite(self.reset_times)) or np.any(self.reset_times <= 0):
+            raise ValueError(f"`reset_times` must be a 1-D sequence of positive times (s), got {reset_times!r}")
+        self._cfg = cfg
+        n = self.n_batch
+        self._y = np.zeros((n, N_STATE))
+        self._theta = np.tile(self.theta0, (n, 1))
+        self._h = np.zeros((n, p, N_STATE))
+        self._q = p + 4 if law == "rpem" else p  # size of the covariance
+        self._P = np.zeros((n, self._q, self._q))
+        self._free = np.zeros((n, N_STATE))
+        self._l = np.zeros((n, N_STATE))
+        self._t = np.zeros(n)
+        self._lam_f = np.full(n, self.forgetting)
+        self.n_guard = np.zeros(n, dtype=np.int64)
+        self._e = np.zeros((n, N_STATE))
+        self._pvec = np.full((n, N_STATE), 0.5)
+        self._growth = np.zeros(n)
+        self._xd = np.zeros((n, N_STATE))
+        self._taum = np.zeros((n, N_STATE))
+        self._taui = np.zeros((n, 2))
+        self._taum_next = np.zeros((n, N_STATE))
+        self._u0 = np.zeros((n, 2))
+        self.reset_theta()
+
+    # ------------------------------------------------------------------ state
+    def reset_theta(self, theta0: npt.ArrayLike | None = None) -> None:
+        """Re-start the parameter estimate (and its covariance / information) at ``theta0``.
+
+        Parameters
+        ----------
+        theta0 : array of shape (p,) or (n_batch, p), optional
+            Default: the constructor's ``theta0``.
+        """
+        th = self.theta0 if theta0 is None else np.asarray(theta0, dtype=np.float64)
+        try:
+            self._theta[:] = np.broadcast_to(th, self._theta.shape)
+        except ValueError:
+            raise ValueError(f"`theta0` must have shape ({self.n_params},) or {self._theta.shape}, got {th.shape}") from None
+        self._P[:] = 0.0
+        if self._icfg[2] == 1:
+            self._P[:] = self.p0 * np.eye(self.n_params)
+        elif self._icfg[2] == 2:
+            self._P[:] = np.diag(np.r_[np.diag(self.noise_cov), np.full(self.n_params, self.p0)])
+        self._lam_f[:] = self.forgetting
+        self.n_guard[:] = 0
+
+    def _batch(self, name: str, value: npt.ArrayLike, width: int) -> Array:
+        arr = np.asarray(value, dtype=np.float64)
+        if arr.ndim == 1 and self.n_batch == 1:
+            arr = arr[None, :]
+        if arr.shape != (self.n_batch, width):
+            raise ValueError(f"`{name}` must have shape ({self.n_batch}, {width}), got {arr.shape}")
+        return arr
+
+    def reset(
+        self,
+        z0: npt.ArrayLike,
+        *,
+        x_d: npt.ArrayLike | None = None,
+        tau: npt.ArrayLike | None = None,
+        reset_theta: bool = False,
+        theta0: npt.ArrayLike | None = None,
+    ) -> None:
+        """Start a new episode: the model at the (excited) first measurement, filters at zero.
+
+        ``Theta_hat`` and its covariance persist unless ``reset_theta`` is True.
+
+        Parameters
+        ----------
+        z0 : array of shape (n_batch, 4)
+            First measurement.
+        x_d : array of shape (n_batch, 4), optional
+            Reference at t = 0 (default zeros).
+        tau : array of shape (n_batch, 4) or (n_batch, 2), optional
+            Excitation at t = 0 (its width set by ``tau_site``; default zeros).
+        reset_theta : bool
+            Re-start ``Theta_hat`` at ``theta0`` too.
+        theta0 : array of shape (p,), optional
+            With ``reset_theta``: the new initial estimate.
+        """
+        z0 = self._batch("z0", z0, N_STATE)
+        self._xd[:] = 0.0 if x_d is None else self._batch("x_d", x_d, N_STATE)
+        self._set_tau(tau)
+        self._taum[:] = self._taum_next
+        if reset_theta:
+            self.reset_theta(theta0)
+        self._y[:] = z0 + self._taum
+        if self._icfg[2] == 2:  # the model state starts at the measurement, uncorrelated with Theta
+            self._P[:, :N_STATE, :] = 0.0
+            self._P[:, :, :N_STATE] = 0.0
+            self._P[:, :N_STATE, :N_STATE] = self.noise_cov
+        self._free[:] = self._y
+        self._h[:] = 0.0
+        self._l[:] = 0.0
+        self._t[:] = 0.0
+        self._e[:] = 0.0
+
+    def _set_tau(self, tau: npt.ArrayLike | None) -> None:
+        if self.tau_site == "measurement":
+            self._taum_next[:] = 0.0 if tau is None else self._batch("tau", tau, N_STATE)
+        else:
+            self._taui[:] = 0.0 if tau is None else self._batch("tau", tau, 2)
+
+    def step(
+        self,
+        z_next: npt.ArrayLike,
+        *,
+        u: npt.ArrayLike | None = None,
+        x_d: npt.ArrayLike | None = None,
+        tau: npt.ArrayLike | None = None,
+    ) -> None:
+        """Advance the estimator over one step ``t_k -> t_k + dt``.
+
+        Parameters
+        ----------
+        z_next : array of shape (n_batch, 4)
+            Measurement at ``t_{k+1}``.
+        u : array of shape (n_batch, 2), optional
+            Input applied over the step (deg); required for ``input_source="applied"``.
+        x_d : array of shape (n_batch, 4), optional
+            Reference at ``t_{k+1}`` (kept for the next step; default: unchanged).
+        tau : array of shape (n_batch, 4) or (n_batch, 2), optional
+            Excitation at ``t_{k+1}`` (default: unchanged).
+
+        Raises
+        ------
+        ValueError
+            If an array has the wrong shape, or ``u`` is missing for the "applied" source.
+        """
+        z_next = self._batch("z_next", z_next, N_STATE)
+        if self._icfg[0] == 0:
+            if u is None:
+                raise ValueError("`u` (the applied input) is required with input_source='applied'")
+            u = self._batch("u", u, 2)
+        else:
+            u = self._u0
+        taui_k = self._taui.copy() if tau is not None and self.tau_site == "input" else self._taui
+        if tau is not None:
+            self._set_tau(tau)
+        xd_k = self._xd
+        _cloe_step(
+            self._bcode, self.basis.g_sign, self._icfg, self._cfg, self.gamma, self.noise_cov, self._winv,
+            self._lo, self._hi, self.K, self.reset_times,
+            self._y, self._theta, self._h, self._P, self._free, self._l, self._t, self._lam_f, self.n_guard, self._e,
+            self._pvec, self._growth,
+            z_next, u, xd_k, self._taum, taui_k, self._taum_next,
+        )  # fmt: skip
+        self._taum[:] = self._taum_next
+        if x_d is not None:
+            self._xd[:] = self._batch("x_d", x_d, N_STATE)
+
+    # ------------------------------------------------------------------ outputs
+    @property
+    def y(self) -> Array:
+        """Estimated-model output ``y`` (n_batch, 4), a copy."""
+        return self._y.copy()
+
+    @property
+    def x_hat(self) -> Array:
+        """Denoised state ``x_hat = y - tau`` (n_batch, 4), eq. (25)."""
+        return self._y - self._taum  # (25)
+
+    @property
+    def theta_hat(self) -> Array:
+        """Parameter estimate (n_batch, p), a copy."""
+        return self._theta.copy()
+
+    @property
+    def error(self) -> Array:
+        """Output error e of eq. (10) of the last step, before its update (n_batch, 4)."""
+        return self._e.copy()
+
+    @property
+    def time(self) -> Array:
+        """Time since the last reset, s (n_batch,)."""
+        return self._t.copy()
+
+    @property
+    def covariance(self) -> Array:
+        """``P`` (least-squares laws) or the information matrix (gradient laws), (n_batch, p, p)."""
+        return self._P.copy()
+
+    @property
+    def theta_std(self) -> Array:
+        """Standard errors of ``theta_hat`` (n_batch, p); finite (capped at 1e6)."""
+        if self._icfg[2] == 2:
+            var = np.diagonal(self._P, axis1=1, axis2=2)[:, 4:]
+        elif self._icfg[2] == 1:
+            var = np.diagonal(self._P, axis1=1, axis2=2)
+        else:
+            info = self._P + 1e-12 * np.eye(self.n_params)
+            var = np.diagonal(np.linalg.pinv(info, hermitian=True), axis1=1, axis2=2)
+        return np.minimum(np.sqrt(np.maximum(var, 0.0)), 1e6)

@@ -1,0 +1,430 @@
+"""Parameter update laws of the CLOE estimator, selectable by name, and their guards.
+
+Contents
+--------
+- ``LAW_NAMES`` -- ``"gradient"``, ``"normalized_gradient"``, ``"rls"``, ``"rpem"``.
+- :func:`seed_gains` -- Table I of the seed (filter gain lambda, gain Gamma) per case.
+- :func:`gradient_update` -- the seed's ``Theta' = Gamma h(y) e``, eq. (18)/(47), optionally
+  normalised by ``1 + nu ||h||^2``.
+- :func:`rls_update` -- least squares (Gauss-Newton) with forgetting and a noise weighting.
+- :func:`project_box` -- projection of ``Theta`` onto a box (keeps it bounded).
+- :func:`bound_covariance` -- covariance bounding (trace ceiling) for the least-squares laws.
+
+The laws differ in two things (see :mod:`estimators.cloe` for how they are used):
+
+============================ ======================== ===========================================
+law                          regressor                update
+============================ ======================== ===========================================
+``"gradient"``               filter h of eq. (14)     ``dt Gamma h e`` (eq. 18; the seed, Table I)
+``"normalized_gradient"``    filter h of eq. (14)     ``dt Gamma h e / (1 + nu ||h||^2)``
+``"rls"``                    filter h of eq. (14)     least squares with forgetting, weight R
+``"rpem"``                   sensitivity dy/dTheta    least squares (Gauss-Newton) with
+                                                      forgetting, weight R, output injection:
+                                                      the recursive prediction-error method
+============================ ======================== ===========================================
+
+The least-squares update for a regressor ``h`` (p x 4), error ``e`` (4) and weight ``W`` (4 x 4,
+the measurement covariance R, so that ``P`` tends to the inverse Fisher information)::
+
+    S = h^T P h + lambda_f W,   K = P h S^-1,   Theta += K e,   P = (P - K h^T P) / lambda_f.
+
+References
+----------
+.. [1] A. Perrusquia and W. Guo, IEEE T-SMC: Systems 53(12), 2023, eq. (18), (47), Table I.
+.. [2] L. Ljung and T. Soderstrom, "Theory and Practice of Recursive Identification", MIT Press,
+       1983, §3.7 (forgetting), §3.8 (RPEM).
+.. [3] P. Ioannou and J. Sun, "Robust Adaptive Control", 1996, §4.3.5 (normalised gradient),
+       §4.3.6 (least squares with covariance resetting), §4.4 (projection).
+"""
+
+from __future__ import annotations
+
+from typing import Final
+
+import numba
+import numpy as np
+import numpy.typing as npt
+
+__all__ = [
+    "LAW_NAMES",
+    "SEED_TABLE_I",
+    "seed_gains",
+    "gradient_update",
+    "rls_update",
+    "project_box",
+    "bound_covariance",
+]
+
+Array = npt.NDArray[np.float64]
+
+LAW_NAMES: Final = ("gradient", "normalized_gradient", "rls", "rpem")
+
+# Case E's Gamma as printed in Table I. Our copy of the seed prints 22 numbers for the 22
+# parameters; the 15th ("50", B_r_da, the line break of the table) may be a truncated "500".
+# We take the table literally.
+_TABLE_I_E: Final = (
+    500.0, 500.0, 500.0, 500.0, 500.0, 500.0, 50000.0,
+    500.0, 5000.0, 5000.0, 500.0, 500.0, 500.0, 500.0, 50.0,
+    500.0, 500.0, 500.0, 500.0, 500.0, 500.0, 500.0,
+)  # fmt: skip
+
+# Table I: case -> (lambda in 1/s, Gamma: scalar times identity, or the diagonal).
+SEED_TABLE_I: Final = {
+    "A": (500.0, 2000.0),
+    "B": (20.0, 500.0),
+    "C": (20.0, 500.0),
+    "D": (500.0, 2000.0),
+    "E": (500.0, _TABLE_I_E),
+}
+
+
+def seed_gains(case: str, n_params: int) -> tuple[float, Array]:
+    """The seed's Table I gains of a case: filter gain lambda and the diagonal of Gamma.
+
+    Parameters
+    ----------
+    case : str
+        ``"A"``-``"E"``.
+    n_params : int
+        Number of parameters of the case's basis (22, 26, 26, 48, 22). Table I prints
+        ``2000 I_12`` for case D, the size of the basis vector ``Phi_w``; law (47) updates all
+        ``12 x 4`` weights with the same scalar gain.
+
+    Returns
+    -------
+    lam : float
+        1/s.
+    gamma : array of shape (n_params,)
+
+    Raises
+    ------
+    ValueError
+        If ``case`` is unknown, or case E is asked with ``n_params != 22``.
+    """
+    if case not in SEED_TABLE_I:
+        raise ValueError(f"`case` must be one of {sorted(SEED_TABLE_I)}, got {case!r}")
+    lam, gamma = SEED_TABLE_I[case]
+    if np.ndim(gamma) == 0:
+        return lam, np.full(int(n_params), float(gamma))
+    if n_params != len(gamma):
+        raise ValueError(f"`n_params` must be {len(gamma)} for case {case!r}, got {n_params}")
+    return lam, np.array(gamma)
+
+
+@numba.njit(cache=True)
+def _gradient_row(h, e, gamma, dt, nu, out):
+    """``out = dt Gamma h e / (1 + nu ||h||_F^2)``, eq. (18) with optional normalisation."""
+    p, n = h.shape
+    norm = 0.0
+    if nu > 0.0:
+        for k in range(p):
+            for j in range(n):
+                norm += h[k, j] * h[k, j]
+    scale = dt / (1.0 + nu * norm)
+    for k in range(p):
+        acc = 0.0
+        for j in range(n):
+            acc += h[k, j] * e[j]
+        out[k] = scale * gamma[k] * acc  # (18)
+
+
+@numba.njit(cache=True)
+def _cholesky_solve(a, b):
+    """Solve ``a x = b`` in place of ``b`` for a small SPD ``a`` (n x n) and ``b`` (n x m)."""
+    n = a.shape[0]
+    low = np.zeros((n, n))
+    for i in range(n):
+        for j in range(i + 1):
+            acc = a[i, j]
+            for k in range(j):
+                acc -= low[i, k] * low[j, k]
+            if i == j:
+                if acc <= 0.0:
+                    return False
+                low[i, i] = np.sqrt(acc)
+            else:
+                low[i, j] = acc / low[j, j]
+    for col in range(b.shape[1]):
+        for i in range(n):
+            acc = b[i, col]
+            for k in range(i):
+                acc -= low[i, k] * b[k, col]
+            b[i, col] = acc / low[i, i]
+        for i in range(n - 1, -1, -1):
+            acc = b[i, col]
+            for k in range(i + 1, n):
+                acc -= low[k, i] * b[k, col]
+            b[i, col] = acc / low[i, i]
+    return True
+
+
+@numba.njit(cache=True)
+def _rls_row(h, e, P, weight, forgetting, out, ph, s):
+    """Least-squares step: ``out = K e``, ``P`` updated in place; scratch ``ph`` (p, n), ``s`` (n, n).
+
+    Returns False (and leaves ``P`` unchanged, ``out`` zero) if the innovation covariance is not
+    positive definite.
+    """
+    p, n = h.shape
+    for k in range(p):
+        for j in range(n):
+            acc = 0.0
+            for q in range(p):
+                acc += P[k, q] * h[q, j]
+            ph[k, j] = acc  # P h
+    for i in range(n):
+        for j in range(n):
+            acc = forgetting * weight[i, j]
+            for k in range(p):
+                acc += h[k, i] * ph[k, j]
+            s[i, j] = acc  # S = h^T P h + lambda_f W
+    # gain^T = S^-1 (P h)^T, solved column-wise: kt (n, p)
+    kt = np.empty((n, p))
+    for i in range(n):
+        for k in range(p):
+            kt[i, k] = ph[k, i]
+    if not _cholesky_solve(s, kt):
+        out[:] = 0.0
+        return False
+    for k in range(p):
+        acc = 0.0
+        for j in range(n):
+            acc += kt[j, k] * e[j]
+        out[k] = acc  # K e
+    inv_f = 1.0 / forgetting
+    for k in range(p):
+        for q in range(k, p):
+            acc = 0.0
+            for j in range(n):
+                acc += ph[k, j] * kt[j, q]  # (P h) S^-1 (P h)^T = K h^T P
+            v = (P[k, q] - acc) * inv_f
+            P[k, q] = v
+            P[q, k] = v
+    return True
+
+
+@numba.njit(cache=True)
+def _project_row(theta, lo, hi):
+    """Clip ``theta`` into ``[lo, hi]`` in place; True if any entry was clipped."""
+    hit = False
+    for k in range(theta.shape[0]):
+        if theta[k] < lo[k]:
+            theta[k] = lo[k]
+            hit = True
+        elif theta[k] > hi[k]:
+            theta[k] = hi[k]
+            hit = True
+    return hit
+
+
+@numba.njit(cache=True)
+def _bound_covariance_row(P, trace_max, floor):
+    """Scale ``P`` down to ``trace(P) <= trace_max`` and keep its diagonal ``>= floor``; True if bounded."""
+    tr = 0.0
+    for k in range(P.shape[0]):
+        tr += P[k, k]
+    hit = False
+    if tr > trace_max:
+        scale = trace_max / tr
+        for k in range(P.shape[0]):
+            for q in range(P.shape[1]):
+                P[k, q] *= scale
+        hit = True
+    for k in range(P.shape[0]):
+        if P[k, k] < floor:
+            P[k, k] = floor
+            hit = True
+    return hit
+
+
+def _as_batch(name: str, value: npt.ArrayLike, ndim: int) -> Array:
+    arr = np.ascontiguousarray(value, dtype=np.float64)
+    if arr.ndim != ndim:
+        raise ValueError(f"`{name}` must have {ndim} dimensions (batch first), got shape {arr.shape}")
+    return arr
+
+
+def gradient_update(
+    h: npt.ArrayLike, e: npt.ArrayLike, *, gamma: npt.ArrayLike, dt: float, nu: float = 0.0
+) -> Array:
+    """Parameter increment of the gradient law over one step, eq. (18)/(47).
+
+    ``Delta Theta = dt Gamma h e / (1 + nu ||h||_F^2)``; ``nu = 0`` is the seed's law.
+
+    Parameters
+    ----------
+    h : array of shape (n_batch, p, 4)
+        Regressor (the filter h of eq. 14).
+    e : array of shape (n_batch, 4)
+        Output error, eq. (10).
+    gamma : array of shape (p,)
+        Diagonal of Gamma.
+    dt : float
+        Step, s.
+    nu : float
+        Normalisation weight (>= 0).
+
+    Returns
+    -------
+    array of shape (n_batch, p)
+    """
+    h, e = _as_batch("h", h, 3), _as_batch("e", e, 2)
+    gamma = np.ascontiguousarray(np.broadcast_to(np.asarray(gamma, dtype=float), (h.shape[1],)))
+    out = np.empty(h.shape[:2])
+    for i in range(h.shape[0]):
+        _gradient_row(h[i], e[i], gamma, float(dt), float(nu), out[i])
+    return out
+
+
+def rls_update(
+    h: npt.ArrayLike, e: npt.ArrayLike, P: npt.ArrayLike, *, weight: npt.ArrayLike, forgetting: float = 1.0
+) -> tuple[Array, Array]:
+    """One least-squares (Gauss-Newton) step with forgetting and a noise weighting.
+
+    Parameters
+    ----------
+    h : array of shape (n_batch, p, 4)
+        Regressor (filter h, or the sensitivity ``dy/dTheta`` for the RPEM).
+    e : array of shape (n_batch, 4)
+        Output error.
+    P : array of shape (n_batch, p, p)
+        Covariance before the step.
+    weight : array of shape (4, 4)
+        Weighting matrix, SPD (the measurement covariance R).
+    forgetting : float
+        Forgetting factor in (0, 1].
+
+    Returns
+    -------
+    dtheta : array of shape (n_batch, p)
+    P_new : array of shape (n_batch, p, p)
+
+    Raises
+    ------
+    ValueError
+        If ``forgetting`` is outside (0, 1] or ``weight`` is not 4 x 4.
+    """
+    h, e = _as_batch("h", h, 3), _as_batch("e", e, 2)
+    P = _as_batch("P", P, 3).copy()
+    weight = np.ascontiguousarray(weight, dtype=np.float64)
+    if weight.shape != (h.shape[2], h.shape[2]):
+        raise ValueError(f"`weight` must have shape ({h.shape[2]}, {h.shape[2]}), got {weight.shape}")
+    if not 0.0 < float(forgetting) <= 1.0:
+        raise ValueError(f"`forgetting` must be in (0, 1], got {forgetting!r}")
+    out = np.empty(h.shape[:2])
+    ph = np.empty(h.shape[1:])
+    s = np.empty((h.shape[2], h.shape[2]))
+    for i in range(h.shape[0]):
+        _rls_row(h[i], e[i], P[i], weight, float(forgetting), out[i], ph, s)
+    return out, P
+
+
+def project_box(theta: npt.ArrayLike, lo: npt.ArrayLike, hi: npt.ArrayLike) -> Array:
+    """Project ``theta`` (n_batch, p) onto the box ``[lo, hi]`` (each broadcast to (p,)).
+
+    Returns
+    -------
+    array of shape (n_batch, p)
+    """
+    theta = _as_batch("theta", theta, 2).copy()
+    lo = np.ascontiguousarray(np.broadcast_to(np.asarray(lo, dtype=float), theta.shape[1:]))
+    hi = np.ascontiguousarray(np.broadcast_to(np.asarray(hi, dtype=float), theta.shape[1:]))
+    if np.any(lo > hi):
+        raise ValueError("`lo` must be <= `hi` entrywise")
+    for i in range(theta.shape[0]):
+        _project_row(theta[i], lo, hi)
+    return theta
+
+
+def bound_covariance(P: npt.ArrayLike, *, trace_max: float, floor: float = 0.0) -> Array:
+    """Scale each ``P[i]`` down so that ``trace(P[i]) <= trace_max``; raise its diagonal to ``floor``.
+
+    Returns
+    -------
+    array of shape (n_batch, p, p)
+    """
+    P = _as_batch("P", P, 3).copy()
+    for i in range(P.shape[0]):
+        _bound_covariance_row(P[i], float(trace_max), float(floor))
+    return P
+
+
+@numba.njit(cache=True)
+def _joint_gn_row(y_pred, theta, mm, nn, P, weight, x_tau, q_y, forgetting, y_out, th_out):
+    """Recursive Gauss-Newton over the model state and the parameters jointly (the ``"rpem"`` law).
+
+    The augmented vector is ``[y (4), Theta (p)]`` with the step's linearisation
+    ``F = [[M, N], [0, I]]``, ``M = dy_{k+1}/dy_k``, ``N = dy_{k+1}/dTheta`` (the sensitivity
+    increment ``G Phi^T``). ``P`` ((4 + p) x (4 + p)) is propagated as ``F P F^T`` (plus ``q_y I`` on
+    the state block, ``/ forgetting`` on the parameter block), then updated with the measurement
+    ``x_tau = y + omega``, ``omega ~ N(0, weight)``. Its cross block ``P_y,Theta`` is the
+    sensitivity ``dy/dTheta`` times the parameter covariance: the seed's filter h with the model's
+    Jacobian in place of ``-lambda I``, and the state correction ``K_y e`` is an output injection
+    whose gain comes from the Riccati recursion. Returns False if ``S`` is not positive definite.
+    """
+    p = theta.shape[0]
+    q = p + 4
+    a1 = np.empty((4, q))
+    for j in range(4):
+        for c in range(q):
+            acc = 0.0
+            for r in range(4):
+                acc += mm[j, r] * P[r, c]
+            for k in range(p):
+                acc += nn[j, k] * P[4 + k, c]
+            a1[j, c] = acc  # rows of F P
+    pyy = np.empty((4, 4))
+    for j in range(4):
+        for c in range(4):
+            acc = 0.0
+            for r in range(4):
+                acc += a1[j, r] * mm[c, r]
+            for k in range(p):
+                acc += a1[j, 4 + k] * nn[c, k]
+            pyy[j, c] = acc
+    inv_f = 1.0 / forgetting
+    for j in range(4):
+        for c in range(4):
+            v = 0.5 * (pyy[j, c] + pyy[c, j])
+            P[j, c] = v + (q_y if j == c else 0.0)
+        for k in range(p):
+            P[j, 4 + k] = a1[j, 4 + k]
+            P[4 + k, j] = a1[j, 4 + k]
+    for k in range(p):
+        for c in range(p):
+            P[4 + k, 4 + c] *= inv_f
+    # measurement update
+    s = np.empty((4, 4))
+    for j in range(4):
+        for c in range(4):
+            s[j, c] = P[j, c] + weight[j, c]
+    kt = np.empty((4, q))  # S^-1 P[:4, :]
+    for j in range(4):
+        for c in range(q):
+            kt[j, c] = P[j, c]
+    if not _cholesky_solve(s, kt):
+        return False
+    e = np.empty(4)
+    for j in range(4):
+        e[j] = x_tau[j] - y_pred[j]
+    for c in range(q):
+        acc = 0.0
+        for j in range(4):
+            acc += kt[j, c] * e[j]  # (K e)_c = sum_j P[c, j] (S^-1 e)_j by symmetry
+        if c < 4:
+            y_out[c] = y_pred[c] + acc
+        else:
+            th_out[c - 4] = theta[c - 4] + acc
+    top = np.empty((4, q))
+    for j in range(4):
+        for c in range(q):
+            top[j, c] = P[j, c]
+    for r in range(q):
+        for c in range(r, q):
+            acc = 0.0
+            for j in range(4):
+                acc += top[j, r] * kt[j, c]
+            v = P[r, c] - acc
+            P[r, c] = v
+            P[c, r] = v
+    return True
