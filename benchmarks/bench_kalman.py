@@ -24,6 +24,7 @@ from typing import Callable
 import numpy as np
 
 from estimators.ekf_models import make_f16_ekf
+from estimators.excitation import MultiSine
 from estimators.kalman import BatchEKF, FilterDivergenceError
 from estimators.lowpass import LowPassFilter
 from estimators.smoother import ekf_rts_smooth
@@ -40,13 +41,19 @@ def simulate(
     duration: float = 100.0,
     noise_cov: float = 0.1,
     estimator: Callable[[np.ndarray, np.ndarray, np.ndarray], np.ndarray] | None = None,
+    tau_deg: float = 0.0,
 ) -> dict[str, np.ndarray]:
     """Fly the seed's scenario; the LQR acts on ``z`` or, given ``estimator``, on its output.
 
     ``estimator(z_k, u_{k-1}, xd_{k-1}) -> x_hat_k`` is called once per step (the first call
-    with ``u = xd = nan``-free zeros).
+    with zeros for ``u_{-1}`` and ``xd_0`` for ``xd_{-1}``). ``tau_deg`` > 0 adds a
+    Schroeder multi-sine (0.05-3 Hz, that peak in deg on both surfaces) to the LQR's command,
+    as CLOE's case E does.
     """
     rng = np.random.default_rng(seed)
+    tau = MultiSine(dim=2, amplitude=tau_deg, f_min=0.05, f_max=3.0, period=20.0) if tau_deg > 0 else None
+    if tau is not None:
+        tau.reset(np.random.default_rng(seed + 1000))
     n = int(round(duration / DT))
     t = np.arange(n + 1) * DT
     xd = SquareReference()(t)
@@ -62,7 +69,8 @@ def simulate(
             xh[k] = z[k]
         else:
             xh[k] = estimator(z[k], u[k - 1] if k else np.zeros(2), xd[k - 1] if k else xd[0])
-        u[k] = np.clip(-K_SEED @ (xh[k] - xd[k]), -lim, lim)
+        u[k] = -K_SEED @ (xh[k] - xd[k]) + (0.0 if tau is None else tau(t[k]))
+        u[k] = np.clip(u[k], -lim, lim)
         if k < n:
             x[k + 1] = rk4_step(x[k][None], u[k][None], DT, THETA_TRUE, G_SIGN_DEFAULT)[0]
     return {"t": t, "x": x, "z": z, "u": u, "xd": xd, "x_hat": xh}

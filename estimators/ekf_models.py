@@ -22,7 +22,7 @@ The models (seed §VI, ``x = [beta, phi, p_s, r_s]``, ``u = [delta_a, delta_r]``
     *structural* model error, not a parameter error: the missing ``0.7 gamma`` bias in the p_s
     and r_s rows (0.7 rad/s^2 near beta = 0) and the missing ``g u`` term, which near beta = 0
     nearly doubles the aileron's and rudder's effect (``-0.7331 - 0.7`` per deg on p_s). Its
-    default ``Q`` (on p_s and r_s) covers the missing acceleration at full surface deflection.
+    default ``Q`` (mostly on p_s and r_s) covers the missing acceleration at full deflection.
 ``model="joint"``
     The augmented state ``[x, Theta]`` (4 + 22): the case-E model ``dx/dt = Phi(x, u)^T Theta``
     with ``Theta`` a random walk, ``Theta_0 = 0`` and a wide prior: no parameter is known, only
@@ -289,6 +289,7 @@ class F16ProcessModel:
         if lim.shape != (N_INPUT,) or np.any(~(lim > 0)):
             raise ValueError(f"`action_limits` must be two positive numbers (deg) or None, got {action_limits!r}")
         self.action_limits = lim
+        self._joint, self._closed_loop = model == "joint", not self.use_input
         self.dim_x = N_STATE + (N_THETA if model == "joint" else 0)
         self.dim_u = N_INPUT if self.use_input else N_STATE
 
@@ -317,11 +318,15 @@ class F16ProcessModel:
             raise ValueError(f"`u` must have shape ({x.shape[0]}, {self.dim_u}), got {u.shape}")
         x_next = np.empty_like(x)
         F = np.empty((x.shape[0], self.dim_x, self.dim_x))
-        _propagate(
-            x, u, self.theta, float(dt), self.g_sign, self.model == "joint", not self.use_input,
-            self.K, self.action_limits, x_next, F,
-        )  # fmt: skip
+        self.propagate_into(x, u, float(dt), x_next, F)
         return x_next, F
+
+    def propagate_into(self, x: Array, u: Array, dt: float, x_out: Array, F_out: Array) -> None:
+        """Unchecked :meth:`propagate` writing into ``x_out`` (n, dim_x) and ``F_out`` (n, dim_x, dim_x).
+
+        All arrays must be C-contiguous float64 of those shapes (the filter's hot path).
+        """
+        _propagate(x, u, self.theta, dt, self.g_sign, self._joint, self._closed_loop, self.K, self.action_limits, x_out, F_out)
 
 
 def default_process_noise(model: ModelName, *, use_input: bool = True, param_noise: float = 1e-6) -> Array:
@@ -331,17 +336,22 @@ def default_process_noise(model: ModelName, *, use_input: bool = True, param_noi
 
     - ``"true"``: ``1e-8 I`` -- a floor; the plant has no process noise and the filter's model is
       the plant (see the module docstring).
-    - ``"nominal"``: ``diag(1e-6, 1e-6, 1e-2, 1e-3)`` -- the dropped ``f`` and ``g u`` terms act
-      on p_s and r_s only, and reach ~10 rad/s^2 on p_s (0.1 rad/s per step) at full aileron.
-      A grid over the p_s / r_s entries (1e-3 .. 1e-1, 1e-4 .. 1e-2) on seeds 0-3 of
-      ``benchmarks/bench_kalman.py`` gives 0.40-0.48; this default is within 1 % of the best.
-    - ``"joint"``: ``diag(1e-7 I_4, param_noise I_22)`` -- a small floor on x and a slow random walk
-      on Theta, so the parameter covariance does not collapse and the filter can leave the wrong
-      linearisation of its first seconds (Theta_0 = 0). Tuned by a grid over
-      ``theta_prior_std`` in {1, 2, 3, 4, 5, 6, 8, 10}, ``param_noise`` in {0, 1e-9 .. 1e-5} and the
-      x block in {1e-8 .. 1e-4} on seeds 0-7 of ``benchmarks/bench_kalman.py``: attenuation is flat
-      (0.095-0.10) for std 3-5 and param_noise 3e-7 - 1e-6; ``param_noise=0`` is less robust across
-      seeds, and std >= 8 falls into wrong local solutions on some seeds.
+    - ``"nominal"``: ``diag(1e-4, 1e-4, 1e-1, 1e-2)`` -- the dropped ``f`` and ``g u`` terms act
+      on p_s and r_s and reach ~10 rad/s^2 on p_s (0.1 rad/s per step) at full aileron. With
+      the LQR on z, smaller values do a little better (0.40 with ``diag(1e-6, 1e-6, 1e-2,
+      1e-3)`` against 0.47, seeds 0-3 of ``benchmarks/bench_kalman.py``), but with the LQR
+      acting on the filter's own estimate those let the aircraft leave the envelope (seeds 0
+      and 1), while this default holds it at 0.47.
+    - ``"joint"``: ``diag(1e-6 I_4, param_noise I_22)`` -- a floor on x and a slow random walk on
+      Theta, so the parameter covariance does not collapse and the filter can leave the wrong
+      linearisation of its first seconds (Theta_0 = 0). Tuned together with ``theta_prior_std``
+      (default 3) by grids on ``benchmarks/bench_kalman.py`` (std 1-10, param_noise 0 and
+      1e-9 - 1e-5, x block 1e-8 - 1e-3): with the LQR on z (seeds 0-7) the attenuation is flat
+      at 0.095-0.10 for std 3-5 and param_noise 3e-7 - 1e-6, but with the LQR acting on the
+      filter's own estimate std 5 lets the aircraft drift off on 2-3 of 4 seeds, and std >= 8
+      falls into wrong local solutions even with the LQR on z. The default (std 3, 1e-6, 1e-6)
+      measured 0.103 (LQR on z, seeds 0-7), 0.118 (LQR on the estimate, 3 deg multi-sine on
+      the input, seeds 0-3) and 0.164 (LQR on the estimate, no excitation, seeds 0-3).
 
     Without the input (``use_input=False``) the x block is ``diag(1e-6, 1e-6, 1e-1, 1e-2)`` for
     every model: the closed-loop law ``-K (x - x_d)`` cannot know the part of the applied input
@@ -371,9 +381,9 @@ def default_process_noise(model: ModelName, *, use_input: bool = True, param_noi
     elif model == "true":
         qx = np.full(N_STATE, 1e-8)
     elif model == "nominal":
-        qx = np.array([1e-6, 1e-6, 1e-2, 1e-3])
+        qx = np.array([1e-4, 1e-4, 1e-1, 1e-2])
     else:
-        qx = np.full(N_STATE, 1e-7)
+        qx = np.full(N_STATE, 1e-6)
     if model == "joint":
         return np.diag(np.r_[qx, np.full(N_THETA, float(param_noise))])
     return np.diag(qx)
@@ -398,7 +408,7 @@ def make_f16_ekf(
     x0: npt.ArrayLike | None = None,
     P0: npt.ArrayLike | None = None,
     theta0: npt.ArrayLike | None = None,
-    theta_prior_std: float | npt.ArrayLike = 5.0,
+    theta_prior_std: float | npt.ArrayLike = 3.0,
     dt: float = 0.01,
     n_batch: int = 1,
     **model_kwargs: object,
@@ -424,7 +434,7 @@ def make_f16_ekf(
         measurement).
     theta0 : array_like of shape (22,), optional
         Initial Theta for ``"joint"`` (default zeros: no parameter known).
-    theta_prior_std : float or (22,), default 5.0
+    theta_prior_std : float or (22,), default 3.0
         Prior standard deviation of Theta for ``"joint"`` (the same for every entry: no scale
         is assumed known; see :func:`default_process_noise` for the tuning).
     dt : float, default 0.01

@@ -110,6 +110,12 @@ class ProcessModel(Protocol):
         State size.
     dim_u : int
         Size of the exogenous input the model is driven by (0 for none).
+
+    Notes
+    -----
+    A model may also offer ``propagate_into(x, u, dt, x_out, F_out)``: the same without checks,
+    writing into the given C-contiguous float64 arrays. :class:`BatchEKF` then uses it on its
+    hot path (``u`` is checked for shape only; a non-finite ``u`` is caught afterwards).
     """
 
     dim_x: int
@@ -197,56 +203,90 @@ class FunctionProcessModel:
 # numba kernels (batch-first, shared Q, H, R)
 
 
+# Status codes of the kernels.
+_OK, _BAD_INPUT, _NOT_PD, _NON_FINITE = 0, 1, 2, 3
+
+
 @numba.njit(cache=True)
-def _predict_cov(F, P, Q, out):
-    """P^- = F P F^T + Q (Simon (5.19)); symmetrised. Returns False on a non-finite entry."""
-    ok = True
+def _predict_cov(x_next, F, P, Q, out):
+    """P^- = F P F^T + Q (Simon (5.19)), symmetrised; status _NON_FINITE if x^- or P^- is not finite."""
     for i in range(P.shape[0]):
+        for a in range(x_next.shape[1]):
+            if not math.isfinite(x_next[i, a]):
+                return _NON_FINITE
         Pi = F[i] @ P[i] @ F[i].T + Q
-        out[i] = 0.5 * (Pi + Pi.T)
         for a in range(Pi.shape[0]):
             for b in range(Pi.shape[1]):
                 if not math.isfinite(Pi[a, b]):
-                    ok = False
-    return ok
+                    return _NON_FINITE
+                out[i, a, b] = 0.5 * (Pi[a, b] + Pi[b, a])
+    return _OK
 
 
 @numba.njit(cache=True)
-def _update(x, P, z, H, R, x_out, P_out, y_out, S_out, K_out):
-    """Measurement update with the Joseph form; returns False on a failure (see BatchEKF.update)."""
-    dim_x = x.shape[1]
+def _update(x, P, z, H, HT, R, gain_mask, x_out, P_out, y_out, S_out, K_out):
+    """Measurement update with the Joseph form, for every row; returns a status code."""
+    n, dim_x = x.shape
+    m = z.shape[1]
     eye = np.eye(dim_x)
-    HT = np.ascontiguousarray(H.T)
-    for i in range(x.shape[0]):
+    L = np.zeros((m, m))
+    for i in range(n):
+        for a in range(m):
+            if not math.isfinite(z[i, a]):
+                return _BAD_INPUT
         y = z[i] - H @ x[i]  # innovation
-        PHt = P[i] @ HT
+        PHt = P[i] @ HT  # (dim_x, m)
         S = H @ PHt + R  # innovation covariance
         S = 0.5 * (S + S.T)
-        # positive-definiteness of S, by its Cholesky factor (numba raises on failure)
-        for a in range(S.shape[0]):
-            if not (S[a, a] > 0.0) or not math.isfinite(S[a, a]):
-                return False
-        K = np.linalg.solve(S, PHt.T).T  # K = P H^T S^-1 (S symmetric)
+        # Cholesky factor S = L L^T; a non-positive pivot means S is not positive definite
+        for a in range(m):
+            acc = S[a, a]
+            for c in range(a):
+                acc -= L[a, c] * L[a, c]
+            if not (acc > 0.0 and math.isfinite(acc)):
+                return _NOT_PD
+            L[a, a] = math.sqrt(acc)
+            for b in range(a + 1, m):
+                acc2 = S[b, a]
+                for c in range(a):
+                    acc2 -= L[b, c] * L[a, c]
+                L[b, a] = acc2 / L[a, a]
+        # K = P H^T S^-1: solve L L^T K^T = (P H^T)^T column by column
+        K = np.empty((dim_x, m))
+        for r in range(dim_x):
+            w = np.empty(m)
+            for a in range(m):  # forward: L w = PHt[r]
+                acc = PHt[r, a]
+                for c in range(a):
+                    acc -= L[a, c] * w[c]
+                w[a] = acc / L[a, a]
+            for a in range(m - 1, -1, -1):  # backward: L^T k = w
+                acc = w[a]
+                for c in range(a + 1, m):
+                    acc -= L[c, a] * K[r, c]
+                K[r, a] = acc / L[a, a]
+            for a in range(m):
+                K[r, a] *= gain_mask[r]  # consider (frozen) states get no correction
         xi = x[i] + K @ y
         IKH = eye - K @ H
-        # Joseph form (I - KH) P (I - KH)^T + K R K^T: stays symmetric positive semi-definite
-        # in floating point and remains valid for a non-optimal K, unlike (I - KH) P, which can
-        # lose definiteness when P is far larger than R (the joint filter's wide parameter
-        # prior) [3], [1, ch. 7].
+        # Joseph form (I - KH) P (I - KH)^T + K R K^T: a sum of positive semi-definite terms, so
+        # it stays symmetric PSD in floating point, and it is valid for any gain, the masked
+        # (non-optimal) one of consider states included. The short form (I - KH) P holds for
+        # the optimal gain only and can lose definiteness when P is far larger than R (the joint
+        # filter's wide parameter prior) [3], [1, ch. 7].
         Pi = IKH @ P[i] @ IKH.T + K @ R @ K.T
-        Pi = 0.5 * (Pi + Pi.T)
         for a in range(dim_x):
             if not math.isfinite(xi[a]):
-                return False
+                return _NON_FINITE
+            x_out[i, a] = xi[a]
             for b in range(dim_x):
                 if not math.isfinite(Pi[a, b]):
-                    return False
-        x_out[i] = xi
-        P_out[i] = Pi
+                    return _NON_FINITE
+                P_out[i, a, b] = 0.5 * (Pi[a, b] + Pi[b, a])
         y_out[i] = y
         S_out[i] = S
         K_out[i] = K
-    return True
+    return _OK
 
 
 class BatchEKF:
@@ -330,7 +370,11 @@ class BatchEKF:
         if H.ndim != 2 or H.shape[1] != self.dim_x:
             raise ValueError(f"`H` must have shape (dim_z, {self.dim_x}), got {H.shape}")
         self.H = np.ascontiguousarray(H)
+        self._HT = np.ascontiguousarray(H.T)
         self.dim_z = H.shape[0]
+        self._gain_mask = np.ones(self.dim_x)
+        # optional unchecked kernel of the model: propagate_into(x, u, dt, x_out, F_out)
+        self._propagate_into = getattr(process_model, "propagate_into", None)
         self.R = R  # validated by the setters
         self.Q = Q
         if not (isinstance(dt, (int, float, np.floating)) and math.isfinite(dt) and dt > 0):
@@ -342,6 +386,7 @@ class BatchEKF:
         if not isinstance(n_batch, (int, np.integer)) or n_batch < 1:
             raise ValueError(f"`n_batch` must be a positive int, got {n_batch!r}")
         self.n_batch = int(n_batch)
+        self._no_input = np.zeros((self.n_batch, 0))
         self.reset(x0=x0, P0=P0)
 
     # -- covariances, validated on assignment --------------------------------------------------
@@ -383,6 +428,24 @@ class BatchEKF:
         self._log_likelihood: Array | None = None
         self._mahalanobis: Array | None = None
 
+    # -- consider states -----------------------------------------------------------------------
+    @property
+    def frozen(self) -> npt.NDArray[np.bool_]:
+        """Mask (dim_x,) of *consider* states (Schmidt): the update does not correct them.
+
+        Their gain rows are zero, so their means stay put while their uncertainty still enters
+        the other states' covariance through the prediction (the Joseph form keeps ``P`` right
+        for this non-optimal gain). Default: none. Used to freeze identified parameters.
+        """
+        return self._gain_mask == 0.0
+
+    @frozen.setter
+    def frozen(self, value: npt.ArrayLike) -> None:
+        mask = np.asarray(value)
+        if mask.shape != (self.dim_x,) or mask.dtype != np.bool_:
+            raise ValueError(f"`frozen` must be a bool array of shape ({self.dim_x},), got {mask.dtype} {mask.shape}")
+        self._gain_mask = np.where(mask, 0.0, 1.0)
+
     # -- the two steps -------------------------------------------------------------------------
     def predict(self, u: npt.ArrayLike | None = None) -> None:
         """Time update: ``x^- = f(x, u)``, ``P^- = F P F^T + Q`` (Simon (5.19)).
@@ -400,30 +463,34 @@ class BatchEKF:
             If the new mean or covariance is non-finite (the filter keeps its previous state).
         """
         n = self.n_batch
-        if u is None:
-            u = np.zeros((n, 0))
-        u = np.asarray(u, dtype=np.float64)
+        u = self._no_input if u is None else np.ascontiguousarray(u, dtype=np.float64)
         if u.shape != (n, self.dim_u):
             raise ValueError(f"`u` must have shape ({n}, {self.dim_u}), got {u.shape}")
-        if not np.isfinite(u).all():
-            raise ValueError(f"`u` must be finite, got {u}")
-        x_next, F = self.process_model.propagate(self.x, u, self.dt)
-        F = np.ascontiguousarray(F, dtype=np.float64)
+        fast = self._propagate_into
+        if fast is not None:  # unchecked, allocation-free model kernel
+            x_next, F = np.empty_like(self.x), np.empty_like(self.P)
+            fast(self.x, u, self.dt, x_next, F)
+        else:
+            x_next, F = self.process_model.propagate(self.x, u, self.dt)
+            x_next = np.ascontiguousarray(x_next, dtype=np.float64)
+            F = np.ascontiguousarray(F, dtype=np.float64)
         P_next = np.empty_like(self.P)
-        if not (_predict_cov(F, self.P, self._Q, P_next) and np.isfinite(x_next).all()):
+        if _predict_cov(x_next, F, self.P, self._Q, P_next) != _OK:
+            if not np.isfinite(u).all():
+                raise ValueError(f"`u` must be finite, got {u}")
             raise FilterDivergenceError(
                 "BatchEKF.predict produced a non-finite state or covariance (rows "
                 f"{np.flatnonzero(~np.isfinite(x_next).all(axis=1)).tolist()} of x non-finite); the "
                 "model or its Jacobian blew up -- check the process model, Q and the inputs"
             )
-        self.x, self.P, self.F = np.ascontiguousarray(x_next, dtype=np.float64), P_next, F
-        self.x_prior, self.P_prior = self.x.copy(), self.P.copy()
+        self.x, self.P, self.F = x_next, P_next, F
+        self.x_prior, self.P_prior = x_next.copy(), P_next.copy()
 
     def update(self, z: npt.ArrayLike) -> None:
         """Measurement update with the Joseph-form covariance (Simon (5.19), Bucy & Joseph).
 
-        ``y = z - H x^-``, ``S = H P^- H^T + R``, ``K = P^- H^T S^-1``, ``x^+ = x^- + K y``,
-        ``P^+ = (I - K H) P^- (I - K H)^T + K R K^T``.
+        ``y = z - H x^-``, ``S = H P^- H^T + R``, ``K = P^- H^T S^-1`` (rows of :attr:`frozen`
+        states zeroed), ``x^+ = x^- + K y``, ``P^+ = (I - K H) P^- (I - K H)^T + K R K^T``.
 
         Parameters
         ----------
@@ -439,24 +506,23 @@ class BatchEKF:
             its previous state).
         """
         n = self.n_batch
-        z = np.asarray(z, dtype=np.float64)
+        z = np.ascontiguousarray(z, dtype=np.float64)
         if z.shape != (n, self.dim_z):
             raise ValueError(f"`z` must have shape ({n}, {self.dim_z}), got {z.shape}")
-        if not np.isfinite(z).all():
-            raise ValueError(f"`z` must be finite, got {z}")
         x_new, P_new = np.empty_like(self.x), np.empty_like(self.P)
         y, S, K = np.empty_like(self.y), np.empty_like(self.S), np.empty_like(self.K)
-        try:
-            ok = _update(self.x, self.P, np.ascontiguousarray(z), self.H, self._R, x_new, P_new, y, S, K)
-        except np.linalg.LinAlgError:
-            ok = False
-        if not ok:
+        status = _update(self.x, self.P, z, self.H, self._HT, self._R, self._gain_mask, x_new, P_new, y, S, K)
+        if status == _BAD_INPUT:
+            raise ValueError(f"`z` must be finite, got {z}")
+        if status == _NOT_PD:
             raise FilterDivergenceError(
                 "BatchEKF.update: the innovation covariance S = H P H^T + R is not positive "
-                "definite or the posterior is non-finite; the filter has diverged"
+                "definite (a singular R with a collapsed P, or a non-finite P); the filter has diverged"
             )
+        if status != _OK:
+            raise FilterDivergenceError("BatchEKF.update: the posterior is non-finite; the filter has diverged")
         self.x, self.P, self.y, self.S, self.K = x_new, P_new, y, S, K
-        self.x_post, self.P_post = self.x.copy(), self.P.copy()
+        self.x_post, self.P_post = x_new.copy(), P_new.copy()
         self._log_likelihood = None
         self._mahalanobis = None
 
