@@ -1,0 +1,148 @@
+"""Tests of the CLOE estimator core and the case presets."""
+
+import numpy as np
+import pytest
+
+from estimators.bases import get_basis
+from estimators.cases import CASES, get_case, make_estimator
+from estimators.cloe import CLOEEstimator
+from estimators import state_param as sp
+from f16_env.dynamics import rk4_step, state_derivative
+from f16_env.model import K_SEED, THETA_TRUE
+
+
+def _flight(n_steps, rng, u_amp=3.0):
+    """Open-loop excitation of the true aircraft: states x_0..x_n and inputs u_0..u_{n-1}."""
+    t = np.arange(n_steps) * 0.01
+    u = np.stack([u_amp * np.sin(2.1 * t) + 2 * np.sin(7.3 * t), u_amp * np.sin(3.7 * t + 1)], axis=1)
+    xs = [np.zeros(4)]
+    for k in range(n_steps):
+        xs.append(rk4_step(xs[-1][None], u[k][None], 0.01, THETA_TRUE, -1.0)[0])
+    return np.array(xs), u
+
+
+def test_true_model_tracks_noise_free_plant_exactly():
+    """With Theta_hat = Theta and no adaptation: 'rpem' is the plant's RK4, the seed's (16) is Euler."""
+    xs, u = _flight(300, np.random.default_rng(0))
+    euler = xs[0].copy()
+    for k in range(300):
+        euler = euler + 0.01 * state_derivative(euler[None], u[k][None], THETA_TRUE, -1.0)[0]
+    for law, want in (("rpem", xs[-1]), ("gradient", euler)):
+        est = make_estimator("E", law=law, theta0=THETA_TRUE, gamma=0.0, p0=1e-30, injection=0.0, injection_final=0.0)
+        est.reset(xs[0][None])
+        for k in range(300):
+            est.step(xs[k + 1][None], u=u[k][None])
+        np.testing.assert_allclose(est.x_hat[0], want, atol=1e-9)
+        assert np.all(est.n_guard == 0)
+
+
+def test_filter_mode_matches_state_param_functions():
+    """The fused kernel's seed branch equals eq. (14), (16) computed by the module functions."""
+    basis = get_basis("E")
+    rng = np.random.default_rng(1)
+    theta = rng.normal(size=22) * 0.1
+    est = CLOEEstimator(basis, law="gradient", theta0=theta, gamma=0.0, lam=500.0, injection=0.0, injection_final=0.0)
+    z0 = rng.normal(size=(1, 4)) * 0.1
+    est.reset(z0)
+    y, h, l, free = z0.copy(), np.zeros((1, 22, 4)), np.zeros((1, 4)), z0.copy()
+    a, b, c = sp.filter_coefficients(500.0, 0.01)
+    for _ in range(20):
+        u = rng.normal(size=(1, 2))
+        phi = basis.regressor(y, u)
+        h = sp.regressor_filter_step(h, phi, 500.0, 0.01)
+        rhs = a * free + np.einsum("nkj,k->nj", h, theta) + 500.0 * (a * l + (b - c) * y)
+        y_new = rhs / (1 - 500.0 * c)
+        l = sp.state_filter_step(l, y, y_new, 500.0, 0.01)
+        free, y = a * free, y_new
+        np.testing.assert_allclose(sp.model_output(free, h, theta, l, 500.0), y, atol=1e-12)
+        est.step(rng.normal(size=(1, 4)), u=u)
+        np.testing.assert_allclose(est.y, y, atol=1e-12)
+
+
+def test_rpem_identifies_noise_free_open_loop():
+    """From Theta_hat_0 = 0 the default law recovers the well-determined parameters (no noise)."""
+    xs, u = _flight(3000, np.random.default_rng(2), u_amp=5.0)
+    est = make_estimator("E", noise_cov=1e-4)
+    est.reset(xs[0][None], reset_theta=True)
+    for k in range(3000):
+        est.step(xs[k + 1][None], u=u[k][None])
+    err = np.abs(est.theta_hat[0] - THETA_TRUE) / np.abs(THETA_TRUE)
+    assert np.median(err) < 0.05
+    assert np.all(np.isfinite(est.theta_std))
+
+
+def test_guard_keeps_estimates_finite():
+    est = make_estimator("E")
+    est.reset(np.zeros((1, 4)))
+    for k in range(50):
+        z = np.full((1, 4), np.nan if k % 7 == 3 else 1e9 * (k % 5 == 1))
+        est.step(z, u=np.zeros((1, 2)))
+        assert np.all(np.isfinite(est.theta_hat)) and np.all(np.isfinite(est.x_hat))
+        assert np.all(np.isfinite(est.theta_std))
+    assert est.n_guard[0] > 0
+
+
+def test_batch_rows_are_independent():
+    """A batch of two equals two batches of one (to rounding)."""
+    rng = np.random.default_rng(3)
+    zs, us = rng.normal(size=(100, 2, 4)) * 0.3, rng.normal(size=(100, 2, 2))
+    both = make_estimator("A", n_batch=2)
+    one = [make_estimator("A") for _ in range(2)]
+    both.reset(zs[0])
+    for i in range(2):
+        one[i].reset(zs[0][i : i + 1])
+    for k in range(1, 100):
+        both.step(zs[k], x_d=np.zeros((2, 4)), tau=0.01 * us[k] @ np.ones((2, 4)))
+        for i in range(2):
+            one[i].step(zs[k][i : i + 1], x_d=np.zeros((1, 4)), tau=(0.01 * us[k] @ np.ones((2, 4)))[i : i + 1])
+    for i in range(2):
+        np.testing.assert_allclose(both.theta_hat[i], one[i].theta_hat[0], atol=1e-12)
+        np.testing.assert_allclose(both.x_hat[i], one[i].x_hat[0], atol=1e-12)
+
+
+def test_theta_persists_across_reset_unless_asked():
+    est = make_estimator("E")
+    est.reset(np.zeros((1, 4)))
+    for k in range(20):
+        est.step(0.1 * np.ones((1, 4)), u=np.ones((1, 2)))
+    th = est.theta_hat
+    est.reset(np.zeros((1, 4)))
+    np.testing.assert_array_equal(est.theta_hat, th)
+    est.reset(np.zeros((1, 4)), reset_theta=True)
+    np.testing.assert_array_equal(est.theta_hat, np.zeros((1, 22)))
+
+
+@pytest.mark.parametrize("case", sorted(CASES))
+def test_presets(case):
+    preset = get_case(case)
+    for law in ("rpem", "rls", "normalized_gradient", "gradient"):
+        est = make_estimator(case, law=law)
+        assert est.n_params == get_basis(case).n_params
+        assert est.input_source == preset.input_source and est.tau_site == preset.tau_site
+        est.reset(np.zeros((1, 4)), tau=np.zeros((1, preset.tau_dim)))
+        est.step(0.01 * np.ones((1, 4)), u=np.zeros((1, 2)), x_d=np.zeros((1, 4)), tau=np.zeros((1, preset.tau_dim)))
+        assert np.all(np.isfinite(est.theta_hat)) and est.x_hat.shape == (1, 4)
+
+
+def test_errors():
+    basis = get_basis("E")
+    with pytest.raises(ValueError, match="`law` must be one of"):
+        CLOEEstimator(basis, law="kalman")
+    with pytest.raises(ValueError, match="`input_source` must be one of"):
+        CLOEEstimator(basis, input_source="oracle")
+    with pytest.raises(ValueError, match="`tau_site` must be one of"):
+        CLOEEstimator(basis, tau_site="both")
+    with pytest.raises(ValueError, match="input_dim=2"):
+        CLOEEstimator(basis, input_source="reference", tau_site="measurement")
+    with pytest.raises(ValueError, match="`noise_cov` must be"):
+        CLOEEstimator(basis, noise_cov=-1.0)
+    with pytest.raises(ValueError, match="`forgetting` must be in"):
+        CLOEEstimator(basis, forgetting=1.5)
+    with pytest.raises(ValueError, match="`case` must be one of"):
+        make_estimator("Z")
+    est = CLOEEstimator(basis)
+    with pytest.raises(ValueError, match=r"`z0` must have shape \(1, 4\)"):
+        est.reset(np.zeros(3))
+    est.reset(np.zeros(4))
+    with pytest.raises(ValueError, match="`u` \\(the applied input\\) is required"):
+        est.step(np.zeros(4))
