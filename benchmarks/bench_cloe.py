@@ -147,31 +147,69 @@ def _fmt(r: dict[str, Any]) -> str:
     return s + f" step={r['step_us']:.1f}us"
 
 
+def _speed(n_steps: int = 20000) -> dict[str, float]:
+    """Batch-of-one step time (us) of each law, case E, in a tight loop."""
+    out = {}
+    z, u = np.zeros((1, 4)), np.zeros((1, 2))
+    for law in ("rpem", "rls", "normalized_gradient", "gradient"):
+        est = make_estimator("E", law=law)
+        est.reset(z)
+        for _ in range(100):
+            est.step(z, u=u)
+        t0 = time.perf_counter()
+        for _ in range(n_steps):
+            est.step(z, u=u)
+        out[law] = 1e6 * (time.perf_counter() - t0) / n_steps
+    return out
+
+
+def _summary(rs: list[dict[str, Any]]) -> str:
+    ok = [r for r in rs if "frac_3crb" in r]
+    med = lambda key: float(np.median([r[key] for r in ok])) if ok else float("nan")
+    frac = lambda key: float(np.mean([r[key] for r in ok])) if ok else float("nan")
+    return (
+        f"runs={len(rs)} bounded={sum(r['terminated'] < 0 and r['finite'] for r in rs)} "
+        f"median: in3CRB={med('frac_3crb'):.2f} in3std={med('frac_3std'):.2f} std/CRB={med('std_over_crb'):.2f} "
+        f"att={float(np.median([r['attenuation'] for r in rs])):.3f} param-err%={med('median_pct'):.0f} "
+        f"medCRB%={med('median_crb_pct'):.0f}; runs meeting: in3CRB>=0.9 {sum(r['frac_3crb'] >= 0.9 for r in ok)}, "
+        f"in3std>=0.9 {sum(r['frac_3std'] >= 0.9 for r in ok)}, tight<=6% {sum(r['tight_ok'] for r in ok)}, "
+        f"att<=0.08 {sum(r['attenuation'] <= 0.08 for r in rs)}; best att={min(r['attenuation'] for r in rs):.3f}"
+        f" (frac tight ok {frac('tight_ok'):.2f})"
+    )
+
+
 def main(argv: list[str] | None = None) -> None:
     """Print the target table of issue #3."""
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
-    ap.add_argument("--quick", action="store_true", help="fewer seeds and scenarios")
+    ap.add_argument("--quick", action="store_true", help="3 seeds instead of 20, fewer scenarios")
     args = ap.parse_args(argv)
-    seeds = range(3) if args.quick else range(20)
-    print("== identification, case E, rpem (default), square reference, R = 0.1 I")
-    for s in seeds if not args.quick else range(3):
-        print(_fmt(fly("E", "rpem", seed=s)))
-    print("== robustness: noise levels and references (case E, rpem, seed 0)")
-    for noise in (0.01, 0.5):
-        print(_fmt(fly("E", "rpem", seed=0, noise=noise)))
-    for ref in ("sine", "steps"):
-        print(_fmt(fly("E", "rpem", seed=0, reference=ref)))
-    print("== every case, every law: boundedness (and attenuation)")
+    seeds = list(range(3 if args.quick else 20))
+    print(f"== speed, batch of one, case E (us per step): {_speed(5000 if args.quick else 20000)}")
+    print("== identification + denoising, case E, law rpem (default), square reference, R = 0.1 I, tau 3 deg")
+    rs = [fly("E", "rpem", seed=s) for s in seeds]
+    for r in rs:
+        print("  " + _fmt(r))
+    print("  summary: " + _summary(rs))
+    print("== robustness (case E, rpem)")
+    scen = [dict(noise=0.01), dict(noise=0.5), dict(reference="sine"), dict(reference="steps"), dict(tau_amp=6.0)]
+    for kw in scen:
+        rs = [fly("E", "rpem", seed=s, **kw) for s in seeds[:3]]
+        print(f"  {kw}: " + _summary(rs))
+    print("== every case: boundedness on the seeds (rpem) / 3 seeds (other laws); the seed preset is 'gradient'")
     for case in "ABCDE":
         for law in ("rpem", "rls", "normalized_gradient", "gradient"):
-            rs = [fly(case, law, seed=s, crb=False) for s in (seeds if law == "rpem" else range(2))]
+            rs = [fly(case, law, seed=s, crb=False) for s in (seeds if law == "rpem" else seeds[:3])]
             bounded = sum(r["terminated"] < 0 and r["finite"] for r in rs)
             att = np.median([r["attenuation"] for r in rs])
             extra = ""
             if case in "AE":
-                extra = f" median%={np.median([r['median_pct'] for r in rs]):.1f}"
-            print(f"{case} {law:>19s} bounded {bounded}/{len(rs)} median att={att:.3f}{extra}"
-                  f" ||e||rms={np.median([r['e_rms'] for r in rs]):.3f} (seed ||eps|| {SEED_EPS[case]})")
+                extra = (f" param err% median={np.median([r['median_pct'] for r in rs]):.1f}"
+                         f" max={np.median([r['max_pct'] for r in rs]):.0f}"
+                         f" ||Theta_hat-Theta||={np.median([r['theta_err_norm'] for r in rs]):.2f}")
+            print(f"  {case} {law:>19s} bounded {bounded}/{len(rs)} att={att:.3f}"
+                  f" e_rms={np.median([r['e_rms'] for r in rs]):.3f}{extra}"
+                  f" guard={sum(r['n_guard'] for r in rs)}  [seed: ||eps||={SEED_EPS[case]}"
+                  + (", Table II median 1.9 % max 43 %]" if case == "E" else "]"))
 
 
 if __name__ == "__main__":

@@ -52,7 +52,14 @@ from estimators.laws import (
     _project_row,
     _rls_row,
 )
-from estimators.bases import closed_loop_regressor_row, physical_regressor_row, rnn_regressor_row
+from estimators.bases import (
+    closed_loop_regressor_jacobian_row,
+    closed_loop_regressor_row,
+    physical_regressor_jacobian_row,
+    physical_regressor_row,
+    rnn_regressor_jacobian_row,
+    rnn_regressor_row,
+)
 from estimators.state_param import _filter_coefficients, _transition_row
 from f16_env.model import K_SEED, N_STATE
 
@@ -101,6 +108,17 @@ def _regressor(code, y, inp, g_sign, out):
         rnn_regressor_row(y, inp, g_sign, out)
 
 
+@numba.njit(cache=True)
+def _regressor_jacobian(code, y, inp, g_sign, out):
+    """d Phi[k, i] / d y_j of the basis by code, shape (p, 4, 4)."""
+    if code == 0:
+        physical_regressor_jacobian_row(y, inp, g_sign, out)
+    elif code == 1:
+        closed_loop_regressor_jacobian_row(y, inp, g_sign, out)
+    else:
+        rnn_regressor_jacobian_row(y, inp, g_sign, out)
+
+
 @numba.njit(cache=True, inline="always")
 def _rhs(phi, theta, out):
     for j in range(4):
@@ -142,6 +160,7 @@ def _cloe_step(
     p_old = np.empty((p, p))
     pa_old = np.empty((p + 4, p + 4))
     nmat = np.empty((4, p))
+    dphi = np.empty((p, 4, 4))
     l_new = np.empty(4)
     free_new = np.empty(4)
     a, b, c = _filter_coefficients(lam, dt)
@@ -178,37 +197,47 @@ def _cloe_step(
             _rhs(phi2, thi, k4)
             for j in range(4):
                 y_pred[j] = yi[j] + dt / 6.0 * (k1[j] + 2.0 * k2[j] + 2.0 * k3[j] + k4[j])
-            for q in range(4):  # central differences, the input re-evaluated (model input)
-                step = cfg[_FD] * max(1.0, abs(yi[q]))
-                for j in range(4):
-                    ytmp[j] = yi[j]
-                ytmp[q] = yi[q] + step
-                _basis_input(input_mode, ytmp, u[i], xd[i], taum[i], taui[i], K, inp2)
-                _regressor(bcode, ytmp, inp2, g_sign, phi2)
-                _rhs(phi2, thi, k2)
-                ytmp[q] = yi[q] - step
-                _basis_input(input_mode, ytmp, u[i], xd[i], taum[i], taui[i], K, inp2)
-                _regressor(bcode, ytmp, inp2, g_sign, phi2)
-                _rhs(phi2, thi, k3)
-                for j in range(4):
-                    jac[j, q] = (k2[j] - k3[j]) / (2.0 * step)
+            _regressor_jacobian(bcode, yi, inp, g_sign, dphi)
+            for a_ in range(4):
+                for b_ in range(4):
+                    acc = 0.0
+                    for k in range(p):
+                        acc += thi[k] * dphi[k, a_, b_]
+                    jac[a_, b_] = acc  # d(Phi^T Theta)/dy with the input held
+            if input_mode == 1:
+                # the model input v = -K (y - ...) moves with y: add (d f / d v) (-K) by differences
+                for a_ in range(inp.shape[0]):
+                    step = cfg[_FD] * max(1.0, abs(inp[a_]))
+                    for j in range(inp.shape[0]):
+                        inp2[j] = inp[j]
+                    inp2[a_] = inp[a_] + step
+                    _regressor(bcode, yi, inp2, g_sign, phi2)
+                    _rhs(phi2, thi, k2)
+                    inp2[a_] = inp[a_] - step
+                    _regressor(bcode, yi, inp2, g_sign, phi2)
+                    _rhs(phi2, thi, k3)
+                    for j in range(4):
+                        dfdv = (k2[j] - k3[j]) / (2.0 * step)
+                        for q in range(4):
+                            jac[j, q] -= dfdv * K[a_, q]
             _transition_row(jac, dt, mm, gg)
-            # growth rate of the model by power iteration on M (one product per step)
-            nrm = 0.0
-            for j in range(4):
-                acc = 0.0
-                for q in range(4):
-                    acc += mm[j, q] * pvec[i, q]
-                ytmp[j] = acc
-                nrm += acc * acc
-            nrm = math.sqrt(nrm)
-            if nrm > 0.0 and math.isfinite(nrm):
+            if law != 2:
+                # growth rate of the model by power iteration on M (one product per step)
+                nrm = 0.0
                 for j in range(4):
-                    pvec[i, j] = ytmp[j] / nrm
-                growth[i] = cfg[_G_RATE] * growth[i] + (1.0 - cfg[_G_RATE]) * math.log(nrm) / dt
-            else:
-                for j in range(4):
-                    pvec[i, j] = 0.5
+                    acc = 0.0
+                    for q in range(4):
+                        acc += mm[j, q] * pvec[i, q]
+                    ytmp[j] = acc
+                    nrm += acc * acc
+                nrm = math.sqrt(nrm)
+                if nrm > 0.0 and math.isfinite(nrm):
+                    for j in range(4):
+                        pvec[i, j] = ytmp[j] / nrm
+                    growth[i] = cfg[_G_RATE] * growth[i] + (1.0 - cfg[_G_RATE]) * math.log(nrm) / dt
+                else:
+                    for j in range(4):
+                        pvec[i, j] = 0.5
             for k in range(p if law != 2 else 0):
                 for j in range(4):
                     acc = 0.0

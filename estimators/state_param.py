@@ -267,7 +267,7 @@ def _transition_row(jac, dt, m_out, g_out):
                 m_out[i, j] += tmp[i, j]
                 g_out[i, j] += dt * tmp[i, j] / (q + 1)
                 big = max(big, abs(tmp[i, j]))
-        if big < 1e-17:
+        if big < 1e-16:
             break
 
 
