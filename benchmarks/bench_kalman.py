@@ -12,7 +12,11 @@ share of parameters within 3 of the filter's own standard deviations.
 
 Usage::
 
-    python -m benchmarks.bench_kalman [--seeds 0 1 2] [--duration 100] [--loop z|estimate]
+    python -m benchmarks.bench_kalman [--seeds 10 11 12 13 14] [--duration 100] [--loop z|estimate] [--tau 3]
+    python -m benchmarks.bench_kalman --speed
+
+The defaults of the EKFs were tuned on seeds 0-7 (see ``estimators.ekf_models``); the table's
+default seeds 10-14 are held out. "lost": the filter diverged or the aircraft left the estimate.
 """
 
 from __future__ import annotations
@@ -26,7 +30,8 @@ import numpy as np
 from estimators.ekf_models import make_f16_ekf
 from estimators.excitation import MultiSine
 from estimators.kalman import BatchEKF, FilterDivergenceError
-from estimators.lowpass import LowPassFilter
+from estimators.crb import cramer_rao_bound
+from estimators.lowpass import lowpass
 from estimators.smoother import ekf_rts_smooth
 from f16_env.dynamics import rk4_step
 from f16_env.model import ACTION_LIMITS_DEG, G_SIGN_DEFAULT, K_SEED, THETA_TRUE
@@ -106,71 +111,123 @@ def run_offline(sim: dict[str, np.ndarray], ekf: BatchEKF, use_input: bool) -> n
     return out
 
 
-def theta_scores(ekf: BatchEKF) -> tuple[float, float, float]:
-    """(median %, max %, share within 3 sigma) of the joint EKF's Theta_hat."""
+def theta_scores(ekf: BatchEKF, crb_std: np.ndarray | None = None) -> tuple[float, ...]:
+    """Joint EKF's Theta_hat: (median %, max %, share within 3 own sd, share within 3 CRB sd)."""
     th = ekf.x[0, 4:]
     sd = np.sqrt(np.diag(ekf.P[0])[4:])
-    err = np.abs(th - THETA_TRUE) / np.abs(THETA_TRUE) * 100
-    return float(np.median(err)), float(np.max(err)), float(np.mean(np.abs(th - THETA_TRUE) <= 3 * sd))
+    err = np.abs(th - THETA_TRUE)
+    rel = err / np.abs(THETA_TRUE) * 100
+    in_crb = float("nan") if crb_std is None else float(np.mean(err <= 3 * crb_std))
+    return float(np.median(rel)), float(np.max(rel)), float(np.mean(err <= 3 * sd)), in_crb
 
 
 CONFIGS: dict[str, dict] = {
-    "EKF true (Q=1e-8 I, default)": dict(model="true"),
-    "EKF true (Q=1e-12 I)": dict(model="true", process_noise=1e-12),
-    "EKF true (Q=1e-4 I)": dict(model="true", process_noise=1e-4),
-    "EKF true, no input": dict(model="true", use_input=False),
+    "EKF true (default Q = 1e-8 I)": dict(model="true"),
+    "EKF true (Q = 1e-12 I)": dict(model="true", process_noise=1e-12),
+    "EKF true (Q = 1e-4 I)": dict(model="true", process_noise=1e-4),
+    "EKF true, no input (EKF_wc)": dict(model="true", use_input=False),
     "EKF nominal (default)": dict(model="nominal"),
-    "EKF nominal, no input": dict(model="nominal", use_input=False),
+    "EKF nominal, no input (EKF_wc)": dict(model="nominal", use_input=False),
     "EKF joint (default)": dict(model="joint"),
-    "EKF joint, no input": dict(model="joint", use_input=False),
+    "EKF joint, no input (EKF_wc)": dict(model="joint", use_input=False),
 }
 
 
+def _fmt(vals: list[float]) -> str:
+    a = np.array(vals, dtype=float)
+    if np.all(np.isfinite(a)):
+        return f"{np.mean(a):.4f} [{np.min(a):.4f}, {np.max(a):.4f}]"
+    return f"{np.nanmean(a) if np.any(np.isfinite(a)) else float('nan'):.4f} ({int(np.sum(~np.isfinite(a)))} lost)"
+
+
+def speed(n_steps: int = 5000, repeats: int = 3) -> None:
+    """Print env steps per second, raw and under each baseline wrapper, measured in one run.
+
+    A fixed sequence of random actions (seed 0); the best of ``repeats`` timings per wrapper.
+    """
+    import gymnasium as gym
+
+    import f16_env  # noqa: F401  (registers F16Lateral-v0)
+    from estimators.baseline_wrappers import EKFWrapper, LowPassWrapper, RawMeasurementWrapper
+
+    actions = np.random.default_rng(0).uniform(-1, 1, (n_steps, 2)).astype(np.float32)
+    makers: dict[str, Callable[[], gym.Env]] = {
+        "raw env (gym.make)": lambda: gym.make("F16Lateral-v0"),
+        "RawMeasurementWrapper": lambda: RawMeasurementWrapper(gym.make("F16Lateral-v0")),
+        "LowPassWrapper": lambda: LowPassWrapper(gym.make("F16Lateral-v0")),
+        "EKFWrapper true": lambda: EKFWrapper(gym.make("F16Lateral-v0"), model="true"),
+        "EKFWrapper nominal": lambda: EKFWrapper(gym.make("F16Lateral-v0"), model="nominal"),
+        "EKFWrapper true, no input": lambda: EKFWrapper(gym.make("F16Lateral-v0"), model="true", use_input=False),
+        "EKFWrapper joint (26 states)": lambda: EKFWrapper(gym.make("F16Lateral-v0"), model="joint"),
+    }
+    rates = {}
+    for name, make in makers.items():
+        env = make()
+        best = np.inf
+        for _ in range(repeats):
+            env.reset(seed=0)
+            t = time.perf_counter()
+            for a in actions:
+                env.step(a)
+            best = min(best, time.perf_counter() - t)
+        rates[name] = n_steps / best
+    raw = rates["raw env (gym.make)"]
+    print(f"{'env':32s} {'steps/s':>10s} {'us/step':>8s} {'ratio to raw':>12s}")
+    for name, r in rates.items():
+        print(f"{name:32s} {r:10.0f} {1e6 / r:8.1f} {r / raw:12.2f}")
+
+
 def main(argv: list[str] | None = None) -> None:
-    """Print the accuracy table."""
+    """Print the accuracy table (or, with ``--speed``, the throughput table)."""
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--seeds", type=int, nargs="+", default=[0, 1, 2])
+    ap.add_argument("--seeds", type=int, nargs="+", default=[10, 11, 12, 13, 14])
     ap.add_argument("--duration", type=float, default=100.0)
     ap.add_argument("--loop", choices=("z", "estimate"), default="z", help="what the LQR acts on")
+    ap.add_argument("--tau", type=float, default=0.0, help="multi-sine excitation peak on the input, deg")
+    ap.add_argument("--speed", action="store_true", help="measure wrapper throughput instead")
     args = ap.parse_args(argv)
+    if args.speed:
+        speed()
+        return
     rows: dict[str, list] = {}
     t0 = time.perf_counter()
     for seed in args.seeds:
-        base = simulate(seed=seed, duration=args.duration) if args.loop == "z" else None
+        base = simulate(seed=seed, duration=args.duration, tau_deg=args.tau) if args.loop == "z" else None
         for name, cfg in CONFIGS.items():
             use_input = cfg.get("use_input", True)
             ekf = make_f16_ekf(**cfg)
+            th = None
             try:
                 if base is None:
-                    sim = simulate(seed=seed, duration=args.duration, estimator=ekf_estimator(ekf, use_input))
+                    sim = simulate(seed=seed, duration=args.duration, tau_deg=args.tau, estimator=ekf_estimator(ekf, use_input))
                     xh = sim["x_hat"]
                 else:
                     sim, xh = base, run_offline(base, ekf, use_input)
-                a = attenuation(xh, sim["x"], sim["z"])
+                # an estimate the aircraft has left (|x| > 5 rad or rad/s) counts as lost
+                a = attenuation(xh, sim["x"], sim["z"]) if np.abs(sim["x"]).max() < 5 else float("inf")
+                if cfg["model"] == "joint" and np.isfinite(a):
+                    crb = cramer_rao_bound(sim["x"], sim["u"], DT, noise_cov=0.1).std
+                    th = theta_scores(ekf, crb)
             except FilterDivergenceError:
                 a = float("nan")
-            th = theta_scores(ekf) if cfg["model"] == "joint" and np.isfinite(a) else None
             rows.setdefault(name, []).append((a, th))
         if base is not None:
             for fc in (1.0, 3.0, 10.0):
-                lp = LowPassFilter(cutoff_hz=fc, dt=DT, dim=4)
-                xh = np.array([lp.update(zk[None])[0] for zk in base["z"]])
+                xh = lowpass(base["z"], cutoff_hz=fc, dt=DT)
                 rows.setdefault(f"low-pass {fc:g} Hz", []).append((attenuation(xh, base["x"], base["z"]), None))
-            ekf = make_f16_ekf(model="true")
-            xs, _ = ekf_rts_smooth(ekf, base["z"][:, None], base["u"][:-1, None])
-            rows.setdefault("RTS smoother, true model (offline)", []).append((attenuation(xs[:, 0], base["x"], base["z"]), None))
-            rows.setdefault("raw z", []).append((1.0, None))
-    print(f"LQR on {args.loop}; seeds {args.seeds}; {args.duration:g} s at {1 / DT:g} Hz; R = 0.1 I")
-    print(f"{'estimator':40s} {'attenuation (mean [min, max])':32s} theta err % median / max, in 3 sd")
+            for q in (1e-8, 1e-12):
+                xs, _ = ekf_rts_smooth(make_f16_ekf(model="true", process_noise=q), base["z"][:, None], base["u"][:-1, None])
+                key = f"RTS smoother, true model, Q = {q:g} I (offline)"
+                rows.setdefault(key, []).append((attenuation(xs[:, 0], base["x"], base["z"]), None))
+    print(f"LQR on {args.loop}; tau {args.tau:g} deg; seeds {args.seeds}; {args.duration:g} s at {1 / DT:g} Hz; R = 0.1 I")
+    print(f"{'estimator':46s} {'attenuation mean [min, max]':28s} Theta: err % median / max; in 3 own sd; in 3 CRB sd")
     for name, vals in rows.items():
-        a = np.array([v[0] for v in vals])
-        s = f"{np.mean(a):.4f} [{np.min(a):.4f}, {np.max(a):.4f}]"
-        ths = [v[1] for v in vals if v[1] is not None]
         extra = ""
+        ths = [v[1] for v in vals if v[1] is not None]
         if ths:
             m = np.array(ths)
-            extra = f"{np.mean(m[:, 0]):.1f} / {np.mean(m[:, 1]):.0f}, {np.mean(m[:, 2]) * 100:.0f} %"
-        print(f"{name:40s} {s:32s} {extra}")
+            extra = f"{np.mean(m[:, 0]):.0f} / {np.mean(m[:, 1]):.0f}; {np.mean(m[:, 2]) * 100:.0f} %; {np.mean(m[:, 3]) * 100:.0f} %"
+        print(f"{name:46s} {_fmt([v[0] for v in vals]):28s} {extra}")
     print(f"({time.perf_counter() - t0:.1f} s)")
 
 

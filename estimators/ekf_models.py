@@ -342,16 +342,19 @@ def default_process_noise(model: ModelName, *, use_input: bool = True, param_noi
       1e-3)`` against 0.47, seeds 0-3 of ``benchmarks/bench_kalman.py``), but with the LQR
       acting on the filter's own estimate those let the aircraft leave the envelope (seeds 0
       and 1), while this default holds it at 0.47.
-    - ``"joint"``: ``diag(1e-6 I_4, param_noise I_22)`` -- a floor on x and a slow random walk on
-      Theta, so the parameter covariance does not collapse and the filter can leave the wrong
-      linearisation of its first seconds (Theta_0 = 0). Tuned together with ``theta_prior_std``
-      (default 3) by grids on ``benchmarks/bench_kalman.py`` (std 1-10, param_noise 0 and
-      1e-9 - 1e-5, x block 1e-8 - 1e-3): with the LQR on z (seeds 0-7) the attenuation is flat
-      at 0.095-0.10 for std 3-5 and param_noise 3e-7 - 1e-6, but with the LQR acting on the
-      filter's own estimate std 5 lets the aircraft drift off on 2-3 of 4 seeds, and std >= 8
-      falls into wrong local solutions even with the LQR on z. The default (std 3, 1e-6, 1e-6)
-      measured 0.103 (LQR on z, seeds 0-7), 0.118 (LQR on the estimate, 3 deg multi-sine on
-      the input, seeds 0-3) and 0.164 (LQR on the estimate, no excitation, seeds 0-3).
+    - ``"joint"``: ``diag(3e-5 I_4, param_noise I_22)`` -- process noise on x and a slow random
+      walk on Theta, so the parameter covariance does not collapse and the filter can leave the
+      wrong linearisation of its first seconds (Theta_0 = 0). Tuned together with
+      ``theta_prior_std`` (default 3) by grids on seeds 0-7 of ``benchmarks/bench_kalman.py``
+      (std 1-10, param_noise 0 and 1e-9 - 1e-5, x block 1e-8 - 1e-3), in three settings: LQR
+      on z; LQR on the filter's own estimate with a 3 deg multi-sine on the input; the same
+      without excitation. With the LQR on z, a small x block is best (0.095-0.10 with std 3-5,
+      param_noise 3e-7 - 1e-6, x block 1e-8 - 1e-6); but with the LQR on the estimate an x block
+      <= 1e-5 lets the aircraft drift off the estimate on seed 4 (and std 5 on 2-3 of 4 seeds),
+      and std >= 8 falls into wrong local solutions even with the LQR on z. The default
+      (std 3, param_noise 1e-6, x block 3e-5) kept all 8 seeds in every setting: attenuation
+      0.135 (LQR on z), 0.132 (LQR on the estimate, 3 deg multi-sine) and 0.165 (no excitation),
+      mean over seeds 0-7.
 
     Without the input (``use_input=False``) the x block is ``diag(1e-6, 1e-6, 1e-1, 1e-2)`` for
     every model: the closed-loop law ``-K (x - x_d)`` cannot know the part of the applied input
@@ -383,7 +386,7 @@ def default_process_noise(model: ModelName, *, use_input: bool = True, param_noi
     elif model == "nominal":
         qx = np.array([1e-4, 1e-4, 1e-1, 1e-2])
     else:
-        qx = np.full(N_STATE, 1e-6)
+        qx = np.full(N_STATE, 3e-5)
     if model == "joint":
         return np.diag(np.r_[qx, np.full(N_THETA, float(param_noise))])
     return np.diag(qx)
