@@ -48,6 +48,10 @@ RPEM_DEFAULTS: Final = {
     "injection_final": 0.0,
     "injection_time": 5.0,
 }
+# Case E ("rpem"): a tighter prior and no process noise on beta (its measurement is mostly noise:
+# sigma 0.32 rad against a signal of a few hundredths), full on phi (the integrator that keeps an
+# initial error), a tenth on the rates. Chosen by measurement, docs/cloe_design.md.
+INPUT_TAU_RPEM: Final = {"p0": 10.0, "process_noise_shape": (0.0, 1.0, 0.1, 0.1)}
 # Cases A-D (tau on the measurement): final process-noise intensity of the "rpem" law, rad^2/s.
 MEASUREMENT_TAU_Q_FINAL: Final = 0.1
 # The least-squares law on the seed's filter regressor needs an output injection (no Riccati).
@@ -165,6 +169,8 @@ def make_estimator(
         if preset.tau_site == "measurement":
             # tau on the measurement is not a trajectory of the model: keep a process-noise floor
             kwargs.update(injection_final=MEASUREMENT_TAU_Q_FINAL)
+        elif law == "rpem":
+            kwargs.update(INPUT_TAU_RPEM)
         if law == "rls":
             kwargs.update(RLS_DEFAULTS, lam=seed_gains(case, basis.n_params)[0])
     kwargs.update(gains)

@@ -72,7 +72,7 @@ TAU_SITES: Final = ("measurement", "input")
 _LAW_CODE: Final = {"gradient": (0, 0), "normalized_gradient": (0, 0), "rls": (0, 1), "rpem": (1, 2)}
 
 # Float configuration vector of the kernel.
-_DT, _LAM, _NU, _F_FINAL, _F_RATE, _INJ0, _INJ1, _INJ_T, _TRACE_MAX, _P_FLOOR, _Y_MAX, _FD, _MARGIN, _G_RATE, _P_RESET = range(15)
+_DT, _LAM, _NU, _F_FINAL, _F_RATE, _INJ0, _INJ1, _INJ_T, _TRACE_MAX, _P_FLOOR, _Y_MAX, _FD, _MARGIN, _G_RATE, _P_RESET, _QSHAPE = range(16)  # _QSHAPE: 4 entries
 
 
 @numba.njit(cache=True, inline="always")
@@ -161,6 +161,7 @@ def _cloe_step(
     pa_old = np.empty((p + 4, p + 4))
     nmat = np.empty((4, p))
     dphi = np.empty((p, 4, 4))
+    q_vec = np.empty(4)
     l_new = np.empty(4)
     free_new = np.empty(4)
     a, b, c = _filter_coefficients(lam, dt)
@@ -258,8 +259,10 @@ def _cloe_step(
                 for r in range(p + 4):
                     for q in range(p + 4):
                         pa_old[r, q] = Pi[r, q]
-                q_y = (cfg[_INJ1] + (cfg[_INJ0] - cfg[_INJ1]) * math.exp(-t[i] / cfg[_INJ_T])) * dt
-                ok = _joint_gn_row(y_pred, thi, mm, nmat, Pi, weight, x_tau, q_y, lam_f[i], y_new, th_new)
+                q_sched = (cfg[_INJ1] + (cfg[_INJ0] - cfg[_INJ1]) * math.exp(-t[i] / cfg[_INJ_T])) * dt
+                for j in range(4):
+                    q_vec[j] = q_sched * cfg[_QSHAPE + j]
+                ok = _joint_gn_row(y_pred, thi, mm, nmat, Pi, weight, x_tau, q_vec, lam_f[i], y_new, th_new)
                 _project_row(th_new, lo, hi)
                 fine = ok
                 for r in range(p + 4):
@@ -456,7 +459,12 @@ class CLOEEstimator:
         Forgetting factor at t = 0, its final value and the time constant (s) of
         ``lambda_f(t) = final + (initial - final) e^{-t / time}``.
     injection, injection_final, injection_time : float
-        Output-injection rate ``ell(t) = final + (initial - final) e^{-t / time}``, 1/s.
+        Schedule ``ell(t) = final + (initial - final) e^{-t / time}``. For the filter-regressor
+        laws it is the output-injection rate (1/s) of step 5. For ``"rpem"`` it is the intensity
+        of the process noise assumed on ``y`` (rad^2/s per unit of ``process_noise_shape``): the
+        injection gain then comes from the Riccati recursion of the joint (y, Theta) covariance
+        and decays to zero with it (pure output error, the efficient estimator) once the model
+        is identified.
     theta_bound : float or array of shape (p,)
         Projection box ``|Theta_i - theta0_i| <= theta_bound_i``.
     trace_max : float
@@ -468,6 +476,8 @@ class CLOEEstimator:
         resetting: discards the information gathered while Theta_hat was far off).
     p_reset : float
         Covariance after a reset (default ``p0``).
+    process_noise_shape : float or array of shape (4,)
+        ``"rpem"``: per-state weights of the process noise ``ell(t) dt diag(shape)``.
     injection_margin : float
         With the sensitivity regressor the injection rate is at least the estimated model's
         growth rate (power iteration on its transition matrix, smoothed over 0.5 s) plus this
@@ -522,6 +532,7 @@ class CLOEEstimator:
         injection_margin: float = 1.0,
         reset_times: npt.ArrayLike = (),
         p_reset: float | None = None,
+        process_noise_shape: npt.ArrayLike = 1.0,
     ) -> None:
         if law not in LAW_NAMES:
             raise ValueError(f"`law` must be one of {list(LAW_NAMES)}, got {law!r}")
@@ -574,7 +585,7 @@ class CLOEEstimator:
         self._icfg = np.array(
             [INPUT_SOURCES.index(input_source), reg_mode, law_code, 1 if law_code == 0 else 0], dtype=np.int64
         )
-        cfg = np.zeros(15)
+        cfg = np.zeros(_QSHAPE + 4)
         cfg[_DT], cfg[_LAM] = self.dt, _positive("lam", lam)
         cfg[_NU] = _positive("nu", nu, allow_zero=True)
         cfg[_F_FINAL] = float(forgetting_final)
@@ -589,6 +600,10 @@ class CLOEEstimator:
         cfg[_MARGIN] = _positive("injection_margin", injection_margin, allow_zero=True)
         cfg[_G_RATE] = math.exp(-self.dt / 0.5)
         cfg[_P_RESET] = self.p0 if p_reset is None else _positive("p_reset", p_reset)
+        shape = _vector("process_noise_shape", process_noise_shape, N_STATE)
+        if np.any(shape < 0):
+            raise ValueError(f"`process_noise_shape` must be >= 0, got {process_noise_shape!r}")
+        cfg[_QSHAPE : _QSHAPE + 4] = shape
         self.reset_times = np.ascontiguousarray(np.atleast_1d(np.asarray(reset_times, dtype=np.float64)))
         if self.reset_times.ndim != 1 or not np.all(np.isfinite(self.reset_times)) or np.any(self.reset_times <= 0):
             raise ValueError(f"`reset_times` must be a 1-D sequence of positive times (s), got {reset_times!r}")

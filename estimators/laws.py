@@ -350,12 +350,12 @@ def bound_covariance(P: npt.ArrayLike, *, trace_max: float, floor: float = 0.0) 
 
 
 @numba.njit(cache=True)
-def _joint_gn_row(y_pred, theta, mm, nn, P, weight, x_tau, q_y, forgetting, y_out, th_out):
+def _joint_gn_row(y_pred, theta, mm, nn, P, weight, x_tau, q_y, forgetting, y_out, th_out):  # q_y: (4,)
     """Recursive Gauss-Newton over the model state and the parameters jointly (the ``"rpem"`` law).
 
     The augmented vector is ``[y (4), Theta (p)]`` with the step's linearisation
     ``F = [[M, N], [0, I]]``, ``M = dy_{k+1}/dy_k``, ``N = dy_{k+1}/dTheta`` (the sensitivity
-    increment ``G Phi^T``). ``P`` ((4 + p) x (4 + p)) is propagated as ``F P F^T`` (plus ``q_y I`` on
+    increment ``G Phi^T``). ``P`` ((4 + p) x (4 + p)) is propagated as ``F P F^T`` (plus ``diag(q_y)`` on
     the state block, ``/ forgetting`` on the parameter block), then updated with the measurement
     ``x_tau = y + omega``, ``omega ~ N(0, weight)``. Its cross block ``P_y,Theta`` is the
     sensitivity ``dy/dTheta`` times the parameter covariance: the seed's filter h with the model's
@@ -386,7 +386,7 @@ def _joint_gn_row(y_pred, theta, mm, nn, P, weight, x_tau, q_y, forgetting, y_ou
     for j in range(4):
         for c in range(4):
             v = 0.5 * (pyy[j, c] + pyy[c, j])
-            P[j, c] = v + (q_y if j == c else 0.0)
+            P[j, c] = v + (q_y[j] if j == c else 0.0)
         for k in range(p):
             P[j, 4 + k] = a1[j, 4 + k]
             P[4 + k, j] = a1[j, 4 + k]

@@ -93,6 +93,6 @@ def test_joint_gauss_newton_is_a_kalman_update():
     P_post = Pm - K @ H @ Pm
     P_k = P.copy()
     y_out, th_out = np.empty(4), np.empty(p)
-    assert laws._joint_gn_row(y_pred, theta, mm, nn, P_k, w, x_tau, qy, 1.0, y_out, th_out)
+    assert laws._joint_gn_row(y_pred, theta, mm, nn, P_k, w, x_tau, np.full(4, qy), 1.0, y_out, th_out)
     np.testing.assert_allclose(np.r_[y_out, th_out], x_post, atol=1e-12)
     np.testing.assert_allclose(P_k, P_post, atol=1e-12)
