@@ -45,6 +45,7 @@ __all__ = [
     "make_reference",
     "REFERENCE_NAMES",
     "ReferenceTable",
+    "TabulatedSignal",
 ]
 
 ROLL = 1  # index of phi in the state
@@ -284,11 +285,52 @@ def make_reference(reference: str | Callable | Reference, **kwargs: Any) -> Refe
     return CallableReference(reference)
 
 
-class ReferenceTable:
-    """Values of a reference on an env's time grid ``t_k = k * dt``, computed a chunk at a time.
+class TabulatedSignal:
+    """Values of a vectorised signal ``f(t) -> (..., d)`` on a grid ``t_k = k * dt``, a chunk at a time.
 
-    Evaluating the closed-form prefilter at every step would cost more than the aircraft's
-    integration; a table of the next ``chunk`` steps makes the per-step cost an index.
+    Evaluating a closed-form signal (a prefiltered reference, a multi-sine) at every step would
+    cost more than the aircraft's integration; a table of the next ``chunk`` steps makes the
+    per-step cost an index.
+
+    Parameters
+    ----------
+    signal : callable
+        ``signal(t)`` with ``t`` of shape (chunk,) returning (chunk, d).
+    dt : float
+        Step of the grid, s.
+    chunk : int
+        Number of steps tabulated at once.
+    """
+
+    def __init__(self, signal: Callable[[np.ndarray], np.ndarray], dt: float, chunk: int = 1000) -> None:
+        self.signal = signal
+        self.dt = dt
+        self.chunk = chunk
+        self._start = 0
+        self._values = np.zeros((0, 0))
+
+    def clear(self) -> None:
+        """Forget the table (after the signal changed, e.g. new random phases)."""
+        self._values = np.zeros((0, 0))
+
+    def _validate(self, k: int, values: np.ndarray) -> None:
+        """Hook: raise if the tabulated values are not acceptable."""
+
+    def at(self, k: int) -> np.ndarray:
+        """The signal at step ``k`` (a read-only view)."""
+        offset = k - self._start
+        if not 0 <= offset < len(self._values):
+            self._start = k
+            values = np.ascontiguousarray(self.signal((k + np.arange(self.chunk)) * self.dt), dtype=np.float64)
+            self._validate(k, values)
+            values.setflags(write=False)
+            self._values = values
+            offset = 0
+        return self._values[offset]
+
+
+class ReferenceTable(TabulatedSignal):
+    """A reference tabulated on the env's time grid; a reference outside ``envelope`` raises.
 
     Parameters
     ----------
@@ -303,32 +345,20 @@ class ReferenceTable:
     """
 
     def __init__(self, reference: Reference, dt: float, envelope: np.ndarray, chunk: int = 1000) -> None:
+        super().__init__(reference, dt, chunk)
         self.reference = reference
-        self.dt = dt
         self.envelope = np.asarray(envelope, dtype=float)
-        self.chunk = chunk
-        self._start = 0
-        self._values = np.zeros((0, 4))
 
     def reset(self, rng: np.random.Generator) -> None:
         """Reset the reference's randomness and forget the table."""
         self.reference.reset(rng)
-        self._values = np.zeros((0, 4))
+        self.clear()
 
-    def at(self, k: int) -> np.ndarray:
-        """The reference at step ``k`` (a read-only view, shape (4,))."""
-        offset = k - self._start
-        if not 0 <= offset < len(self._values):
-            self._start = k
-            values = np.ascontiguousarray(self.reference((k + np.arange(self.chunk)) * self.dt), dtype=np.float64)
-            outside = np.abs(values) > self.envelope
-            if outside.any():
-                step, idx = np.argwhere(outside)[0]
-                raise ValueError(
-                    f"the reference leaves the safe envelope at t = {(k + step) * self.dt:.3f} s: "
-                    f"entry {idx} = {values[step, idx]:.4g}, envelope {self.envelope[idx]:.4g}"
-                )
-            values.setflags(write=False)
-            self._values = values
-            offset = 0
-        return self._values[offset]
+    def _validate(self, k: int, values: np.ndarray) -> None:
+        outside = np.abs(values) > self.envelope
+        if outside.any():
+            step, idx = np.argwhere(outside)[0]
+            raise ValueError(
+                f"the reference leaves the safe envelope at t = {(k + step) * self.dt:.3f} s: "
+                f"entry {idx} = {values[step, idx]:.4g}, envelope {self.envelope[idx]:.4g}"
+            )
