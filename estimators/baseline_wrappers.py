@@ -209,8 +209,7 @@ class EKFWrapper(EstimatorWrapper):
             self._sync_training()
         v = info["applied_action"] if self.use_input else self._reference_prev
         try:
-            self._filter.predict(np.asarray(v, dtype=np.float64)[None])
-            self._filter.update(np.asarray(info["measurement"], dtype=np.float64)[None])
+            self._filter.predict_update(np.reshape(v, (1, -1)), np.reshape(info["measurement"], (1, N_STATE)))
         except FilterDivergenceError:
             self._diverged = True
         self._reference_prev = np.asarray(info["reference"], dtype=np.float64)

@@ -139,41 +139,58 @@ def _regressor_t(x, u, g_sign, out):
 
 
 @numba.njit(cache=True)
-def _rk4_sensitivity(x, u, th, dt, g_sign, x_out, S_out):
-    """One RK4 step of x and of S = d x_{k+1} / d [x_k, u, Theta] (4 x 28), for one row."""
-    k = np.empty((4, N_STATE))
-    Sk = np.empty((4, N_STATE, _NS))
-    xs = np.empty(N_STATE)
-    S0 = np.zeros((N_STATE, _NS))
-    for j in range(N_STATE):
-        S0[j, j] = 1.0
-    Ss = S0.copy()
-    J = np.empty((N_STATE, N_STATE))
-    E = np.empty((N_STATE, _NS))
-    xs[:] = x
+def _rk4_sensitivity(x, u, th, dt, g_sign, ncol, x_out, S_out, k, Sk, xs, Ss, J, E):
+    """One RK4 step of x and of the first ``ncol`` columns of S = d x_{k+1} / d [x_k, u, Theta].
+
+    One row; ``k`` (4, 4), ``Sk`` (4, 4, 28), ``xs`` (4,), ``Ss`` (4, 28), ``J`` (4, 4) and
+    ``E`` (4, 28) are work arrays. Stage s: ``Sk_s = J(x_s) S_s + E(x_s)`` with
+    ``S_s = S_0 + c_s dt Sk_{s-1}``, ``S_0 = [I | 0 | 0]`` -- the derivative of the RK4 map.
+    """
     coef = (0.5, 0.5, 1.0)
+    for j in range(N_STATE):
+        xs[j] = x[j]
+        for c in range(ncol):
+            Ss[j, c] = 1.0 if c == j else 0.0
     for s in range(4):
         _derivative_row(xs, u, th, g_sign, k[s])
         _jac_and_forcing(xs, u, th, g_sign, J, E)
-        Sk[s] = J @ Ss + E
+        for a in range(N_STATE):
+            for c in range(ncol):
+                acc = E[a, c]
+                for b in range(N_STATE):
+                    acc += J[a, b] * Ss[b, c]
+                Sk[s, a, c] = acc
         if s < 3:
+            h = coef[s] * dt
             for j in range(N_STATE):
-                xs[j] = x[j] + coef[s] * dt * k[s, j]
-            Ss = S0 + coef[s] * dt * Sk[s]
+                xs[j] = x[j] + h * k[s, j]
+                for c in range(ncol):
+                    Ss[j, c] = (1.0 if c == j else 0.0) + h * Sk[s, j, c]
     for j in range(N_STATE):
         x_out[j] = x[j] + dt / 6.0 * (k[0, j] + 2.0 * k[1, j] + 2.0 * k[2, j] + k[3, j])
-    S_out[:, :] = S0 + dt / 6.0 * (Sk[0] + 2.0 * Sk[1] + 2.0 * Sk[2] + Sk[3])
+        for c in range(ncol):
+            S_out[j, c] = (1.0 if c == j else 0.0) + dt / 6.0 * (
+                Sk[0, j, c] + 2.0 * Sk[1, j, c] + 2.0 * Sk[2, j, c] + Sk[3, j, c]
+            )
 
 
 @numba.njit(cache=True)
 def _propagate(x, v, theta, dt, g_sign, joint, closed_loop, K, limits, x_out, F_out):
     """Mean and Jacobian of the F-16 models for a batch (see F16ProcessModel.propagate)."""
     n = x.shape[0]
-    S = np.empty((N_STATE, _NS))
+    S = np.zeros((N_STATE, _NS))
+    k = np.empty((4, N_STATE))
+    Sk = np.empty((4, N_STATE, _NS))
+    xs = np.empty(N_STATE)
+    Ss = np.empty((N_STATE, _NS))
+    J = np.empty((N_STATE, N_STATE))
+    E = np.empty((N_STATE, _NS))
     u = np.empty(N_INPUT)
     dudx = np.zeros((N_INPUT, N_STATE))
     x4 = np.empty(N_STATE)
     dim = x.shape[1]
+    # columns of the sensitivity needed: d/dx, + d/du (closed loop), + d/dTheta (joint)
+    ncol = _NS if joint else (N_STATE + N_INPUT if closed_loop else N_STATE)
     for i in range(n):
         th = x[i, N_STATE:] if joint else theta[0]
         if closed_loop:
@@ -188,21 +205,23 @@ def _propagate(x, v, theta, dt, g_sign, joint, closed_loop, K, limits, x_out, F_
         else:
             for a in range(N_INPUT):
                 u[a] = v[i, a]
-        _rk4_sensitivity(x[i, :N_STATE], u, th, dt, g_sign, x4, S)
+        _rk4_sensitivity(x[i, :N_STATE], u, th, dt, g_sign, ncol, x4, S, k, Sk, xs, Ss, J, E)
         F = F_out[i]
-        F[:, :] = 0.0
         for a in range(N_STATE):
             for b in range(N_STATE):
                 acc = S[a, b]
                 for c in range(N_INPUT):
                     acc += S[a, N_STATE + c] * dudx[c, b]  # chain rule through u = sat(-K(x - x_d))
                 F[a, b] = acc
-        x_out[i, :N_STATE] = x4
+            x_out[i, a] = x4[a]
         if joint:
-            F[:N_STATE, N_STATE:] = S[:, N_STATE + N_INPUT:]
-            for j in range(N_STATE, dim):
-                F[j, j] = 1.0
-                x_out[i, j] = x[i, j]  # random walk: Theta_{k+1} = Theta_k (+ noise)
+            for a in range(N_STATE):
+                for c in range(N_THETA):
+                    F[a, N_STATE + c] = S[a, N_STATE + N_INPUT + c]
+            for a in range(N_STATE, dim):
+                for b in range(dim):
+                    F[a, b] = 1.0 if a == b else 0.0
+                x_out[i, a] = x[i, a]  # random walk: Theta_{k+1} = Theta_k (+ noise)
 
 
 def regressor_t(x: npt.ArrayLike, u: npt.ArrayLike, *, g_sign: float = G_SIGN_DEFAULT) -> Array:
@@ -259,6 +278,8 @@ class F16ProcessModel:
         4, or 26 for ``"joint"``.
     dim_u : int
         2 (applied input) or 4 (reference).
+    n_dynamic : int
+        4: the rows of ``F`` after the aircraft state (Theta, joint model) are the identity.
     """
 
     def __init__(
@@ -291,6 +312,7 @@ class F16ProcessModel:
         self.action_limits = lim
         self._joint, self._closed_loop = model == "joint", not self.use_input
         self.dim_x = N_STATE + (N_THETA if model == "joint" else 0)
+        self.n_dynamic = N_STATE  # Theta (joint) is a random walk: identity rows of F
         self.dim_u = N_INPUT if self.use_input else N_STATE
 
     def propagate(self, x: Array, u: Array, dt: float) -> tuple[Array, Array]:

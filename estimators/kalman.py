@@ -116,6 +116,10 @@ class ProcessModel(Protocol):
     A model may also offer ``propagate_into(x, u, dt, x_out, F_out)``: the same without checks,
     writing into the given C-contiguous float64 arrays. :class:`BatchEKF` then uses it on its
     hot path (``u`` is checked for shape only; a non-finite ``u`` is caught afterwards).
+
+    A model whose last states are random walks (rows of ``F`` equal to the identity, e.g. the
+    parameters of an augmented state) may declare ``n_dynamic``, the number of leading states
+    with other dynamics; the filter then skips the identity rows in ``F P F^T``.
     """
 
     dim_x: int
@@ -208,36 +212,98 @@ _OK, _BAD_INPUT, _NOT_PD, _NON_FINITE = 0, 1, 2, 3
 
 
 @numba.njit(cache=True)
-def _predict_cov(x_next, F, P, Q, out):
-    """P^- = F P F^T + Q (Simon (5.19)), symmetrised; status _NON_FINITE if x^- or P^- is not finite."""
+def _predict_cov(x_next, F, P, Q, n_dyn, out):
+    """P^- = F P F^T + Q (Simon (5.19)), symmetrised; status _NON_FINITE if x^- or P^- is not finite.
+
+    The rows ``n_dyn:`` of F are the identity (random-walk states), so only ``F[:n_dyn]``
+    enters: with ``G = F[:n_dyn] P`` the blocks are ``G F[:n_dyn]^T``, ``G[:, n_dyn:]`` and
+    ``P[n_dyn:, n_dyn:]`` -- O(n_dyn d^2) instead of O(d^3).
+    """
+    d = P.shape[1]
+    G = np.empty((n_dyn, d))
     for i in range(P.shape[0]):
-        for a in range(x_next.shape[1]):
+        for a in range(d):
             if not math.isfinite(x_next[i, a]):
                 return _NON_FINITE
-        Pi = F[i] @ P[i] @ F[i].T + Q
-        for a in range(Pi.shape[0]):
-            for b in range(Pi.shape[1]):
-                if not math.isfinite(Pi[a, b]):
+        Fi, Pi, oi = F[i], P[i], out[i]
+        for a in range(n_dyn):  # G = F[:n_dyn] P
+            for b in range(d):
+                acc = 0.0
+                for c in range(d):
+                    acc += Fi[a, c] * Pi[c, b]
+                G[a, b] = acc
+        for a in range(n_dyn):
+            for b in range(a + 1):  # dynamic block G F^T, lower triangle
+                acc = 0.0
+                for c in range(d):
+                    acc += G[a, c] * Fi[b, c]
+                v = acc + 0.5 * (Q[a, b] + Q[b, a])
+                oi[a, b] = v
+                oi[b, a] = v
+            for b in range(n_dyn, d):  # cross block
+                v = G[a, b] + 0.5 * (Q[a, b] + Q[b, a])  # F[b] = e_b for a static b
+                oi[a, b] = v
+                oi[b, a] = v
+        for a in range(n_dyn, d):  # static block
+            for b in range(n_dyn, a + 1):
+                v = 0.5 * (Pi[a, b] + Pi[b, a]) + 0.5 * (Q[a, b] + Q[b, a])
+                oi[a, b] = v
+                oi[b, a] = v
+        for a in range(d):
+            for b in range(d):
+                if not math.isfinite(oi[a, b]):
                     return _NON_FINITE
-                out[i, a, b] = 0.5 * (Pi[a, b] + Pi[b, a])
     return _OK
 
 
 @numba.njit(cache=True)
-def _update(x, P, z, H, HT, R, gain_mask, x_out, P_out, y_out, S_out, K_out):
-    """Measurement update with the Joseph form, for every row; returns a status code."""
-    n, dim_x = x.shape
+def _update(x, P, z, H, HT, sel, R, gain_mask, x_out, P_out, y_out, S_out, K_out):
+    """Measurement update with the Joseph form, for every row; returns a status code.
+
+    ``sel[a]`` is the state row ``a`` of H selects when H is a selection matrix (its rows unit
+    vectors; then H P, H x and A H^T are row / column picks), ``sel[0] = -1`` otherwise.
+    """
+    picks = sel[0] >= 0
+    n, d = x.shape
     m = z.shape[1]
-    eye = np.eye(dim_x)
     L = np.zeros((m, m))
+    w = np.empty(m)
+    HP = np.empty((m, d))
+    A = np.empty((d, d))
+    AHt = np.empty((d, m))
+    KR = np.empty((d, m))
     for i in range(n):
+        Pi, xi, K, S, y = P[i], x[i], K_out[i], S_out[i], y_out[i]
         for a in range(m):
             if not math.isfinite(z[i, a]):
                 return _BAD_INPUT
-        y = z[i] - H @ x[i]  # innovation
-        PHt = P[i] @ HT  # (dim_x, m)
-        S = H @ PHt + R  # innovation covariance
-        S = 0.5 * (S + S.T)
+            acc = z[i, a]
+            if picks:
+                acc -= xi[sel[a]]
+            else:
+                for c in range(d):
+                    acc -= H[a, c] * xi[c]
+            y[a] = acc  # innovation y = z - H x
+        for a in range(m):  # HP = H P
+            for b in range(d):
+                if picks:
+                    HP[a, b] = Pi[sel[a], b]
+                else:
+                    acc = 0.0
+                    for c in range(d):
+                        acc += H[a, c] * Pi[c, b]
+                    HP[a, b] = acc
+        for a in range(m):  # S = H P H^T + R, symmetrised
+            for b in range(a + 1):
+                if picks:
+                    acc = HP[a, sel[b]]
+                else:
+                    acc = 0.0
+                    for c in range(d):
+                        acc += HP[a, c] * H[b, c]
+                v = acc + 0.5 * (R[a, b] + R[b, a])
+                S[a, b] = v
+                S[b, a] = v
         # Cholesky factor S = L L^T; a non-positive pivot means S is not positive definite
         for a in range(m):
             acc = S[a, a]
@@ -251,12 +317,10 @@ def _update(x, P, z, H, HT, R, gain_mask, x_out, P_out, y_out, S_out, K_out):
                 for c in range(a):
                     acc2 -= L[b, c] * L[a, c]
                 L[b, a] = acc2 / L[a, a]
-        # K = P H^T S^-1: solve L L^T K^T = (P H^T)^T column by column
-        K = np.empty((dim_x, m))
-        for r in range(dim_x):
-            w = np.empty(m)
-            for a in range(m):  # forward: L w = PHt[r]
-                acc = PHt[r, a]
+        # K = P H^T S^-1: solve L L^T K^T = (H P) column by column (P symmetric: P H^T = (H P)^T)
+        for r in range(d):
+            for a in range(m):  # forward: L w = (P H^T)[r]
+                acc = HP[a, r]
                 for c in range(a):
                     acc -= L[a, c] * w[c]
                 w[a] = acc / L[a, a]
@@ -267,26 +331,64 @@ def _update(x, P, z, H, HT, R, gain_mask, x_out, P_out, y_out, S_out, K_out):
                 K[r, a] = acc / L[a, a]
             for a in range(m):
                 K[r, a] *= gain_mask[r]  # consider (frozen) states get no correction
-        xi = x[i] + K @ y
-        IKH = eye - K @ H
-        # Joseph form (I - KH) P (I - KH)^T + K R K^T: a sum of positive semi-definite terms, so
-        # it stays symmetric PSD in floating point, and it is valid for any gain, the masked
-        # (non-optimal) one of consider states included. The short form (I - KH) P holds for
-        # the optimal gain only and can lose definiteness when P is far larger than R (the joint
-        # filter's wide parameter prior) [3], [1, ch. 7].
-        Pi = IKH @ P[i] @ IKH.T + K @ R @ K.T
-        for a in range(dim_x):
-            if not math.isfinite(xi[a]):
+        for r in range(d):
+            acc = xi[r]
+            for a in range(m):
+                acc += K[r, a] * y[a]
+            x_out[i, r] = acc  # x + K y
+        # Joseph form (I - KH) P (I - KH)^T + K R K^T, evaluated as A = P - K (H P) = (I - KH) P
+        # and A (I - KH)^T = A - (A H^T) K^T: the same product, in O(m d^2) instead of O(d^3).
+        # It is a sum of positive semi-definite terms and is valid for any gain, the masked
+        # (non-optimal) one of consider states included; the short form (I - KH) P holds for
+        # the optimal gain only, so first-order gain errors (rounding, the mask) become
+        # first-order covariance errors, and it can lose definiteness when P is far larger than
+        # R (the joint filter's wide parameter prior) [3], [1, ch. 7].
+        for a in range(d):
+            for b in range(d):
+                acc = Pi[a, b]
+                for c in range(m):
+                    acc -= K[a, c] * HP[c, b]
+                A[a, b] = acc
+        for a in range(d):
+            for c in range(m):
+                acc = 0.0
+                acc2 = 0.0
+                if picks:
+                    acc = A[a, sel[c]]
+                else:
+                    for b in range(d):
+                        acc += A[a, b] * HT[b, c]
+                for b in range(m):
+                    acc2 += K[a, b] * R[b, c]
+                AHt[a, c] = acc
+                KR[a, c] = acc2
+        Po = P_out[i]
+        for a in range(d):
+            for b in range(a + 1):
+                v1 = A[a, b]
+                v2 = A[b, a]
+                for c in range(m):
+                    v1 += -AHt[a, c] * K[b, c] + KR[a, c] * K[b, c]
+                    v2 += -AHt[b, c] * K[a, c] + KR[b, c] * K[a, c]
+                v = 0.5 * (v1 + v2)
+                Po[a, b] = v
+                Po[b, a] = v
+        for a in range(d):
+            if not math.isfinite(x_out[i, a]):
                 return _NON_FINITE
-            x_out[i, a] = xi[a]
-            for b in range(dim_x):
-                if not math.isfinite(Pi[a, b]):
+            for b in range(d):
+                if not math.isfinite(Po[a, b]):
                     return _NON_FINITE
-                P_out[i, a, b] = 0.5 * (Pi[a, b] + Pi[b, a])
-        y_out[i] = y
-        S_out[i] = S
-        K_out[i] = K
     return _OK
+
+
+@numba.njit(cache=True)
+def _predict_update(x_next, F, P, Q, n_dyn, z, H, HT, sel, R, gain_mask, P_prior, x_out, P_out, y_out, S_out, K_out):
+    """_predict_cov then _update in one call (BatchEKF.predict_update); returns (stage, status)."""
+    status = _predict_cov(x_next, F, P, Q, n_dyn, P_prior)
+    if status != _OK:
+        return 0, status
+    return 1, _update(x_next, P_prior, z, H, HT, sel, R, gain_mask, x_out, P_out, y_out, S_out, K_out)
 
 
 class BatchEKF:
@@ -371,10 +473,17 @@ class BatchEKF:
             raise ValueError(f"`H` must have shape (dim_z, {self.dim_x}), got {H.shape}")
         self.H = np.ascontiguousarray(H)
         self._HT = np.ascontiguousarray(H.T)
+        # a selection H (rows unit vectors) is applied by picking entries in the kernel
+        unit_rows = np.all((H == 0.0) | (H == 1.0), axis=1) & (np.sum(H == 1.0, axis=1) == 1)
+        self._sel = np.argmax(H, axis=1).astype(np.int64) if np.all(unit_rows) else np.full(max(H.shape[0], 1), -1, dtype=np.int64)
         self.dim_z = H.shape[0]
         self._gain_mask = np.ones(self.dim_x)
         # optional unchecked kernel of the model: propagate_into(x, u, dt, x_out, F_out)
         self._propagate_into = getattr(process_model, "propagate_into", None)
+        n_dyn = getattr(process_model, "n_dynamic", self.dim_x)
+        if not isinstance(n_dyn, (int, np.integer)) or not 1 <= n_dyn <= self.dim_x:
+            raise ValueError(f"`process_model.n_dynamic` must be an int in [1, {self.dim_x}], got {n_dyn!r}")
+        self._n_dynamic = int(n_dyn)
         self.R = R  # validated by the setters
         self.Q = Q
         if not (isinstance(dt, (int, float, np.floating)) and math.isfinite(dt) and dt > 0):
@@ -475,7 +584,7 @@ class BatchEKF:
             x_next = np.ascontiguousarray(x_next, dtype=np.float64)
             F = np.ascontiguousarray(F, dtype=np.float64)
         P_next = np.empty_like(self.P)
-        if _predict_cov(x_next, F, self.P, self._Q, P_next) != _OK:
+        if _predict_cov(x_next, F, self.P, self._Q, self._n_dynamic, P_next) != _OK:
             if not np.isfinite(u).all():
                 raise ValueError(f"`u` must be finite, got {u}")
             raise FilterDivergenceError(
@@ -511,7 +620,7 @@ class BatchEKF:
             raise ValueError(f"`z` must have shape ({n}, {self.dim_z}), got {z.shape}")
         x_new, P_new = np.empty_like(self.x), np.empty_like(self.P)
         y, S, K = np.empty_like(self.y), np.empty_like(self.S), np.empty_like(self.K)
-        status = _update(self.x, self.P, z, self.H, self._HT, self._R, self._gain_mask, x_new, P_new, y, S, K)
+        status = _update(self.x, self.P, z, self.H, self._HT, self._sel, self._R, self._gain_mask, x_new, P_new, y, S, K)
         if status == _BAD_INPUT:
             raise ValueError(f"`z` must be finite, got {z}")
         if status == _NOT_PD:
@@ -523,6 +632,63 @@ class BatchEKF:
             raise FilterDivergenceError("BatchEKF.update: the posterior is non-finite; the filter has diverged")
         self.x, self.P, self.y, self.S, self.K = x_new, P_new, y, S, K
         self.x_post, self.P_post = x_new.copy(), P_new.copy()
+        self._log_likelihood = None
+        self._mahalanobis = None
+
+    def predict_update(self, u: npt.ArrayLike | None, z: npt.ArrayLike) -> None:
+        """:meth:`predict` with ``u``, then :meth:`update` with ``z``, with one Python round trip.
+
+        The result, the stored attributes and the errors are those of the two calls in turn
+        (the hot path of the wrappers: one kernel call after the model's).
+
+        Parameters
+        ----------
+        u : array_like of shape (n_batch, dim_u) or None
+        z : array_like of shape (n_batch, dim_z)
+
+        Raises
+        ------
+        ValueError, FilterDivergenceError
+            As :meth:`predict` and :meth:`update`; on any error the filter keeps its state from
+            before the call.
+        """
+        n = self.n_batch
+        u = self._no_input if u is None else np.ascontiguousarray(u, dtype=np.float64)
+        z = np.ascontiguousarray(z, dtype=np.float64)
+        if u.shape != (n, self.dim_u):
+            raise ValueError(f"`u` must have shape ({n}, {self.dim_u}), got {u.shape}")
+        if z.shape != (n, self.dim_z):
+            raise ValueError(f"`z` must have shape ({n}, {self.dim_z}), got {z.shape}")
+        fast = self._propagate_into
+        if fast is None:
+            x_prior, P_prior = self.x, self.P
+            self.predict(u)
+            try:
+                self.update(z)
+            except (ValueError, FilterDivergenceError):
+                self.x, self.P = x_prior, P_prior
+                raise
+            return
+        x_next, F = np.empty_like(self.x), np.empty_like(self.P)
+        fast(self.x, u, self.dt, x_next, F)
+        P_prior, x_new, P_new = np.empty_like(self.P), np.empty_like(self.x), np.empty_like(self.P)
+        y, S, K = np.empty_like(self.y), np.empty_like(self.S), np.empty_like(self.K)
+        stage, status = _predict_update(
+            x_next, F, self.P, self._Q, self._n_dynamic, z, self.H, self._HT, self._sel, self._R, self._gain_mask, P_prior, x_new, P_new, y, S, K
+        )
+        if status != _OK:
+            if stage == 0 and not np.isfinite(u).all():
+                raise ValueError(f"`u` must be finite, got {u}")
+            if status == _BAD_INPUT:
+                raise ValueError(f"`z` must be finite, got {z}")
+            where = "predict" if stage == 0 else "update"
+            raise FilterDivergenceError(
+                f"BatchEKF.predict_update ({where}): non-finite state or covariance, or an innovation "
+                "covariance that is not positive definite; the filter has diverged"
+            )
+        self.F, self.x_prior, self.P_prior = F, x_next, P_prior
+        self.x_post, self.P_post, self.y, self.S, self.K = x_new, P_new, y, S, K
+        self.x, self.P = x_new.copy(), P_new.copy()
         self._log_likelihood = None
         self._mahalanobis = None
 

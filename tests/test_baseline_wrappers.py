@@ -140,10 +140,10 @@ def test_divergence_ends_the_episode_and_the_next_reset_recovers(monkeypatch: py
     env = EKFWrapper(gym.make("F16Lateral-v0"), model="joint")
     env.reset(seed=0)
 
-    def boom(u=None):
+    def boom(u=None, z=None):
         raise FilterDivergenceError("test")
 
-    monkeypatch.setattr(env.filter, "predict", boom)
+    monkeypatch.setattr(env.filter, "predict_update", boom)
     obs, _, terminated, _, info = env.step(np.zeros(2, dtype=np.float32))
     assert terminated and info["termination_reason"].startswith("estimator diverged")
     assert np.all(np.isfinite(obs["x_hat"])) and np.all(np.isfinite(info["x_hat"]))

@@ -36,10 +36,12 @@ def _filterpy(F, B, H, Q, R, x0, P0) -> KalmanFilter:
     return kf
 
 
-@pytest.mark.parametrize("make_model", ["linear", "function"])
-def test_matches_filterpy_step_by_step(make_model: str) -> None:
+@pytest.mark.parametrize(("make_model", "dense_h"), [("linear", False), ("function", False), ("linear", True)])
+def test_matches_filterpy_step_by_step(make_model: str, dense_h: bool) -> None:
     rng = np.random.default_rng(0)
     F, B, H, Q, R, P0 = _linear_case(rng)
+    if dense_h:  # a general H (not a selection of states): the kernel's matrix path
+        H = rng.standard_normal((2, 4))
     n = 3
     x0 = rng.standard_normal((n, 4))
     if make_model == "linear":
@@ -71,6 +73,55 @@ def test_matches_filterpy_step_by_step(make_model: str) -> None:
                 worst = max(worst, float(np.abs(ours - theirs).max()))
             worst = max(worst, abs(ekf.log_likelihood[i] - kf.log_likelihood), abs(ekf.mahalanobis[i] - kf.mahalanobis))
     assert worst < 1e-10
+
+
+class _RandomWalkTail(LinearProcessModel):
+    """A linear model whose last two states are random walks, declared by ``n_dynamic``."""
+
+    n_dynamic = 2
+
+
+@pytest.mark.parametrize("predict_update", [False, True])
+def test_random_walk_rows_and_fused_step_match_the_generic_filter(predict_update: bool) -> None:
+    rng = np.random.default_rng(5)
+    F, B, H, Q, R, P0 = _linear_case(rng)
+    F[2:] = np.eye(4)[2:]  # identity rows: the declared random walks
+    B[2:] = 0.0
+    P0 = P0 + 0.3 * np.ones((4, 4))  # cross-covariances between the blocks
+    args = dict(H=np.array([[1.0, 0.0, 0.5, 0.0], [0.0, 1.0, 0.0, 1.0]]), R=R, Q=Q, x0=np.ones(4), P0=P0, dt=1.0)
+    blocked = BatchEKF(process_model=_RandomWalkTail(F, B), **args)
+    generic = BatchEKF(process_model=LinearProcessModel(F, B), **args)
+    for _ in range(30):
+        u, z = rng.standard_normal((1, 2)), rng.standard_normal((1, 2))
+        generic.predict(u)
+        if predict_update:
+            blocked.predict_update(u, z)
+        else:
+            blocked.predict(u)
+            np.testing.assert_allclose(blocked.P_prior, generic.P_prior, atol=1e-13)
+            blocked.update(z)
+        generic.update(z)
+        for name in ("x_prior", "P_prior", "x_post", "P_post", "x", "P", "K", "y", "S"):
+            np.testing.assert_allclose(getattr(blocked, name), getattr(generic, name), atol=1e-12, err_msg=name)
+
+
+def test_frozen_states_are_not_corrected_and_keep_a_valid_covariance() -> None:
+    rng = np.random.default_rng(6)
+    F, B, H, Q, R, P0 = _linear_case(rng)
+    P0 = P0 + 0.3 * np.ones((4, 4))
+    ekf = BatchEKF(process_model=LinearProcessModel(np.eye(4)), H=H, R=R, Q=np.zeros((4, 4)), x0=np.zeros(4), P0=P0, dt=1.0)
+    ekf.frozen = np.array([False, False, True, True])
+    P_prior = ekf.P[0].copy()
+    ekf.update(np.ones((1, 2)))
+    np.testing.assert_array_equal(ekf.x[0, 2:], 0.0)  # consider states: no correction
+    # Joseph form with the masked gain, computed directly
+    K = P_prior @ H.T @ np.linalg.inv(H @ P_prior @ H.T + R)
+    K[2:] = 0.0
+    ikh = np.eye(4) - K @ H
+    np.testing.assert_allclose(ekf.P[0], ikh @ P_prior @ ikh.T + K @ R @ K.T, atol=1e-12)
+    assert np.linalg.eigvalsh(ekf.P[0]).min() > 0
+    with pytest.raises(ValueError, match=r"`frozen` must be a bool array of shape \(4,\)"):
+        ekf.frozen = np.array([1, 0, 0, 0])
 
 
 def test_joseph_form_equals_simple_form_for_optimal_gain() -> None:
