@@ -627,6 +627,17 @@ class CLOEEstimator:
         self._taui = np.zeros((n, 2))
         self._taum_next = np.zeros((n, N_STATE))
         self._u0 = np.zeros((n, 2))
+        self._taui_k = np.zeros((n, 2))
+        self._applied = input_source == "applied"
+        self._tau_in = tau_site == "input"
+        self._static = (
+            self._bcode, float(basis.g_sign), self._icfg, self._cfg, self.gamma, self.noise_cov, self._winv,
+            self._lo, self._hi, self.K, self.reset_times,
+        )  # fmt: skip
+        self._state = (
+            self._y, self._theta, self._h, self._P, self._free, self._l, self._t, self._lam_f, self.n_guard,
+            self._e, self._pvec, self._growth,
+        )  # fmt: skip
         self.reset_theta()
 
     # ------------------------------------------------------------------ state
@@ -652,6 +663,8 @@ class CLOEEstimator:
         self.n_guard[:] = 0
 
     def _batch(self, name: str, value: npt.ArrayLike, width: int) -> Array:
+        if type(value) is np.ndarray and value.dtype == np.float64 and value.shape == (self.n_batch, width):
+            return value  # fast path: already a float64 batch of the right shape
         arr = np.asarray(value, dtype=np.float64)
         if arr.ndim == 1 and self.n_batch == 1:
             arr = arr[None, :]
@@ -735,23 +748,23 @@ class CLOEEstimator:
             If an array has the wrong shape, or ``u`` is missing for the "applied" source.
         """
         z_next = self._batch("z_next", z_next, N_STATE)
-        if self._icfg[0] == 0:
+        if self._applied:
             if u is None:
                 raise ValueError("`u` (the applied input) is required with input_source='applied'")
             u = self._batch("u", u, 2)
         else:
             u = self._u0
-        taui_k = self._taui.copy() if tau is not None and self.tau_site == "input" else self._taui
         if tau is not None:
-            self._set_tau(tau)
-        xd_k = self._xd
-        _cloe_step(
-            self._bcode, self.basis.g_sign, self._icfg, self._cfg, self.gamma, self.noise_cov, self._winv,
-            self._lo, self._hi, self.K, self.reset_times,
-            self._y, self._theta, self._h, self._P, self._free, self._l, self._t, self._lam_f, self.n_guard, self._e,
-            self._pvec, self._growth,
-            z_next, u, xd_k, self._taum, taui_k, self._taum_next,
-        )  # fmt: skip
+            if self._tau_in:
+                self._taui_k[:] = self._taui  # tau at t_k, for the model input of this step
+                self._set_tau(tau)
+                taui_k = self._taui_k
+            else:
+                self._set_tau(tau)
+                taui_k = self._taui
+        else:
+            taui_k = self._taui
+        _cloe_step(*self._static, *self._state, z_next, u, self._xd, self._taum, taui_k, self._taum_next)
         self._taum[:] = self._taum_next
         if x_d is not None:
             self._xd[:] = self._batch("x_d", x_d, N_STATE)
