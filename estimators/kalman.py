@@ -6,15 +6,19 @@ Contents
 - :class:`LinearProcessModel` -- ``x_{k+1} = F x_k + B u_k`` (tests, smoother checks).
 - :class:`FunctionProcessModel` -- a process model from two callables (transition, Jacobian).
 - :class:`BatchEKF` -- the filter: separate :meth:`~BatchEKF.predict` and
-  :meth:`~BatchEKF.update`, with the filterpy attributes ``x P F Q H R y S K`` and the copies
-  ``x_prior P_prior x_post P_post``.
+  :meth:`~BatchEKF.update` (and :meth:`~BatchEKF.predict_update`, both in one call), with the
+  filterpy attributes ``x P F Q H R y S K``, the copies ``x_prior P_prior x_post P_post``, and
+  Schmidt consider states (:attr:`~BatchEKF.frozen`).
 - :class:`FilterDivergenceError` -- raised when the filter produces a non-finite number.
 - :func:`check_covariance` -- shape / symmetry / semi-definiteness check naming the argument.
 
 Every array carries a leading batch axis: ``x`` is ``(n_batch, dim_x)``, ``P`` is
 ``(n_batch, dim_x, dim_x)``. ``Q``, ``R`` and ``H`` are shared by the whole batch. A single
-filter is a batch of one; the numerics of predict and update are numba kernels, so one step of
-a 26-state filter costs a few microseconds rather than the tens of a chain of numpy calls.
+filter is a batch of one; the numerics of predict and update are numba kernels (written as
+loops: O(m d^2) for the update, selection matrices H and random-walk rows of F exploited), so a
+predict + update of the 26-state joint F-16 filter costs about 20 us and of the 4-state one
+about 10 us on this project's 2-core machine (``benchmarks/bench_kalman.py --speed`` gives the
+wrapper figures).
 
 Divergence policy: the filter **raises** :class:`FilterDivergenceError` as soon as ``x`` or
 ``P`` would become non-finite (or the innovation covariance ``S`` stops being positive
