@@ -150,7 +150,20 @@ class EKFWrapper(EstimatorWrapper):
         self._reference_prev = np.zeros(N_STATE)
 
     def reset(self, *, seed: int | None = None, options: dict | None = None) -> tuple[Any, dict]:
-        """Reset env and filter; ``Theta_hat`` restarts too on ``seed`` or ``options["reset_estimator"]``."""
+        """Reset env and filter; ``Theta_hat`` restarts too on ``seed`` or ``options["reset_estimator"]``.
+
+        Parameters
+        ----------
+        seed : int, optional
+            Seed of the env's episode; a seeded reset also restarts ``Theta_hat`` (reproducible).
+        options : dict, optional
+            The env's options, plus ``"reset_estimator"`` (bool).
+
+        Returns
+        -------
+        observation, info
+            As :meth:`estimators.wrapper_base.EstimatorWrapper.reset`.
+        """
         self._seeded_reset = seed is not None
         return super().reset(seed=seed, options=options)
 
@@ -222,11 +235,22 @@ class EKFWrapper(EstimatorWrapper):
         return out
 
     def save(self, path: str) -> None:
-        """Write the filter's mean and covariance (``Theta_hat`` included) to an ``.npz`` file."""
+        """Write the filter's mean and covariance (``Theta_hat`` included) to an ``.npz`` file.
+
+        Parameters
+        ----------
+        path : str or path-like
+            File to write (``numpy.savez``).
+        """
         np.savez(path, model=self.model, x=self._filter.x, P=self._filter.P)
 
     def load(self, path: str) -> None:
         """Restore what :meth:`save` wrote.
+
+        Parameters
+        ----------
+        path : str or path-like
+            File written by :meth:`save`.
 
         Raises
         ------

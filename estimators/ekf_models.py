@@ -82,7 +82,7 @@ __all__ = [
 
 Array = npt.NDArray[np.float64]
 ModelName = Literal["true", "nominal", "joint"]
-MODELS: Final = ("true", "nominal", "joint")
+MODELS: Final = ("true", "nominal", "joint")  # the process models of make_f16_ekf
 
 # The linear part of THETA_TRUE: the f and g coefficients (entries 16..21) set to zero.
 THETA_NOMINAL: Final = np.concatenate([THETA_TRUE[:16], np.zeros(6)])
@@ -344,9 +344,22 @@ class F16ProcessModel:
         return x_next, F
 
     def propagate_into(self, x: Array, u: Array, dt: float, x_out: Array, F_out: Array) -> None:
-        """Unchecked :meth:`propagate` writing into ``x_out`` (n, dim_x) and ``F_out`` (n, dim_x, dim_x).
+        """Unchecked :meth:`propagate` writing into preallocated arrays (the filter's hot path).
 
-        All arrays must be C-contiguous float64 of those shapes (the filter's hot path).
+        Parameters
+        ----------
+        x : ndarray of shape (n_batch, dim_x)
+        u : ndarray of shape (n_batch, dim_u)
+        dt : float
+            Step, s.
+        x_out : ndarray of shape (n_batch, dim_x)
+            Receives the new mean.
+        F_out : ndarray of shape (n_batch, dim_x, dim_x)
+            Receives the Jacobian.
+
+        Notes
+        -----
+        All arrays must be C-contiguous float64 of those shapes; nothing is checked.
         """
         _propagate(x, u, self.theta, dt, self.g_sign, self._joint, self._closed_loop, self.K, self.action_limits, x_out, F_out)
 

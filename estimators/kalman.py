@@ -171,7 +171,20 @@ class LinearProcessModel:
         self.dim_x, self.dim_u = F.shape[0], B.shape[1]
 
     def propagate(self, x: Array, u: Array, dt: float) -> tuple[Array, Array]:
-        """See :meth:`ProcessModel.propagate`."""
+        """Advance ``x`` one step: ``x F^T + u B^T`` and the (constant) Jacobian ``F``.
+
+        Parameters
+        ----------
+        x : ndarray of shape (n_batch, dim_x)
+        u : ndarray of shape (n_batch, dim_u)
+        dt : float
+            Ignored (F and B are discrete).
+
+        Returns
+        -------
+        x_next : ndarray of shape (n_batch, dim_x)
+        F : ndarray of shape (n_batch, dim_x, dim_x)
+        """
         x_next = x @ self.F.T + u @ self.B.T
         return x_next, np.broadcast_to(self.F, (x.shape[0],) + self.F.shape)
 
@@ -203,7 +216,20 @@ class FunctionProcessModel:
         self.dim_x, self.dim_u = int(dim_x), int(dim_u)
 
     def propagate(self, x: Array, u: Array, dt: float) -> tuple[Array, Array]:
-        """See :meth:`ProcessModel.propagate`."""
+        """Evaluate ``fx`` and ``F_jacobian`` at ``(x, u, dt)``.
+
+        Parameters
+        ----------
+        x : ndarray of shape (n_batch, dim_x)
+        u : ndarray of shape (n_batch, dim_u)
+        dt : float
+            Step, s.
+
+        Returns
+        -------
+        x_next : ndarray of shape (n_batch, dim_x)
+        F : ndarray of shape (n_batch, dim_x, dim_x)
+        """
         return self.fx(x, u, dt), self.F_jacobian(x, u, dt)
 
 
@@ -522,7 +548,20 @@ class BatchEKF:
         self._R = np.ascontiguousarray(check_covariance(value, "R", self.dim_z))
 
     def reset(self, *, x0: npt.ArrayLike, P0: npt.ArrayLike) -> None:
-        """Restart the filter from ``x0``, ``P0`` (shapes as in the constructor)."""
+        """Restart the filter from ``x0``, ``P0``.
+
+        Parameters
+        ----------
+        x0 : array_like of shape (dim_x,) or (n_batch, dim_x)
+            Mean.
+        P0 : array_like of shape (dim_x, dim_x) or (n_batch, dim_x, dim_x)
+            Covariance (symmetric positive semi-definite).
+
+        Raises
+        ------
+        ValueError
+            On a wrong shape, non-finite entries or an invalid covariance.
+        """
         n, d = self.n_batch, self.dim_x
         x0 = np.array(x0, dtype=np.float64)
         if x0.shape not in ((d,), (n, d)):

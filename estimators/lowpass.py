@@ -77,7 +77,17 @@ class LowPassFilter:
         self.y = None
 
     def update(self, z: npt.ArrayLike) -> Array:
-        """Filter one measurement, eq. (1); returns ``y_k`` of shape (n_batch, dim).
+        """Filter one measurement, eq. (1).
+
+        Parameters
+        ----------
+        z : array_like of shape (n_batch, dim)
+            The newest measurement.
+
+        Returns
+        -------
+        ndarray of shape (n_batch, dim)
+            ``y_k`` (the filter's own state array: copy it to keep it).
 
         Raises
         ------

@@ -165,3 +165,12 @@ def test_noise_free_env_and_bad_arguments() -> None:
         LowPassWrapper(gym.make("F16Lateral-v0"), cutoff_hz=0.0)
     env = EKFWrapper(gym.make("F16Lateral-v0"), model="nominal", process_noise=0.01)
     assert env._saved_kwargs["model"] == "nominal" and env._saved_kwargs["process_noise"] == 0.01
+
+
+def test_docstring_examples_run() -> None:
+    import doctest
+
+    import estimators.baseline_wrappers as module
+
+    result = doctest.testmod(module, optionflags=doctest.NORMALIZE_WHITESPACE)
+    assert result.attempted > 0 and result.failed == 0
