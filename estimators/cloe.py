@@ -131,12 +131,12 @@ def _rhs(phi, theta, out):
 @numba.njit(cache=True)
 def _cloe_step(
     bcode, g_sign, icfg, cfg, gamma, weight, winv, lo, hi, K, reset_times,
-    y, theta, h, P, free, lfilt, t, lam_f, n_guard, e_out, pvec, growth,
+    y, theta, h, P, free, lfilt, t, lam_f, n_guard, e_out, pvec, growth, phi_out,
     z_next, u, xd, taum, taui, taum_next,
 ):  # fmt: skip
     """Advance every row of the batch by one step (see the module docstring)."""
     n, p = theta.shape
-    input_mode, reg_mode, law, track_info = icfg[0], icfg[1], icfg[2], icfg[3]
+    input_mode, reg_mode, law, track_info, adapt = icfg[0], icfg[1], icfg[2], icfg[3], icfg[4]
     dt, lam = cfg[_DT], cfg[_LAM]
     m_in = u.shape[1] if input_mode == 0 else (K.shape[0] if input_mode == 1 else 4)
     inp = np.empty(m_in)
@@ -169,6 +169,9 @@ def _cloe_step(
         yi, thi, hi_, Pi = y[i], theta[i], h[i], P[i]
         _basis_input(input_mode, yi, u[i], xd[i], taum[i], taui[i], K, inp)
         _regressor(bcode, yi, inp, g_sign, phi)
+        for k in range(p):
+            for j in range(4):
+                phi_out[i, k, j] = phi[k, j]
         if reg_mode == 0:
             # (14) h exactly (ZOH), (16) y with l under a first-order hold (see state_param)
             for k in range(p):
@@ -264,6 +267,14 @@ def _cloe_step(
                     q_vec[j] = q_sched * cfg[_QSHAPE + j]
                 ok = _joint_gn_row(y_pred, thi, mm, nmat, Pi, weight, x_tau, q_vec, lam_f[i], y_new, th_new)
                 _project_row(th_new, lo, hi)
+                if adapt == 0:  # frozen: Theta_hat and its covariance stay, no cross-covariance
+                    for k in range(p):
+                        th_new[k] = thi[k]
+                        for r in range(p):
+                            Pi[4 + k, 4 + r] = pa_old[4 + k, 4 + r]
+                        for j in range(4):
+                            Pi[j, 4 + k] = 0.0
+                            Pi[4 + k, j] = 0.0
                 fine = ok
                 for r in range(p + 4):
                     if not (Pi[r, r] > 0.0):
@@ -331,6 +342,11 @@ def _cloe_step(
         for k in range(p):
             th_new[k] = thi[k] + dth[k]
         _project_row(th_new, lo, hi)
+        if adapt == 0:  # frozen: no update of Theta_hat or of its covariance / information
+            for k in range(p):
+                th_new[k] = thi[k]
+                for q in range(p):
+                    Pi[k, q] = p_old[k, q]
         # ---- the model after the update, and the output injection
         ell = cfg[_INJ1] + (cfg[_INJ0] - cfg[_INJ1]) * math.exp(-t[i] / cfg[_INJ_T])
         if reg_mode == 1:  # the injection out-runs any instability of the estimated model
@@ -583,7 +599,7 @@ class CLOEEstimator:
         self.forgetting = float(forgetting)
         reg_mode, law_code = _LAW_CODE[law]
         self._icfg = np.array(
-            [INPUT_SOURCES.index(input_source), reg_mode, law_code, 1 if law_code == 0 else 0], dtype=np.int64
+            [INPUT_SOURCES.index(input_source), reg_mode, law_code, 1 if law_code == 0 else 0, 1], dtype=np.int64
         )
         cfg = np.zeros(_QSHAPE + 4)
         cfg[_DT], cfg[_LAM] = self.dt, _positive("lam", lam)
@@ -628,6 +644,7 @@ class CLOEEstimator:
         self._taum_next = np.zeros((n, N_STATE))
         self._u0 = np.zeros((n, 2))
         self._taui_k = np.zeros((n, 2))
+        self._phi = np.zeros((n, p, N_STATE))
         self._applied = input_source == "applied"
         self._tau_in = tau_site == "input"
         self._static = (
@@ -636,7 +653,7 @@ class CLOEEstimator:
         )  # fmt: skip
         self._state = (
             self._y, self._theta, self._h, self._P, self._free, self._l, self._t, self._lam_f, self.n_guard,
-            self._e, self._pvec, self._growth,
+            self._e, self._pvec, self._growth, self._phi,
         )  # fmt: skip
         self.reset_theta()
 
@@ -728,6 +745,7 @@ class CLOEEstimator:
         u: npt.ArrayLike | None = None,
         x_d: npt.ArrayLike | None = None,
         tau: npt.ArrayLike | None = None,
+        adapt: bool = True,
     ) -> None:
         """Advance the estimator over one step ``t_k -> t_k + dt``.
 
@@ -741,6 +759,8 @@ class CLOEEstimator:
             Reference at ``t_{k+1}`` (kept for the next step; default: unchanged).
         tau : array of shape (n_batch, 4) or (n_batch, 2), optional
             Excitation at ``t_{k+1}`` (default: unchanged).
+        adapt : bool
+            False freezes ``Theta_hat`` and its covariance (the model and ``x_hat`` still run).
 
         Raises
         ------
@@ -764,6 +784,7 @@ class CLOEEstimator:
                 taui_k = self._taui
         else:
             taui_k = self._taui
+        self._icfg[4] = 1 if adapt else 0
         _cloe_step(*self._static, *self._state, z_next, u, self._xd, self._taum, taui_k, self._taum_next)
         self._taum[:] = self._taum_next
         if x_d is not None:
@@ -799,6 +820,38 @@ class CLOEEstimator:
     def covariance(self) -> Array:
         """``P`` (least-squares laws) or the information matrix (gradient laws), (n_batch, p, p)."""
         return self._P.copy()
+
+    @property
+    def regressor(self) -> Array:
+        """The basis regressor ``Phi(y_k, s_k)`` of the last step, (n_batch, p, 4) (for eq. 49), a copy."""
+        return self._phi.copy()
+
+    def learned_state(self) -> dict[str, Array]:
+        """What persists across episodes: ``theta_hat``, the covariance and the guard counts.
+
+        Returns
+        -------
+        dict of str to array
+            ``{"theta_hat": (n_batch, p), "covariance": (n_batch, q, q), "n_guard": (n_batch,)}``.
+        """
+        return {"theta_hat": self._theta.copy(), "covariance": self._P.copy(), "n_guard": self.n_guard.copy()}
+
+    def load_learned_state(self, state: dict[str, npt.ArrayLike]) -> None:
+        """Restore a :meth:`learned_state` dictionary.
+
+        Raises
+        ------
+        ValueError
+            If a key is missing, or an array has another shape or non-finite entries.
+        """
+        for key, target in (("theta_hat", self._theta), ("covariance", self._P), ("n_guard", self.n_guard)):
+            if key not in state:
+                raise ValueError(f"`state` must hold {key!r}, got keys {sorted(state)}")
+            arr = np.asarray(state[key])
+            if arr.shape != target.shape or not np.all(np.isfinite(arr)):
+                raise ValueError(f"`state[{key!r}]` must be finite with shape {target.shape}, got {arr.shape}")
+        for key, target in (("theta_hat", self._theta), ("covariance", self._P), ("n_guard", self.n_guard)):
+            target[:] = np.asarray(state[key])
 
     @property
     def theta_std(self) -> Array:

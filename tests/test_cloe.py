@@ -146,3 +146,31 @@ def test_errors():
     est.reset(np.zeros(4))
     with pytest.raises(ValueError, match="`u` \\(the applied input\\) is required"):
         est.step(np.zeros(4))
+
+
+def test_adapt_false_freezes_theta_and_learned_state_round_trip():
+    rng = np.random.default_rng(5)
+    for law in ("rpem", "gradient"):
+        est = make_estimator("E", law=law)
+        est.reset(np.zeros((1, 4)))
+        for _ in range(30):
+            est.step(rng.normal(size=(1, 4)), u=rng.normal(size=(1, 2)))
+        th, P = est.theta_hat, est.covariance
+        for _ in range(30):
+            est.step(rng.normal(size=(1, 4)), u=rng.normal(size=(1, 2)), adapt=False)
+        np.testing.assert_array_equal(est.theta_hat, th)
+        np.testing.assert_array_equal(est.covariance[:, -22:, -22:], P[:, -22:, -22:])
+        state = est.learned_state()
+        other = make_estimator("E", law=law)
+        other.load_learned_state(state)
+        np.testing.assert_array_equal(other.theta_hat, th)
+        with pytest.raises(ValueError, match="`state` must hold 'covariance'"):
+            other.load_learned_state({"theta_hat": th})
+
+
+def test_regressor_is_the_basis_regressor_of_the_step():
+    est = make_estimator("E")
+    z0, u = np.array([[0.1, 0.2, -0.3, 0.05]]), np.array([[2.0, -1.0]])
+    est.reset(z0)
+    est.step(z0, u=u)
+    np.testing.assert_allclose(est.regressor, get_basis("E").regressor(z0, u), atol=1e-14)
