@@ -6,9 +6,12 @@ noisy measurement (or, with ``--loop estimate``, on each filter's own estimate),
 30/(s+30)), x0 = 0, 100 s. The plant is simulated directly with :mod:`f16_env.dynamics`
 (``z_k = x_k + omega_k``, ``u_k`` held over ``[t_k, t_k + dt]``).
 
-Metric: attenuation = RMSE(x_hat - x) / RMSE(z - x) over the second half of the episode; for the
-joint EKF also the parameter error |Theta_hat_i - Theta_i| / |Theta_i| (median, max, in %) and the
-share of parameters within 3 of the filter's own standard deviations.
+Metric: attenuation = RMSE(x_hat - x) / RMSE(z - x) over the second half of the episode; NEES
+(median over seeds of the mean of (x_hat - x)^T P^-1 (x_hat - x) over the second half; 4 when the
+filter's covariance is consistent); for the joint EKF also the parameter error
+|Theta_hat_i - Theta_i| / |Theta_i| (median, max, in %) and the shares of parameters within 3 of
+the filter's own standard deviations and within 3 Cramer-Rao standard deviations of the same
+flight (:func:`estimators.crb.cramer_rao_bound`, true state and applied input).
 
 Usage::
 
@@ -90,15 +93,26 @@ def attenuation(x_hat: np.ndarray, x: np.ndarray, z: np.ndarray) -> float:
 def ekf_estimator(ekf: BatchEKF, use_input: bool) -> Callable[[np.ndarray, np.ndarray, np.ndarray], np.ndarray]:
     """Wrap an F-16 EKF as ``estimator(z_k, u_{k-1}, xd_{k-1})`` (update with z_0 first)."""
     state = {"first": True}
+    covs: list[np.ndarray] = []
 
     def step(z_k: np.ndarray, u_prev: np.ndarray, xd_prev: np.ndarray) -> np.ndarray:
-        if not state["first"]:
-            ekf.predict((u_prev if use_input else xd_prev)[None])
+        if state["first"]:
+            ekf.update(z_k[None])
+        else:
+            ekf.predict_update((u_prev if use_input else xd_prev)[None], z_k[None])
         state["first"] = False
-        ekf.update(z_k[None])
+        covs.append(ekf.P[0, :4, :4].copy())
         return ekf.x[0, :4].copy()
 
+    step.covs = covs  # type: ignore[attr-defined]  # P of x_hat per step, for the NEES
     return step
+
+
+def nees(x_hat: np.ndarray, x: np.ndarray, covs: list[np.ndarray]) -> float:
+    """Mean normalised estimation error squared over the second half (4 for a consistent filter)."""
+    h = x.shape[0] // 2
+    e = x_hat[h:] - x[h:]
+    return float(np.mean(np.einsum("ti,ti->t", e, np.linalg.solve(np.array(covs[h:]), e[..., None])[..., 0])))
 
 
 def run_offline(sim: dict[str, np.ndarray], ekf: BatchEKF, use_input: bool) -> np.ndarray:
@@ -108,6 +122,7 @@ def run_offline(sim: dict[str, np.ndarray], ekf: BatchEKF, use_input: bool) -> n
     out = np.empty((n, 4))
     for k in range(n):
         out[k] = est(sim["z"][k], sim["u"][k - 1] if k else np.zeros(2), sim["xd"][k - 1] if k else sim["xd"][0])
+    run_offline.last_covs = est.covs  # type: ignore[attr-defined]
     return out
 
 
@@ -190,6 +205,7 @@ def main(argv: list[str] | None = None) -> None:
         speed()
         return
     rows: dict[str, list] = {}
+    nees_values: dict[str, list] = {}
     t0 = time.perf_counter()
     for seed in args.seeds:
         base = simulate(seed=seed, duration=args.duration, tau_deg=args.tau) if args.loop == "z" else None
@@ -199,12 +215,15 @@ def main(argv: list[str] | None = None) -> None:
             th = None
             try:
                 if base is None:
-                    sim = simulate(seed=seed, duration=args.duration, tau_deg=args.tau, estimator=ekf_estimator(ekf, use_input))
-                    xh = sim["x_hat"]
+                    est = ekf_estimator(ekf, use_input)
+                    sim = simulate(seed=seed, duration=args.duration, tau_deg=args.tau, estimator=est)
+                    xh, covs = sim["x_hat"], est.covs  # type: ignore[attr-defined]
                 else:
                     sim, xh = base, run_offline(base, ekf, use_input)
+                    covs = run_offline.last_covs  # type: ignore[attr-defined]
                 # an estimate the aircraft has left (|x| > 5 rad or rad/s) counts as lost
                 a = attenuation(xh, sim["x"], sim["z"]) if np.abs(sim["x"]).max() < 5 else float("inf")
+                nees_values.setdefault(name, []).append(nees(xh, sim["x"], covs))
                 if cfg["model"] == "joint" and np.isfinite(a):
                     crb = cramer_rao_bound(sim["x"], sim["u"], DT, noise_cov=0.1).std
                     th = theta_scores(ekf, crb)
@@ -220,14 +239,15 @@ def main(argv: list[str] | None = None) -> None:
                 key = f"RTS smoother, true model, Q = {q:g} I (offline)"
                 rows.setdefault(key, []).append((attenuation(xs[:, 0], base["x"], base["z"]), None))
     print(f"LQR on {args.loop}; tau {args.tau:g} deg; seeds {args.seeds}; {args.duration:g} s at {1 / DT:g} Hz; R = 0.1 I")
-    print(f"{'estimator':46s} {'attenuation mean [min, max]':28s} Theta: err % median / max; in 3 own sd; in 3 CRB sd")
+    print(f"{'estimator':46s} {'attenuation mean [min, max]':28s} {'NEES':>8s}  Theta: err % median / max; in 3 own sd; in 3 CRB sd")
     for name, vals in rows.items():
+        ne = f"{np.median(nees_values[name]):8.2f}" if name in nees_values else " " * 8
         extra = ""
         ths = [v[1] for v in vals if v[1] is not None]
         if ths:
             m = np.array(ths)
             extra = f"{np.mean(m[:, 0]):.0f} / {np.mean(m[:, 1]):.0f}; {np.mean(m[:, 2]) * 100:.0f} %; {np.mean(m[:, 3]) * 100:.0f} %"
-        print(f"{name:46s} {_fmt([v[0] for v in vals]):28s} {extra}")
+        print(f"{name:46s} {_fmt([v[0] for v in vals]):28s} {ne}  {extra}")
     print(f"({time.perf_counter() - t0:.1f} s)")
 
 
