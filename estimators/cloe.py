@@ -730,6 +730,8 @@ class CLOEEstimator:
         self._h[:] = 0.0
         self._l[:] = 0.0
         self._t[:] = 0.0
+        self._pvec[:] = 0.5
+        self._growth[:] = 0.0
         self._e[:] = 0.0
 
     def _set_tau(self, tau: npt.ArrayLike | None) -> None:
