@@ -389,7 +389,9 @@ def default_process_noise(model: ModelName, *, use_input: bool = True, param_noi
       and std >= 8 falls into wrong local solutions even with the LQR on z. The default
       (std 3, param_noise 1e-6, x block 3e-5) kept all 8 seeds in every setting: attenuation
       0.135 (LQR on z), 0.132 (LQR on the estimate, 3 deg multi-sine) and 0.165 (no excitation),
-      mean over seeds 0-7.
+      mean over seeds 0-7 (param_noise 1e-7 or 3e-7 give the same within 0.01). Note that a
+      prior std of 3 puts A[2, 0] = -30.6 ten sigma from Theta_0 = 0: the data pull it there
+      (CRB ~4 %), but the wider priors that would cover it make the filter less robust.
 
     Without the input (``use_input=False``) the x block is ``diag(1e-6, 1e-6, 1e-1, 1e-2)`` for
     every model: the closed-loop law ``-K (x - x_d)`` cannot know the part of the applied input
