@@ -508,7 +508,8 @@ class CLOEEstimator:
     theta_hat : array (n_batch, p)
     theta_std : array (n_batch, p)
         Standard errors ``sqrt(diag(P))`` (least-squares laws) or ``sqrt(diag(F^-1))`` from the
-        accumulated information of the filtered regressor (gradient laws; not calibrated).
+        accumulated information of the filtered regressor (gradient laws; not calibrated;
+        refreshed every 0.5 s of simulated time, a pseudo-inverse costs ~0.1 ms).
     error : array (n_batch, 4)
         Output error e of eq. (10) before the update of the last step.
     n_guard : array (n_batch,) of int
@@ -645,6 +646,10 @@ class CLOEEstimator:
         self._u0 = np.zeros((n, 2))
         self._taui_k = np.zeros((n, 2))
         self._phi = np.zeros((n, p, N_STATE))
+        self._std_cache: Array | None = None
+        self._std_time = np.zeros(n)
+        off = self._q - p  # 4 for "rpem" (the state block first), else 0
+        self._theta_diag = (off + np.arange(p)) * (self._q + 1)  # flat indices of diag(P_Theta)
         self._applied = input_source == "applied"
         self._tau_in = tau_site == "input"
         self._static = (
@@ -671,6 +676,7 @@ class CLOEEstimator:
             self._theta[:] = np.broadcast_to(th, self._theta.shape)
         except ValueError:
             raise ValueError(f"`theta0` must have shape ({self.n_params},) or {self._theta.shape}, got {th.shape}") from None
+        self._std_cache = None
         self._P[:] = 0.0
         if self._icfg[2] == 1:
             self._P[:] = self.p0 * np.eye(self.n_params)
@@ -732,6 +738,7 @@ class CLOEEstimator:
         self._t[:] = 0.0
         self._pvec[:] = 0.5
         self._growth[:] = 0.0
+        self._std_cache = None
         self._e[:] = 0.0
 
     def _set_tau(self, tau: npt.ArrayLike | None) -> None:
@@ -858,11 +865,12 @@ class CLOEEstimator:
     @property
     def theta_std(self) -> Array:
         """Standard errors of ``theta_hat`` (n_batch, p); finite (capped at 1e6)."""
-        if self._icfg[2] == 2:
-            var = np.diagonal(self._P, axis1=1, axis2=2)[:, 4:]
-        elif self._icfg[2] == 1:
-            var = np.diagonal(self._P, axis1=1, axis2=2)
-        else:
-            info = self._P + 1e-12 * np.eye(self.n_params)
-            var = np.diagonal(np.linalg.pinv(info, hermitian=True), axis1=1, axis2=2)
+        if self._icfg[2] >= 1:  # least squares: sqrt(diag(P)) of the parameter block
+            var = self._P.reshape(self.n_batch, -1)[:, self._theta_diag]
+        else:  # gradient laws: from the information matrix, refreshed every 0.5 s (a pseudo-inverse)
+            if self._std_cache is None or np.any(np.abs(self._t - self._std_time) >= 0.5):
+                info = self._P + 1e-12 * np.eye(self.n_params)
+                self._std_cache = np.diagonal(np.linalg.pinv(info, hermitian=True), axis1=1, axis2=2).copy()
+                self._std_time = self._t.copy()
+            var = self._std_cache
         return np.minimum(np.sqrt(np.maximum(var, 0.0)), 1e6)

@@ -174,3 +174,12 @@ def test_regressor_is_the_basis_regressor_of_the_step():
     est.reset(z0)
     est.step(z0, u=u)
     np.testing.assert_allclose(est.regressor, get_basis("E").regressor(z0, u), atol=1e-14)
+
+
+def test_theta_std_is_sqrt_diag_of_the_parameter_covariance():
+    for law, off in (("rpem", 4), ("rls", 0)):
+        est = make_estimator("E", law=law)
+        est.reset(np.zeros((1, 4)))
+        est.step(0.1 * np.ones((1, 4)), u=np.ones((1, 2)))
+        P = est.covariance[0]
+        np.testing.assert_allclose(est.theta_std[0], np.sqrt(np.diag(P)[off:]), rtol=1e-14)
