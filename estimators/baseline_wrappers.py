@@ -146,26 +146,7 @@ class EKFWrapper(EstimatorWrapper):
         self._theta_prior = (self._filter.x[0, N_STATE:].copy(), self._filter.P[0, N_STATE:, N_STATE:].copy())
         self._frozen_mode: bool | None = None
         self._diverged = False
-        self._seeded_reset = False
         self._reference_prev = np.zeros(N_STATE)
-
-    def reset(self, *, seed: int | None = None, options: dict | None = None) -> tuple[Any, dict]:
-        """Reset env and filter; ``Theta_hat`` restarts too on ``seed`` or ``options["reset_estimator"]``.
-
-        Parameters
-        ----------
-        seed : int, optional
-            Seed of the env's episode; a seeded reset also restarts ``Theta_hat`` (reproducible).
-        options : dict, optional
-            The env's options, plus ``"reset_estimator"`` (bool).
-
-        Returns
-        -------
-        observation, info
-            As :meth:`estimators.wrapper_base.EstimatorWrapper.reset`.
-        """
-        self._seeded_reset = seed is not None
-        return super().reset(seed=seed, options=options)
 
     @property
     def filter(self) -> BatchEKF:
@@ -193,7 +174,7 @@ class EKFWrapper(EstimatorWrapper):
         z0 = np.asarray(info["measurement"], dtype=np.float64)
         f = self._filter
         if self.n_params:
-            if reset_parameters or self._diverged or self._seeded_reset:
+            if reset_parameters or self._diverged:
                 theta, p_theta = self._theta_prior
             else:
                 theta, p_theta = f.x[0, N_STATE:].copy(), f.P[0, N_STATE:, N_STATE:].copy()

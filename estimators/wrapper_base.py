@@ -11,7 +11,9 @@ filter, ...) shares one output contract:
   from ``reset`` as well as ``step``.
 
 ``reset`` clears the estimator's per-episode state (the filter) and keeps what it learned
-(parameters) unless ``options={"reset_estimator": True}``. A non-finite estimate is never
+(parameters) unless ``options={"reset_estimator": True}`` or a ``seed`` is given: a seeded reset
+starts the experiment over, so the same seed and actions give the same observations (what
+Gymnasium's determinism check asks). A non-finite estimate is never
 returned: the wrapper ends the episode (``terminated=True``) with ``info["termination_reason"]``
 and returns the last finite estimate.
 """
@@ -113,9 +115,12 @@ class EstimatorWrapper(gym.Wrapper, gym.utils.RecordConstructorArgs):
 
     # -- Gymnasium API -------------------------------------------------------------------------
     def reset(self, *, seed: int | None = None, options: dict | None = None) -> tuple[Any, dict]:
-        """Reset the env and the estimator's filter; ``options["reset_estimator"]`` also resets Theta_hat."""
+        """Reset the env and the estimator's filter.
+
+        ``Theta_hat`` restarts too when ``seed`` is given or ``options["reset_estimator"]`` is True.
+        """
         options = dict(options or {})
-        reset_parameters = bool(options.pop("reset_estimator", False))
+        reset_parameters = bool(options.pop("reset_estimator", False)) or seed is not None
         obs, info = self.env.reset(seed=seed, options=options or None)
         self._reset_estimator(info, reset_parameters=reset_parameters)
         self._reference = np.asarray(info["reference"], dtype=float)

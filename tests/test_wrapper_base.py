@@ -57,8 +57,9 @@ def test_contract_and_checker(observation, n_params):
 def test_reset_estimator_option_is_consumed():
     env = Passthrough(gym.make("F16Lateral-v0"))
     env.reset(seed=0)
+    env.reset()
     env.reset(options={"reset_estimator": True})
-    assert env.resets == [False, True]
+    assert env.resets == [True, False, True]  # a seeded reset starts over too
     with pytest.raises(ValueError, match="unknown `options` keys"):
         env.reset(options={"nonsense": 1})
 
