@@ -23,6 +23,7 @@ from __future__ import annotations
 from typing import Any, Final
 
 import gymnasium as gym
+import numba
 import numpy as np
 from gymnasium import spaces
 
@@ -77,11 +78,11 @@ class EstimatorWrapper(gym.Wrapper, gym.utils.RecordConstructorArgs):
         parts = {"x_hat": spaces.Box(-high_x, high_x, dtype=np.float32), "reference": spaces.Box(-high_ref, high_ref, dtype=np.float32)}
         if self.n_params:
             parts["theta_hat"] = spaces.Box(-high_theta, high_theta, dtype=np.float32)
+        self._high = np.ascontiguousarray(np.concatenate([b.high for b in parts.values()]), dtype=np.float64)
         if observation == "dict":
             self.observation_space = spaces.Dict(parts)
         else:
-            high = np.concatenate([b.high for b in parts.values()])
-            self.observation_space = spaces.Box(-high, high, dtype=np.float32)
+            self.observation_space = spaces.Box(-self._high.astype(np.float32), self._high.astype(np.float32), dtype=np.float32)
         self._last_x_hat = np.zeros(_N_STATE)
         self._last_theta_hat = np.zeros(self.n_params)
         self._reference = np.zeros(_N_STATE)
@@ -139,39 +140,53 @@ class EstimatorWrapper(gym.Wrapper, gym.utils.RecordConstructorArgs):
 
     def _finish(self, info: dict) -> tuple[Any, str]:
         """Build the observation, fill ``info`` and guard against non-finite estimates."""
-        x_hat = np.asarray(self.x_hat, dtype=float)
-        theta_hat = self.theta_hat
+        x_hat = np.ascontiguousarray(self.x_hat, dtype=np.float64)
+        theta_hat = np.ascontiguousarray(self.theta_hat, dtype=np.float64) if self.n_params else _NO_PARAMS
+        obs = np.empty(self._high.size, dtype=np.float32)
+        status = _pack_observation(x_hat, self._reference, theta_hat, self._high, obs)
         reason = ""
-        if not np.all(np.isfinite(x_hat)):
-            reason = f"estimator diverged: non-finite x_hat {x_hat.tolist()}; the last finite estimate is returned"
-            x_hat = self._last_x_hat
-        else:
-            self._last_x_hat = x_hat.copy()
+        if status:
+            reason = f"estimator diverged: non-finite {'x_hat' if status == 1 else 'theta_hat'}; the last finite estimate is returned"
+            x_hat = self._last_x_hat if not np.all(np.isfinite(x_hat)) else x_hat
+            theta_hat = self._last_theta_hat if not np.all(np.isfinite(theta_hat)) else theta_hat
+            _pack_observation(x_hat, self._reference, theta_hat, self._high, obs)
+        self._last_x_hat = x_hat.copy()
+        info["x_hat"] = self._last_x_hat.copy()
         if self.n_params:
-            theta_hat = np.asarray(theta_hat, dtype=float)
-            if not np.all(np.isfinite(theta_hat)):
-                reason = reason or "estimator diverged: non-finite theta_hat; the last finite estimate is returned"
-                theta_hat = self._last_theta_hat
-            else:
-                self._last_theta_hat = theta_hat.copy()
-        info["x_hat"] = x_hat.copy()
-        if self.n_params:
-            info["theta_hat"] = theta_hat.copy()
+            self._last_theta_hat = theta_hat.copy()
+            info["theta_hat"] = self._last_theta_hat.copy()
         info.update(self._estimator_info())
-        return self._observation(x_hat, theta_hat), reason
-
-    def _observation(self, x_hat: np.ndarray, theta_hat: np.ndarray | None) -> Any:
-        space = self.observation_space
-        if self.observation_mode == "dict":
-            obs = {"x_hat": _clip32(x_hat, space["x_hat"]), "reference": _clip32(self._reference, space["reference"])}
-            if self.n_params:
-                obs["theta_hat"] = _clip32(theta_hat, space["theta_hat"])
-            return obs
-        parts = [x_hat, self._reference] + ([theta_hat] if self.n_params else [])
-        return _clip32(np.concatenate(parts), space)
+        if self.observation_mode == "flat":
+            return obs, reason
+        out = {"x_hat": obs[:_N_STATE], "reference": obs[_N_STATE : 2 * _N_STATE]}
+        if self.n_params:
+            out["theta_hat"] = obs[2 * _N_STATE :]
+        return out, reason
 
 
-def _clip32(value: np.ndarray, box: spaces.Box) -> np.ndarray:
-    # An estimate can stray past the box only when the aircraft itself has left the envelope;
-    # clipping keeps the observation inside the declared space.
-    return np.clip(np.asarray(value, dtype=np.float32), box.low, box.high)
+_NO_PARAMS: Final = np.zeros(0)
+
+
+@numba.njit(cache=True)
+def _pack_observation(x_hat, reference, theta_hat, high, out):
+    """Write ``[x_hat, reference, theta_hat]`` clipped to ``+-high`` into ``out`` (float32).
+
+    An estimate strays past the box only when the aircraft itself has left the envelope;
+    clipping keeps the observation inside the declared space. Returns 0, or 1 (2) when
+    ``x_hat`` (``theta_hat``) has a non-finite entry.
+    """
+    status = 0
+    n_x, n_r = x_hat.shape[0], reference.shape[0]
+    for i in range(out.shape[0]):
+        if i < n_x:
+            v = x_hat[i]
+            if not np.isfinite(v):
+                status = 1
+        elif i < n_x + n_r:
+            v = reference[i - n_x]
+        else:
+            v = theta_hat[i - n_x - n_r]
+            if not np.isfinite(v) and status == 0:
+                status = 2
+        out[i] = min(high[i], max(-high[i], v))
+    return status
