@@ -61,6 +61,7 @@ def fly(
     dt: float = 0.01,
     tau_amp: float | None = None,
     crb: bool = True,
+    refine: bool = True,
     **gains: Any,
 ) -> dict[str, Any]:
     """One closed-loop flight with the CLOE estimator in the loop; returns the metrics."""
@@ -72,7 +73,8 @@ def fly(
     if tau_amp is None:
         tau_amp = 3.0 if preset.tau_site == "input" else 0.02
     tau = MultiSine(dim=preset.tau_dim, amplitude=tau_amp, f_min=0.1, f_max=3.0, period=10.0).reset(rng)(t)
-    est = make_estimator(case, law=law, noise_cov=noise, **gains)
+    refine = refine and crb and case == "E" and law in ("rpem", "rls")
+    est = make_estimator(case, law=law, noise_cov=noise, record=refine, **gains)
     chol = np.sqrt(noise) * np.eye(4)
     theta_true = as_theta_rows(THETA_TRUE, 1)
     x = np.zeros((1, 4))
@@ -129,6 +131,19 @@ def fly(
             n_tight=int(tight.sum()),
             median_crb_pct=float(np.median(out["crb_pct"])),
         )
+        if refine:
+            t0 = time.perf_counter()
+            est.refine()
+            out["refine_s"] = time.perf_counter() - t0
+            th_r, sd_r = est.theta_hat[0], est.theta_std[0]
+            err_r = 100 * np.abs(th_r - THETA_TRUE) / np.abs(THETA_TRUE)
+            out.update(
+                ref_frac_3crb=float(np.mean(np.abs(th_r - THETA_TRUE) <= 3.0 * crb_std)),
+                ref_frac_3std=float(np.mean(np.abs(th_r - THETA_TRUE) <= 3.0 * sd_r)),
+                ref_std_over_crb=float(np.median(sd_r / crb_std)),
+                ref_tight_ok=bool(np.all(err_r[tight] <= 6.0)),
+                ref_median_pct=float(np.median(err_r)),
+            )
     return out
 
 
@@ -143,6 +158,12 @@ def _fmt(r: dict[str, Any]) -> str:
         s += (
             f" in3CRB={r['frac_3crb']:.2f} in3std={r['frac_3std']:.2f} std/CRB={r['std_over_crb']:.2f}"
             f" tight({r['n_tight']})ok={r['tight_ok']} medCRB%={r['median_crb_pct']:.1f}"
+        )
+    if "ref_frac_3crb" in r:
+        s += (
+            f" | refined: in3CRB={r['ref_frac_3crb']:.2f} in3std={r['ref_frac_3std']:.2f}"
+            f" std/CRB={r['ref_std_over_crb']:.2f} tight ok={r['ref_tight_ok']} med%={r['ref_median_pct']:.1f}"
+            f" ({r['refine_s']:.1f}s)"
         )
     return s + f" step={r['step_us']:.1f}us"
 
@@ -175,6 +196,13 @@ def _summary(rs: list[dict[str, Any]]) -> str:
         f"in3std>=0.9 {sum(r['frac_3std'] >= 0.9 for r in ok)}, tight<=6% {sum(r['tight_ok'] for r in ok)}, "
         f"att<=0.08 {sum(r['attenuation'] <= 0.08 for r in rs)}; best att={min(r['attenuation'] for r in rs):.3f}"
         f" (frac tight ok {frac('tight_ok'):.2f})"
+        + (
+            f"\n  after refine(): median in3CRB={med('ref_frac_3crb'):.2f} in3std={med('ref_frac_3std'):.2f} "
+            f"std/CRB={med('ref_std_over_crb'):.2f} param-err%={med('ref_median_pct'):.1f}; runs meeting: "
+            f"in3CRB>=0.9 {sum(r['ref_frac_3crb'] >= 0.9 for r in ok)}, in3std>=0.9 "
+            f"{sum(r['ref_frac_3std'] >= 0.9 for r in ok)}, tight<=6% {sum(r['ref_tight_ok'] for r in ok)}"
+            if ok and "ref_frac_3crb" in ok[0] else ""
+        )
     )
 
 

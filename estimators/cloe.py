@@ -46,6 +46,7 @@ import numpy.typing as npt
 
 from estimators.laws import (
     LAW_NAMES,
+    refine_output_error,
     _joint_gn_row,
     _bound_covariance_row,
     _gradient_row,
@@ -415,6 +416,12 @@ def _cloe_step(
         t[i] += dt
 
 
+def _simulate_ok(x0: Array, u: Array, dt: float, theta: Array, g_sign: float, out: Array) -> bool:
+    from estimators.laws import _simulate
+
+    return bool(_simulate(np.asarray(x0, dtype=float), np.ascontiguousarray(u), float(dt), theta[None, :], float(g_sign), out))
+
+
 def _positive(name: str, value: float, *, allow_zero: bool = False) -> float:
     try:
         v = float(value)
@@ -494,6 +501,9 @@ class CLOEEstimator:
         Covariance after a reset (default ``p0``).
     process_noise_shape : float or array of shape (4,)
         ``"rpem"``: per-state weights of the process noise ``ell(t) dt diag(shape)``.
+    record : bool
+        Keep the episode's measurements and applied inputs (since the last :meth:`reset`) for
+        :meth:`refine` (case-E setting: physical basis, ``input_source="applied"``).
     injection_margin : float
         With the sensitivity regressor the injection rate is at least the estimated model's
         growth rate (power iteration on its transition matrix, smoothed over 0.5 s) plus this
@@ -550,6 +560,7 @@ class CLOEEstimator:
         reset_times: npt.ArrayLike = (),
         p_reset: float | None = None,
         process_noise_shape: npt.ArrayLike = 1.0,
+        record: bool = False,
     ) -> None:
         if law not in LAW_NAMES:
             raise ValueError(f"`law` must be one of {list(LAW_NAMES)}, got {law!r}")
@@ -646,6 +657,14 @@ class CLOEEstimator:
         self._u0 = np.zeros((n, 2))
         self._taui_k = np.zeros((n, 2))
         self._phi = np.zeros((n, p, N_STATE))
+        self.record = bool(record)
+        if self.record and (basis.name != "physical" or input_source != "applied"):
+            raise ValueError(
+                f"`record` needs the physical basis and input_source='applied' (case E), got {basis.name!r} / {input_source!r}"
+            )
+        self._rec_z = np.zeros((1024 if self.record else 0, n, N_STATE))
+        self._rec_u = np.zeros((1024 if self.record else 0, n, 2))
+        self._rec_n = 0  # number of recorded measurements (inputs: one fewer)
         self._std_cache: Array | None = None
         self._std_time = np.zeros(n)
         off = self._q - p  # 4 for "rpem" (the state block first), else 0
@@ -738,6 +757,9 @@ class CLOEEstimator:
         self._t[:] = 0.0
         self._pvec[:] = 0.5
         self._growth[:] = 0.0
+        if self.record:
+            self._rec_n = 0
+            self._append(z0, None)
         self._std_cache = None
         self._e[:] = 0.0
 
@@ -795,9 +817,93 @@ class CLOEEstimator:
             taui_k = self._taui
         self._icfg[4] = 1 if adapt else 0
         _cloe_step(*self._static, *self._state, z_next, u, self._xd, self._taum, taui_k, self._taum_next)
+        if self.record:
+            self._append(z_next, u)
         self._taum[:] = self._taum_next
         if x_d is not None:
             self._xd[:] = self._batch("x_d", x_d, N_STATE)
+
+    def _append(self, z: Array, u: Array | None) -> None:
+        if self._rec_n >= self._rec_z.shape[0]:
+            self._rec_z = np.concatenate([self._rec_z, np.zeros_like(self._rec_z)])
+            self._rec_u = np.concatenate([self._rec_u, np.zeros_like(self._rec_u)])
+        self._rec_z[self._rec_n] = z
+        if u is not None:
+            self._rec_u[self._rec_n - 1] = u
+        self._rec_n += 1
+
+    def refine(
+        self, *, iters: int = 20, windows: tuple[float, ...] = (0.1, 0.2, 0.4, 0.7, 1.0), chi2_sigmas: float = 5.0
+    ) -> Array:
+        """Replace ``theta_hat`` by the output-error (ML) estimate of the recorded episode.
+
+        Levenberg-Marquardt on the episode since the last :meth:`reset`
+        (:func:`estimators.laws.refine_output_error`), warm-started at the current recursive
+        estimate and at the first measurement; the initial state is estimated too. The
+        parameter covariance becomes the pseudo-inverse of the Fisher information at the
+        estimate (so ``theta_std`` is its CRB), the model state the re-simulated final state.
+        Costs about 0.1-0.3 s per row for 100 s of data.
+
+        Parameters
+        ----------
+        iters : int
+            Maximum number of accepted Gauss-Newton steps per window.
+        windows : tuple of float
+            Fractions of the episode fitted in turn, each warm-started by the previous one.
+        chi2_sigmas : float
+            The refined estimate is kept only if its cost (a chi-square variable with
+            ``4 n - 26`` degrees of freedom for a correct model) is within this many standard
+            deviations of its mean; otherwise the row keeps its recursive estimate (and the
+            returned cost shows why).
+
+        Returns
+        -------
+        array of shape (n_batch,)
+            The final weighted least-squares cost of each row.
+
+        Raises
+        ------
+        ValueError
+            If the estimator was built without ``record=True``, its law keeps no covariance, or
+            fewer than 2 measurements were recorded.
+        """
+        if not self.record:
+            raise ValueError("`refine` needs an estimator built with record=True")
+        if self._icfg[2] == 0:
+            raise ValueError(f"`refine` needs a least-squares law ('rpem' or 'rls'), got law={self.law!r}")
+        n_z = self._rec_n
+        if n_z < 2:
+            raise ValueError(f"`refine` needs at least 2 recorded measurements, got {n_z}")
+        costs = np.empty(self.n_batch)
+        off = self._q - self.n_params
+        for i in range(self.n_batch):
+            z = self._rec_z[:n_z, i]
+            u = self._rec_u[: n_z - 1, i]
+            theta, x0 = self._theta[i].copy(), z[0].copy()
+            cost, cov = np.inf, np.full((26, 26), np.nan)
+            for frac in windows:  # growing windows: an unstable start cannot run away
+                n_w = max(2, int(round(frac * (n_z - 1)))) + 1
+                theta, x0, cov, cost = refine_output_error(
+                    z[:n_w], u[: n_w - 1], theta, x0, dt=self.dt, noise_cov=self.noise_cov,
+                    g_sign=self.basis.g_sign, iters=iters,
+                )  # fmt: skip
+                if not np.isfinite(cost):
+                    break
+            # accept only a fit consistent with white noise of covariance R: chi^2 with 4 n_z
+            # degrees of freedom (minus 26) within `chi2_sigmas` standard deviations
+            dof = N_STATE * n_z - 26
+            xs = np.empty((n_z, N_STATE))
+            ok = bool(np.isfinite(cost) and np.all(np.isfinite(cov)) and cost <= dof + chi2_sigmas * np.sqrt(2.0 * dof))
+            ok = ok and _simulate_ok(x0, u, self.dt, theta, self.basis.g_sign, xs)
+            costs[i] = cost
+            if not ok:
+                continue
+            self._theta[i] = np.clip(theta, self._lo, self._hi)
+            self._P[i, off:, :] = 0.0
+            self._P[i, :, off:] = 0.0
+            self._P[i, off:, off:] = cov[: self.n_params, : self.n_params]
+            self._y[i] = xs[-1] + self._taum[i]
+        return costs
 
     # ------------------------------------------------------------------ outputs
     @property

@@ -9,6 +9,8 @@ Contents
 - :func:`rls_update` -- least squares (Gauss-Newton) with forgetting and a noise weighting.
 - :func:`project_box` -- projection of ``Theta`` onto a box (keeps it bounded).
 - :func:`bound_covariance` -- covariance bounding (trace ceiling) for the least-squares laws.
+- :func:`refine_output_error` -- the batch output-error (ML) estimate of a recorded flight by
+  Levenberg-Marquardt, warm-started at the recursive estimate (:meth:`CLOEEstimator.refine`).
 
 The laws differ in two things (see :mod:`estimators.cloe` for how they are used):
 
@@ -45,6 +47,8 @@ import numba
 import numpy as np
 import numpy.typing as npt
 
+from f16_env.dynamics import _rk4_step
+
 __all__ = [
     "LAW_NAMES",
     "SEED_TABLE_I",
@@ -53,6 +57,7 @@ __all__ = [
     "rls_update",
     "project_box",
     "bound_covariance",
+    "refine_output_error",
 ]
 
 Array = npt.NDArray[np.float64]
@@ -428,3 +433,132 @@ def _joint_gn_row(y_pred, theta, mm, nn, P, weight, x_tau, q_y, forgetting, y_ou
             P[r, c] = v
             P[c, r] = v
     return True
+
+
+# ---- batch refinement: the output-error (ML) estimate of a recorded flight -------------------
+@numba.njit(cache=True)
+def _simulate(x0, inputs, dt, theta, g_sign, out):
+    """RK4 of the physical model from ``x0`` with ``inputs[k]`` held over step k; ``out`` (T+1, 4)."""
+    x = np.empty((1, 4))
+    xn = np.empty((1, 4))
+    u = np.empty((1, 2))
+    for j in range(4):
+        x[0, j] = x0[j]
+        out[0, j] = x0[j]
+    for k in range(inputs.shape[0]):
+        u[0, 0], u[0, 1] = inputs[k, 0], inputs[k, 1]
+        _rk4_step(x, u, dt, theta, g_sign, xn)
+        for j in range(4):
+            x[0, j] = xn[0, j]
+            out[k + 1, j] = xn[0, j]
+            if not np.isfinite(xn[0, j]):
+                return False
+    return True
+
+
+def refine_output_error(
+    z: npt.ArrayLike,
+    u: npt.ArrayLike,
+    theta: npt.ArrayLike,
+    x0: npt.ArrayLike,
+    *,
+    dt: float,
+    noise_cov: npt.ArrayLike,
+    g_sign: float = -1.0,
+    iters: int = 30,
+    rcond: float = 1e-12,
+) -> tuple[Array, Array, Array, float]:
+    """Output-error (maximum-likelihood) estimate of a recorded flight by Levenberg-Marquardt.
+
+    Minimises ``sum_k (z_k - x_k)^T R^-1 (z_k - x_k)`` over the 22 physical parameters and the
+    initial state, ``x_k`` the RK4 simulation of the model with the recorded inputs held over
+    each step (the environment's own discretisation), warm-started at ``theta`` / ``x0`` (e.g.
+    the recursive ``"rpem"`` estimate: the cost has local minima, see docs/cloe_design.md).
+    Gauss-Newton steps use the exact RK4 sensitivities of :func:`estimators.crb.output_sensitivities`,
+    damped by ``mu diag(F)`` until the cost decreases.
+
+    Parameters
+    ----------
+    z : array of shape (T + 1, 4)
+        Measurements ``z_0 .. z_T``.
+    u : array of shape (T, 2)
+        Inputs applied over each step, deg.
+    theta : array of shape (22,)
+        Starting parameters (Table II order).
+    x0 : array of shape (4,)
+        Starting initial state.
+    dt : float
+        Step, s.
+    noise_cov : array of shape (4, 4)
+        Measurement covariance R.
+    g_sign : float
+        Sign of g.
+    iters : int
+        Maximum number of accepted steps.
+    rcond : float
+        Relative cut-off of the pseudo-inverse of the (relatively scaled) Fisher matrix.
+
+    Returns
+    -------
+    theta : array of shape (22,)
+    x0 : array of shape (4,)
+    covariance : array of shape (26, 26)
+        Pseudo-inverse of the Fisher information at the estimate (parameters, then x0).
+    cost : float
+        Final weighted least-squares cost.
+
+    Raises
+    ------
+    ValueError
+        If the shapes do not match or the starting point is not finite.
+    """
+    from estimators.crb import output_sensitivities  # local: crb imports the bases, not the laws
+
+    z = np.ascontiguousarray(z, dtype=np.float64)
+    u = np.ascontiguousarray(u, dtype=np.float64)
+    theta = np.array(theta, dtype=np.float64)
+    x0 = np.array(x0, dtype=np.float64)
+    if z.ndim != 2 or z.shape[1] != 4 or u.shape != (z.shape[0] - 1, 2):
+        raise ValueError(f"`z` must have shape (T + 1, 4) and `u` (T, 2), got {z.shape} and {u.shape}")
+    if theta.shape != (22,) or x0.shape != (4,) or not (np.all(np.isfinite(theta)) and np.all(np.isfinite(x0))):
+        raise ValueError(f"`theta` (22,) and `x0` (4,) must be finite, got shapes {theta.shape}, {x0.shape}")
+    w = np.linalg.inv(np.asarray(noise_cov, dtype=np.float64))
+    root = np.linalg.cholesky(w).T  # root^T root = R^-1: whitened residuals and sensitivities
+    u_pad = np.vstack([u, u[-1:]]) if u.shape[0] else np.zeros((1, 2))
+    xs = np.empty((z.shape[0], 4))
+
+    def cost_of(th: Array, x_init: Array) -> float:
+        if not _simulate(x_init, u, float(dt), th[None, :], float(g_sign), xs):
+            return np.inf
+        r = (z - xs) @ root.T
+        return float(np.sum(r * r))
+
+    def normal_equations(th: Array) -> tuple[Array, Array]:
+        sens = output_sensitivities(xs, u_pad, dt, th, g_sign, include_initial_state=True)
+        sw = np.einsum("ij,tjq->tiq", root, sens).reshape(-1, 26)
+        rw = ((z - xs) @ root.T).reshape(-1)
+        return sw.T @ sw, sw.T @ rw
+
+    cost = cost_of(theta, x0)
+    if not np.isfinite(cost):  # the starting model cannot even be simulated: nothing to refine
+        return theta, x0, np.full((26, 26), np.nan), cost
+    mu = 1e-3
+    fisher = np.eye(26)
+    for _ in range(int(iters)):
+        cost_of(theta, x0)  # xs at the current point
+        fisher, grad = normal_equations(theta)
+        accepted = False
+        while mu < 1e8:
+            step = np.linalg.solve(fisher + mu * np.diag(np.diag(fisher) + 1e-12), grad)
+            new_cost = cost_of(theta + step[:22], x0 + step[22:])
+            if new_cost < cost:
+                theta, x0, cost, mu, accepted = theta + step[:22], x0 + step[22:], new_cost, max(mu / 10, 1e-9), True
+                break
+            mu *= 10
+        if not accepted or abs(step).max() < 1e-10:
+            break
+    cost_of(theta, x0)
+    fisher, _ = normal_equations(theta)
+    scale = np.r_[np.maximum(np.abs(theta), 1e-3), np.ones(4)]
+    cov = scale[:, None] * np.linalg.pinv(scale[:, None] * fisher * scale[None, :], rcond=rcond, hermitian=True) * scale[None, :]
+    return theta, x0, cov, cost

@@ -183,3 +183,24 @@ def test_theta_std_is_sqrt_diag_of_the_parameter_covariance():
         est.step(0.1 * np.ones((1, 4)), u=np.ones((1, 2)))
         P = est.covariance[0]
         np.testing.assert_allclose(est.theta_std[0], np.sqrt(np.diag(P)[off:]), rtol=1e-14)
+
+
+def test_refine_reaches_the_output_error_estimate():
+    """Batch refinement of a recorded open-loop flight recovers Theta within its own 3 sigma."""
+    rng = np.random.default_rng(7)
+    xs, u = _flight(1500, rng, u_amp=5.0)
+    r = 0.01
+    zs = xs + np.sqrt(r) * rng.standard_normal(xs.shape)
+    est = make_estimator("E", noise_cov=r, record=True)
+    est.reset(zs[0][None], reset_theta=True)
+    for k in range(1500):
+        est.step(zs[k + 1][None], u=u[k][None])
+    cost = est.refine()
+    dof = 4 * 1501 - 26
+    assert abs(cost[0] - dof) < 5 * np.sqrt(2 * dof)
+    z_score = np.abs(est.theta_hat[0] - THETA_TRUE) / est.theta_std[0]
+    assert np.mean(z_score <= 3.0) >= 0.9
+    with pytest.raises(ValueError, match="record=True"):
+        make_estimator("E").refine()
+    with pytest.raises(ValueError, match="`record` needs the physical basis"):
+        make_estimator("B", record=True)
