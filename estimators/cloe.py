@@ -833,7 +833,15 @@ class CLOEEstimator:
         self._rec_n += 1
 
     def refine(
-        self, *, iters: int = 20, windows: tuple[float, ...] = (0.1, 0.2, 0.4, 0.7, 1.0), chi2_sigmas: float = 5.0
+        self,
+        *,
+        iters: int = 20,
+        schedules: tuple[tuple[float, ...], ...] = (
+            (0.1, 0.2, 0.4, 0.7, 1.0),
+            (0.3, 0.6, 1.0),
+            (0.02, 0.05, 0.1, 0.2, 0.4, 0.7, 1.0),
+        ),
+        chi2_sigmas: float = 3.0,
     ) -> Array:
         """Replace ``theta_hat`` by the output-error (ML) estimate of the recorded episode.
 
@@ -848,8 +856,11 @@ class CLOEEstimator:
         ----------
         iters : int
             Maximum number of accepted Gauss-Newton steps per window.
-        windows : tuple of float
-            Fractions of the episode fitted in turn, each warm-started by the previous one.
+        schedules : tuple of tuples of float
+            Window schedules tried in turn: each is a sequence of fractions of the episode fitted
+            one after the other, each warm-started by the previous (an unstable start cannot run
+            away on a short window). The lowest cost wins; the search stops at the first cost
+            within 2 standard deviations of its chi-square mean.
         chi2_sigmas : float
             The refined estimate is kept only if its cost (a chi-square variable with
             ``4 n - 26`` degrees of freedom for a correct model) is within this many standard
@@ -879,19 +890,23 @@ class CLOEEstimator:
         for i in range(self.n_batch):
             z = self._rec_z[:n_z, i]
             u = self._rec_u[: n_z - 1, i]
-            theta, x0 = self._theta[i].copy(), z[0].copy()
-            cost, cov = np.inf, np.full((26, 26), np.nan)
-            for frac in windows:  # growing windows: an unstable start cannot run away
-                n_w = max(2, int(round(frac * (n_z - 1)))) + 1
-                theta, x0, cov, cost = refine_output_error(
-                    z[:n_w], u[: n_w - 1], theta, x0, dt=self.dt, noise_cov=self.noise_cov,
-                    g_sign=self.basis.g_sign, iters=iters,
-                )  # fmt: skip
-                if not np.isfinite(cost):
+            dof = N_STATE * n_z - 26  # chi-square degrees of freedom of a correct fit
+            cost, theta, x0, cov = np.inf, self._theta[i].copy(), z[0].copy(), np.full((26, 26), np.nan)
+            for schedule in schedules:
+                th_s, x0_s, cov_s, cost_s = self._theta[i].copy(), z[0].copy(), cov, np.inf
+                for frac in schedule:  # growing windows
+                    n_w = max(2, int(round(frac * (n_z - 1)))) + 1
+                    th_s, x0_s, cov_s, cost_s = refine_output_error(
+                        z[:n_w], u[: n_w - 1], th_s, x0_s, dt=self.dt, noise_cov=self.noise_cov,
+                        g_sign=self.basis.g_sign, iters=iters,
+                    )  # fmt: skip
+                    if not np.isfinite(cost_s):
+                        break
+                if np.isfinite(cost_s) and n_w == n_z and cost_s < cost:
+                    cost, theta, x0, cov = cost_s, th_s, x0_s, cov_s
+                if cost <= dof + 2.0 * np.sqrt(2.0 * dof):
                     break
-            # accept only a fit consistent with white noise of covariance R: chi^2 with 4 n_z
-            # degrees of freedom (minus 26) within `chi2_sigmas` standard deviations
-            dof = N_STATE * n_z - 26
+            # keep only a fit consistent with white noise of covariance R
             xs = np.empty((n_z, N_STATE))
             ok = bool(np.isfinite(cost) and np.all(np.isfinite(cov)) and cost <= dof + chi2_sigmas * np.sqrt(2.0 * dof))
             ok = ok and _simulate_ok(x0, u, self.dt, theta, self.basis.g_sign, xs)
