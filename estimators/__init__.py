@@ -1,0 +1,20 @@
+"""Estimators for F16Lateral: CLOE (Perrusquia & Guo 2023) and Kalman-filter baselines.
+
+Contents
+--------
+- :mod:`estimators.bases` -- basis libraries of the seed's cases A-E.
+- :mod:`estimators.excitation`, :mod:`estimators.pe_monitor` -- excitation signals and the PE level.
+- :mod:`estimators.state_param`, :mod:`estimators.laws`, :mod:`estimators.cloe`,
+  :mod:`estimators.cases` -- the CLOE core (free of Gymnasium) and its presets.
+- :mod:`estimators.crb` -- the Cramer-Rao bound of the identification.
+- :mod:`estimators.kalman`, :mod:`estimators.ekf_models`, :mod:`estimators.smoother`,
+  :mod:`estimators.lowpass` -- the Kalman-filter baselines.
+- The Gymnasium wrappers, one output contract (:mod:`estimators.wrapper_base`):
+  :class:`CLOEWrapper`, :class:`EKFWrapper`, :class:`LowPassWrapper`, :class:`RawMeasurementWrapper`.
+"""
+
+from estimators.baseline_wrappers import EKFWrapper, LowPassWrapper, RawMeasurementWrapper
+from estimators.cloe_wrapper import CLOEWrapper
+from estimators.wrapper_base import EstimatorWrapper
+
+__all__ = ["CLOEWrapper", "EKFWrapper", "LowPassWrapper", "RawMeasurementWrapper", "EstimatorWrapper"]

@@ -1,0 +1,142 @@
+"""CLOEWrapper: the Gymnasium/SB3 contract, persistence of theta_hat, excitation, save/load."""
+import gymnasium as gym
+import numpy as np
+import pytest
+from gymnasium.utils.env_checker import check_env
+
+import f16_env
+from agents.lqr import LQRPolicy
+from estimators import CLOEWrapper
+from estimators.excitation import get_excitation
+
+
+def make(**kwargs):
+    env_kwargs = kwargs.pop("env_kwargs", {})
+    return CLOEWrapper(gym.make("F16Lateral-v0", **env_kwargs), **kwargs)
+
+
+def fly(env, steps, seed=None, policy=LQRPolicy()):
+    obs, info = env.reset(seed=seed)
+    for _ in range(steps):
+        obs, _, terminated, truncated, info = env.step(policy.predict(obs)[0])
+        if terminated or truncated:
+            break
+    return obs, info
+
+
+@pytest.mark.parametrize("case", ["A", "B", "C", "D", "E"])
+@pytest.mark.parametrize("observation", ["dict", "flat"])
+def test_checker_and_contract(case, observation):
+    env = make(case=case, observation=observation)
+    with pytest.warns(UserWarning, match="different from the unwrapped"):
+        check_env(env, skip_render_check=True)
+    obs, info = env.reset(seed=0)
+    for key in ("x_hat", "theta_hat", "theta_std", "error", "pe_level", "tau", "state", "reference", "applied_action"):
+        assert key in info, key
+    obs, info = fly(env, 50)
+    assert env.observation_space.contains(obs)
+    p = env.n_params
+    assert info["theta_hat"].shape == (p,) and np.all(np.isfinite(info["theta_hat"]))
+    assert p == {"A": 22, "B": 26, "C": 26, "D": 48, "E": 22}[case]
+
+
+def test_case_e_adds_tau_to_the_action():
+    env = make(case="E")
+    env.reset(seed=0)
+    _, _, _, _, info = env.step(np.zeros(2, dtype=np.float32))
+    previous_tau = env.excitation(0.0)
+    np.testing.assert_allclose(info["applied_action"], np.clip(previous_tau, -env._limits, env._limits), atol=1e-12)
+    assert np.abs(info["applied_action"]).max() > 0.1  # the excitation is really there
+
+
+def test_theta_hat_persists_across_reset_unless_asked():
+    env = make(case="E")
+    _, info = fly(env, 200, seed=0)
+    learned = info["theta_hat"].copy()
+    assert np.linalg.norm(learned) > 0
+    _, info = env.reset()
+    np.testing.assert_array_equal(info["theta_hat"], learned)
+    _, info = env.reset(options={"reset_estimator": True})
+    np.testing.assert_array_equal(info["theta_hat"], 0.0)
+
+
+def test_training_false_freezes_theta_hat():
+    env = make(case="E")
+    _, info = fly(env, 100, seed=0)
+    env.training = False
+    frozen = info["theta_hat"].copy()
+    _, info = fly(env, 100)
+    np.testing.assert_array_equal(info["theta_hat"], frozen)
+    assert np.all(np.isfinite(info["x_hat"]))
+
+
+def test_save_and_load_round_trip(tmp_path):
+    env = make(case="E")
+    _, info = fly(env, 300, seed=0)
+    env.save(tmp_path / "cloe.npz")
+    other = make(case="E")
+    other.load(tmp_path / "cloe.npz")
+    other.env.reset(seed=3)
+    _, info2 = other.reset()  # a seeded reset would start over
+    np.testing.assert_array_equal(info2["theta_hat"], info["theta_hat"])
+    np.testing.assert_allclose(info2["theta_std"], info["theta_std"])
+    with pytest.raises(ValueError, match="holds case 'E'"):
+        make(case="A").load(tmp_path / "cloe.npz")
+
+
+def test_seeded_runs_repeat_exactly():
+    a = fly(make(case="E"), 300, seed=4)[1]
+    b = fly(make(case="E"), 300, seed=4)[1]
+    np.testing.assert_array_equal(a["x_hat"], b["x_hat"])
+    np.testing.assert_array_equal(a["theta_hat"], b["theta_hat"])
+
+
+def test_denoises_on_a_short_flight():
+    env = make(case="E")
+    obs, info = env.reset(seed=0)
+    err_hat, err_z = [], []
+    for k in range(3000):
+        obs, _, terminated, _, info = env.step(LQRPolicy().predict(obs)[0])
+        assert not terminated
+        if k >= 1500:
+            err_hat.append(info["x_hat"] - info["state"])
+            err_z.append(info["measurement"] - info["state"])
+    attenuation = np.sqrt(np.mean(np.square(err_hat)) / np.mean(np.square(err_z)))
+    assert attenuation < 0.5
+
+
+def test_excitation_options():
+    assert make(case="E", excitation="none").excitation(1.0).tolist() == [0.0, 0.0]
+    env = make(case="A", excitation="prbs", excitation_kwargs={"amplitude": 0.01})
+    assert env.excitation.dim == 4
+    with pytest.raises(ValueError, match="`excitation` must have dim 2"):
+        make(case="E", excitation=get_excitation("multisine", dim=4))
+    with pytest.raises(ValueError, match="`name` must be one of"):
+        make(case="E", excitation="chirp")
+
+
+@pytest.mark.parametrize("kwargs, message", [({"case": "F"}, "`case` must be one of"), ({"law": "magic"}, "`law` must be one of"),
+                                             ({"p0": -1.0}, "`p0`"), ({"observation": "tuple"}, "`observation`")])
+def test_bad_arguments(kwargs, message):
+    with pytest.raises(ValueError, match=message):
+        make(**kwargs)
+
+
+def test_noise_free_env_is_accepted():
+    env = make(case="E", env_kwargs={"noise_cov": 0.0})
+    _, info = fly(env, 50, seed=0)
+    assert np.all(np.isfinite(info["x_hat"]))
+
+
+def test_works_in_gym_make_and_sb3_make_vec_env():
+    env = CLOEWrapper(gym.make("F16Lateral-v0"), case="E", observation="flat")
+    assert env.observation_space.shape == (30,)
+    # The wrapper is recorded in the spec's additional_wrappers: gym.make rebuilds the stack.
+    assert env.spec.additional_wrappers[-1].kwargs["case"] == "E"
+    rebuilt = gym.make(env.spec)
+    assert isinstance(rebuilt, CLOEWrapper) and rebuilt.observation_space == env.observation_space
+    sb3 = pytest.importorskip("stable_baselines3.common.env_util")
+    venv = sb3.make_vec_env("F16Lateral-v0", n_envs=2, wrapper_class=CLOEWrapper, wrapper_kwargs={"case": "E", "observation": "flat"})
+    obs = venv.reset()
+    assert obs.shape == (2, 30)
+    assert f16_env.THETA_TRUE.shape == (22,)
