@@ -174,10 +174,14 @@ class CLOEWrapper(EstimatorWrapper):
         if not self._tau_on_input:
             return action
         # eq. (48): tau is added to the control input, in deg, before the env's clipping.
-        action = np.asarray(action, dtype=np.float64)
-        if action.shape != (2,) or not np.all(np.isfinite(action)):
+        try:
+            a0, a1 = float(action[0]), float(action[1])
+        except (TypeError, IndexError, ValueError):
             return action  # let the env raise its own clear error
-        return np.clip(action, -1.0, 1.0) + self._tau / self._limits
+        if np.shape(action) != (2,):
+            return action
+        tau = self._tau
+        return np.array([min(1.0, max(-1.0, a0)) + tau[0] / self._limits[0], min(1.0, max(-1.0, a1)) + tau[1] / self._limits[1]])
 
     def _update_estimator(self, info: dict) -> None:
         self._tau = self._tau_at(info)

@@ -36,6 +36,7 @@ from __future__ import annotations
 
 import math
 
+import numba
 import numpy as np
 import numpy.typing as npt
 
@@ -81,6 +82,38 @@ def weighted_pe_integrand(regressor: npt.ArrayLike) -> np.ndarray:
     p = pi.shape[1]
     wt_pi = pi.sum(axis=1) / np.sqrt(p)  # Pi^T w, (n_batch, n_out)
     return np.einsum("bi,bi->b", wt_pi, wt_pi)  # (49)
+
+
+@numba.njit(cache=True)
+def _window_update(pi, samples, ptr, sums, count, mins, maxs, scale):
+    """One step of the sliding window of eq. (49), in place; False if ``pi`` is not finite."""
+    n_batch, p, n_out = pi.shape
+    n_window = samples.shape[0]
+    for b in range(n_batch):
+        for i in range(p):
+            for j in range(n_out):
+                if not np.isfinite(pi[b, i, j]):
+                    return False
+    for b in range(n_batch):
+        sample = 0.0
+        for j in range(n_out):
+            col = 0.0
+            for i in range(p):
+                col += pi[b, i, j]
+            sample += col * col
+        sample *= scale  # (49): dt * w^T Pi Pi^T w with w = 1/sqrt(p)
+        sums[b] += sample - samples[ptr, b]
+        samples[ptr, b] = sample
+        if ptr == n_window - 1:  # exact once per window: no rounding drift
+            acc = 0.0
+            for k in range(n_window):
+                acc += samples[k, b]
+            sums[b] = acc
+        count[b] += 1
+        if count[b] >= n_window:
+            mins[b] = min(mins[b], sums[b])
+            maxs[b] = max(maxs[b], sums[b])
+    return True
 
 
 class PEMonitor:
@@ -201,25 +234,12 @@ class PEMonitor:
             raise ValueError(
                 f"`regressor` must have shape ({self.n_batch}, {self.n_params}, {self.n_out}), got {pi.shape}"
             )
-        if not math.isfinite(pi.sum()):
+        pi = np.ascontiguousarray(pi, dtype=np.float64)
+        if not _window_update(pi, self._samples, self._ptr, self._sum, self.count, self._min, self._max, self.dt / self.n_params):
             raise ValueError("`regressor` must be finite")
-        wt_pi = pi.sum(axis=1)
-        sample = np.einsum("bi,bi->b", wt_pi, wt_pi) * (self.dt / self.n_params)  # (49), dt * w^T Pi Pi^T w
-        self._sum += sample - self._samples[self._ptr]
-        self._samples[self._ptr] = sample
         if self._regressors is not None:
             self._regressors[self._ptr] = pi
         self._ptr = (self._ptr + 1) % self.n_window
-        if self._ptr == 0:
-            self._sum = self._samples.sum(axis=0)  # exact once per window: no drift
-        self.count += 1
-        if self.count.min() >= self.n_window:  # every window full (the usual case)
-            np.minimum(self._min, self._sum, out=self._min)
-            np.maximum(self._max, self._sum, out=self._max)
-        else:
-            full = self.count >= self.n_window
-            self._min = np.where(full, np.minimum(self._min, self._sum), self._min)
-            self._max = np.where(full, np.maximum(self._max, self._sum), self._max)
         return self._sum.copy()
 
     @property
