@@ -23,7 +23,15 @@ def _matrix(name: str, value: Any, shape: tuple[int, int]) -> np.ndarray:
 
 
 def effective_input_matrix(g_sign: float = G_SIGN_DEFAULT, gamma: float = 1.0) -> np.ndarray:
-    """``B + g_sign g`` at a frozen ``gamma`` (1 at zero sideslip): the input matrix the LQR sees."""
+    """``B + g_sign g`` at a frozen ``gamma`` (1 at zero sideslip): the input matrix the LQR sees.
+
+    Parameters
+    ----------
+    g_sign : float
+        Sign of g.
+    gamma : float
+        Frozen value of ``gamma(x)`` in [0, 1].
+    """
     b = np.array(B_MATRIX)
     b[2, 0] += check_g_sign(g_sign) * 0.7 * gamma
     b[3, 1] += g_sign * 0.7 * gamma

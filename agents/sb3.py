@@ -138,7 +138,18 @@ def evaluate(
 ) -> dict[str, float]:
     """Fly ``n_episodes`` with ``model.predict`` (deterministic) and score them.
 
-    ``model`` may be any object with an SB3-like ``predict(obs)`` (e.g. :class:`agents.lqr.LQRPolicy`).
+    Parameters
+    ----------
+    model : object
+        Anything with an SB3-like ``predict(obs)`` (an SB3 model, :class:`agents.lqr.LQRPolicy`).
+    n_episodes : int
+        Episodes flown.
+    seed : int
+        Seed of the first episode (the others add their index).
+    env_kwargs, wrapper_class, wrapper_kwargs
+        As in :func:`make_training_env`.
+    max_steps : int, optional
+        Cut episodes after this many steps.
 
     Returns
     -------

@@ -22,6 +22,11 @@ _NOISE_FLOOR: Final = 1e-6  # R used by the estimator when the env is noise-free
 def default_excitation(tau_site: str) -> tuple[str, dict[str, Any]]:
     """The default excitation tau of a tau site: a Schroeder multi-sine over 0.1-3 Hz.
 
+    Parameters
+    ----------
+    tau_site : {"input", "measurement"}
+        Where tau is added.
+
     3 deg on each surface when tau is on the control input (case E); 0.02 (rad, rad/s) on each
     measured state when tau is on the measurement (cases A-D). These are the amplitudes the
     benchmarks use (BENCHMARKS.md).

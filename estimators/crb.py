@@ -208,6 +208,11 @@ def _trajectory(states, inputs, dt, th, g_sign, S, sens):
 def check_noise_cov(noise_cov: npt.ArrayLike) -> np.ndarray:
     """Return the 4x4 measurement covariance R from a scalar (c I), a 4-vector (diagonal) or a 4x4.
 
+    Parameters
+    ----------
+    noise_cov : float, array (4,) or array (4, 4)
+        The measurement covariance R.
+
     Raises
     ------
     ValueError

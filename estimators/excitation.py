@@ -127,7 +127,13 @@ class Excitation:
 
 
 class NoExcitation(Excitation):
-    """tau = 0 (no excitation), for ablations and for the wrappers' ``excitation="none"``."""
+    """tau = 0 (no excitation), for ablations and for the wrappers' ``excitation="none"``.
+
+    Parameters
+    ----------
+    dim : int
+        Width of tau (2 on the input, 4 on the measurement).
+    """
 
     def __init__(self, dim: int = 2) -> None:
         super().__init__(dim)

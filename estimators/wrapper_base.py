@@ -51,6 +51,9 @@ class EstimatorWrapper(gym.Wrapper, gym.utils.RecordConstructorArgs):
         Length of ``theta_hat`` (0: the estimator identifies no parameters).
     theta_bound : float or array of shape (n_params,)
         Bound of the ``theta_hat`` box in the observation space.
+    **record_kwargs
+        The subclass's own constructor arguments, recorded for ``env.spec`` (Gymnasium's
+        ``RecordConstructorArgs``).
     """
 
     def __init__(

@@ -92,7 +92,18 @@ def _delegate(module: str) -> "callable":
 
 
 def main(argv: Sequence[str] | None = None) -> int:
-    """Entry point of ``f16-cloe``."""
+    """Entry point of ``f16-cloe``.
+
+    Parameters
+    ----------
+    argv : sequence of str, optional
+        Arguments (default ``sys.argv[1:]``).
+
+    Returns
+    -------
+    int
+        Exit status.
+    """
     parser = argparse.ArgumentParser(prog="f16-cloe", description="F16Lateral: F-16 lateral env and CLOE estimators")
     sub = parser.add_subparsers(dest="command", required=True)
     demo = sub.add_parser("demo", help="fly one episode with the seed's LQR and save a figure")

@@ -23,6 +23,13 @@ DEFAULT_ACTION_COST = 0.01  # per unit normalised action squared
 def noise_covariance(noise_cov: Any, name: str = "noise_cov") -> np.ndarray:
     """Return the sensor-noise covariance R (4x4) from a scalar, a 4-vector or a 4x4 matrix.
 
+    Parameters
+    ----------
+    noise_cov : float, array (4,) or array (4, 4)
+        ``c`` (R = c I), the diagonal, or the matrix.
+    name : str
+        Argument name used in error messages.
+
     Raises
     ------
     ValueError
@@ -75,7 +82,27 @@ def _positive_vector(name: str, value: Any, size: int, allow_zero: bool = False)
 
 @dataclass(frozen=True)
 class EnvConfig:
-    """Validated environment settings (see :class:`f16_env.env.F16LateralEnv` for meanings)."""
+    """Validated environment settings (see :class:`f16_env.env.F16LateralEnv` for meanings).
+
+    Attributes
+    ----------
+    dt : float
+        Control step, s.
+    noise_cov, noise_chol : arrays (4, 4)
+        Sensor-noise covariance R and its lower factor.
+    action_limits : array (2,)
+        Deflection of a unit action, deg.
+    g_sign : float
+        Sign of g.
+    theta, theta_rows : arrays (22,), (1, 22)
+        The aircraft's parameters.
+    reference_factory : callable
+        Builds a fresh reference object (one per sub-environment).
+    initial_state_range, envelope, state_cost : arrays (4,)
+        Half-width of the uniform initial state, safe envelope, reward weights of the state.
+    action_cost : array (2,)
+        Reward weights of the normalised action.
+    """
 
     dt: float
     noise_cov: np.ndarray
@@ -106,6 +133,17 @@ def make_config(
     action_cost: Any = DEFAULT_ACTION_COST,
 ) -> EnvConfig:
     """Validate the environment's arguments; every error names the argument and the value.
+
+    Parameters
+    ----------
+    dt, noise_cov, reference, reference_kwargs, action_limits, g_sign, theta
+        See :class:`f16_env.env.F16LateralEnv` (its Arguments table).
+    initial_state_range, envelope, state_cost, action_cost
+        See :class:`f16_env.env.F16LateralEnv`.
+
+    Returns
+    -------
+    EnvConfig
 
     Raises
     ------

@@ -105,6 +105,13 @@ def _state_jacobian(x, u, theta, g_sign, out):
 def as_theta_rows(theta: np.ndarray, n_batch: int) -> np.ndarray:
     """Return ``theta`` as a C-contiguous float64 array of shape ``(1, 22)`` or ``(n_batch, 22)``.
 
+    Parameters
+    ----------
+    theta : array (22,), (1, 22) or (n_batch, 22)
+        Parameters, shared or one row per batch entry.
+    n_batch : int
+        Batch size the rows must match.
+
     Raises
     ------
     ValueError
@@ -164,7 +171,10 @@ def state_derivative(x: np.ndarray, u: np.ndarray, theta: np.ndarray, g_sign: fl
 def state_jacobian(x: np.ndarray, u: np.ndarray, theta: np.ndarray, g_sign: float) -> np.ndarray:
     """Jacobian ``d(dx/dt)/dx`` of the model, shape ``(n_batch, 4, 4)``.
 
-    Parameters are as in :func:`state_derivative`.
+    Parameters
+    ----------
+    x, u, theta, g_sign
+        As in :func:`state_derivative`.
     """
     x, u = _batch(x, u)
     out = np.empty((x.shape[0], N_STATE, N_STATE))
@@ -196,7 +206,12 @@ def rk4_step(x: np.ndarray, u: np.ndarray, dt: float, theta: np.ndarray, g_sign:
 def rk4_step_into(x: np.ndarray, u: np.ndarray, dt: float, theta: np.ndarray, g_sign: float, out: np.ndarray) -> None:
     """Unchecked :func:`rk4_step` writing into ``out``, for hot loops with validated arrays.
 
-    All arrays must be C-contiguous float64 of the documented shapes; ``theta`` of shape
-    ``(1, 22)`` or ``(n_batch, 22)`` (see :func:`as_theta_rows`).
+    Parameters
+    ----------
+    x, u, dt, theta, g_sign
+        As in :func:`rk4_step`; C-contiguous float64, ``theta`` of shape ``(1, 22)`` or
+        ``(n_batch, 22)`` (see :func:`as_theta_rows`).
+    out : array (n_batch, 4)
+        Receives the state at ``t + dt``.
     """
     _rk4_step(x, u, dt, theta, g_sign, out)

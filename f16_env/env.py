@@ -22,6 +22,11 @@ _RESET_OPTIONS: Final = frozenset({"x0"})
 def observation_bounds(config: EnvConfig) -> np.ndarray:
     """Upper bound of the observation box, shape (8,): ``[z bounds, reference bounds]``.
 
+    Parameters
+    ----------
+    config : EnvConfig
+        The env's validated configuration.
+
     The measured state can exceed the envelope by one step's motion plus the noise; the bound is
     twice the envelope plus 50 noise standard deviations, which Gaussian noise does not reach.
     """
@@ -108,6 +113,13 @@ class F16LateralEnv(gym.Env[np.ndarray, np.ndarray]):
     ## Version History
 
     * v0: initial version.
+
+    Parameters
+    ----------
+    render_mode : {None, "rgb_array", "human"}
+        Rendering mode.
+    **kwargs
+        The arguments of the table above (validated by :func:`f16_env.config.make_config`).
     """
 
     metadata = {"render_modes": ["human", "rgb_array"], "render_fps": 20}

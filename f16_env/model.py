@@ -168,6 +168,11 @@ def theta_to_matrices(theta: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.nda
 def check_g_sign(g_sign: float) -> float:
     """Return ``g_sign`` as a float, raising unless it is +1 or -1.
 
+    Parameters
+    ----------
+    g_sign : float
+        The sign of g(x) u in the dynamics.
+
     Raises
     ------
     ValueError

@@ -110,7 +110,17 @@ class _PiecewiseConstant(Reference):
 
 
 class SquareReference(_PiecewiseConstant):
-    """The seed's square wave (amplitude 1 rad, 0.1 Hz) through ``30 / (s + 30)``."""
+    """The seed's square wave (amplitude 1 rad, 0.1 Hz) through ``30 / (s + 30)``.
+
+    Parameters
+    ----------
+    amplitude : float
+        Roll command, rad.
+    frequency : float
+        Hz.
+    bandwidth : float or None
+        Prefilter bandwidth, rad/s (None: no prefilter).
+    """
 
     def __init__(self, amplitude: float = 1.0, frequency: float = 0.1, bandwidth: float | None = 30.0) -> None:
         super().__init__(bandwidth)
@@ -131,7 +141,17 @@ class SquareReference(_PiecewiseConstant):
 
 
 class StepReference(_PiecewiseConstant):
-    """A roll step of ``amplitude`` rad at ``start`` s, prefiltered."""
+    """A roll step of ``amplitude`` rad at ``start`` s, prefiltered.
+
+    Parameters
+    ----------
+    amplitude : float
+        rad.
+    start : float
+        s.
+    bandwidth : float or None
+        Prefilter bandwidth, rad/s (None: no prefilter).
+    """
 
     def __init__(self, amplitude: float = 0.5, start: float = 1.0, bandwidth: float | None = 30.0) -> None:
         super().__init__(bandwidth)
@@ -148,7 +168,17 @@ class StepReference(_PiecewiseConstant):
 
 
 class DoubletReference(_PiecewiseConstant):
-    """``+amplitude`` for ``width`` s from ``start``, then ``-amplitude`` for ``width`` s."""
+    """``+amplitude`` for ``width`` s from ``start``, then ``-amplitude`` for ``width`` s.
+
+    Parameters
+    ----------
+    amplitude : float
+        rad.
+    start, width : float
+        s.
+    bandwidth : float or None
+        Prefilter bandwidth, rad/s (None: no prefilter).
+    """
 
     def __init__(
         self, amplitude: float = 0.5, start: float = 1.0, width: float = 2.0, bandwidth: float | None = 30.0
@@ -170,7 +200,19 @@ class DoubletReference(_PiecewiseConstant):
 
 
 class RandomStepReference(_PiecewiseConstant):
-    """Random roll levels, uniform in ``[-amplitude, amplitude]``, each held ``hold`` s."""
+    """Random roll levels, uniform in ``[-amplitude, amplitude]``, each held ``hold`` s.
+
+    Parameters
+    ----------
+    amplitude : float
+        rad.
+    hold : float
+        s per level.
+    horizon : float
+        s covered by the drawn levels (the last level is kept past it).
+    bandwidth : float or None
+        Prefilter bandwidth, rad/s (None: no prefilter).
+    """
 
     def __init__(
         self, amplitude: float = 0.8, hold: float = 5.0, horizon: float = 1000.0, bandwidth: float | None = 30.0
@@ -198,7 +240,15 @@ class RandomStepReference(_PiecewiseConstant):
 
 
 class SineReference(Reference):
-    """``amplitude * sin(2 pi frequency t)`` on the roll angle."""
+    """``amplitude * sin(2 pi frequency t)`` on the roll angle.
+
+    Parameters
+    ----------
+    amplitude : float
+        rad.
+    frequency : float
+        Hz.
+    """
 
     def __init__(self, amplitude: float = 0.5, frequency: float = 0.1) -> None:
         self.amplitude = _finite("amplitude", amplitude)
@@ -210,7 +260,13 @@ class SineReference(Reference):
 
 
 class ConstantReference(Reference):
-    """A constant reference ``value`` (4-vector, default zeros)."""
+    """A constant reference.
+
+    Parameters
+    ----------
+    value : array (4,)
+        The reference, state units (default zeros).
+    """
 
     def __init__(self, value: Any = (0.0, 0.0, 0.0, 0.0)) -> None:
         value = np.asarray(value, dtype=float)
@@ -225,7 +281,13 @@ class ConstantReference(Reference):
 
 
 class CallableReference(Reference):
-    """Wraps a user function ``t (float) -> 4-vector``; its output is checked at every call."""
+    """Wraps a user function ``t (float) -> 4-vector``; its output is checked at every call.
+
+    Parameters
+    ----------
+    function : callable
+        ``t -> x_d`` (state units).
+    """
 
     def __init__(self, function: Callable[[float], Any]) -> None:
         if not callable(function):
@@ -254,6 +316,13 @@ REFERENCE_NAMES = tuple(_NAMED)
 
 def make_reference(reference: str | Callable | Reference, **kwargs: Any) -> Reference:
     """Build a reference from a name (with its keyword arguments), a callable, or pass one through.
+
+    Parameters
+    ----------
+    reference : str, callable or Reference
+        One of ``REFERENCE_NAMES``, a function ``t -> 4-vector``, or a reference object.
+    **kwargs
+        Parameters of the named reference.
 
     Raises
     ------

@@ -71,6 +71,13 @@ def _batch_step(
 def check_actions(actions: np.ndarray, n_batch: int) -> np.ndarray:
     """Return ``actions`` as a C-contiguous float64 ``(n_batch, 2)`` array.
 
+    Parameters
+    ----------
+    actions : array-like
+        Shape (2,) for a single env, (n_batch, 2) for a vector env.
+    n_batch : int
+        Number of aircraft.
+
     Raises
     ------
     ValueError
@@ -147,7 +154,19 @@ def batch_step(
 
 
 def termination_reason(status: int, x: np.ndarray, envelope: np.ndarray, names: tuple[str, ...]) -> str:
-    """Human-readable reason for a non-OK ``status`` of one aircraft."""
+    """Human-readable reason for a non-OK ``status`` of one aircraft.
+
+    Parameters
+    ----------
+    status : int
+        ``STATUS_ENVELOPE`` or ``STATUS_DIVERGED``.
+    x : array (4,)
+        The aircraft's state.
+    envelope : array (4,)
+        The safe envelope.
+    names : tuple of str
+        State names.
+    """
     if status == STATUS_DIVERGED:
         return "diverged: the integration produced a non-finite state"
     over = [f"|{names[j]}| = {abs(x[j]):.3g} > {envelope[j]:.3g}" for j in range(len(x)) if abs(x[j]) > envelope[j]]
