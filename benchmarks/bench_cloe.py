@@ -184,6 +184,32 @@ def _speed(n_steps: int = 20000) -> dict[str, float]:
     return out
 
 
+def _wrapped_speed(n_steps: int = 5000) -> str:
+    """Raw F16Lateral-v0 vs the lead's CLOEWrapper (case E), us per step, interleaved in one run."""
+    try:
+        import gymnasium as gym
+
+        import f16_env  # noqa: F401  (registers the env)
+        from estimators import CLOEWrapper
+    except ImportError as err:  # the wrapper is another module's; report instead of failing
+        return f"skipped ({err})"
+
+    def run(env: Any) -> float:
+        env.reset(seed=0)
+        a = np.zeros(2, dtype=np.float32)
+        t0 = time.perf_counter()
+        for _ in range(n_steps):
+            _, _, term, trunc, _ = env.step(a)
+            if term or trunc:
+                env.reset()
+        return 1e6 * (time.perf_counter() - t0) / n_steps
+
+    raw, wrapped = gym.make("F16Lateral-v0"), CLOEWrapper(gym.make("F16Lateral-v0"), case="E")
+    run(raw), run(wrapped)  # warm-up (compilation)
+    r, w = run(raw), run(wrapped)
+    return f"raw {r:.1f} us/step, CLOEWrapper(case E) {w:.1f} us/step, rate ratio {r / w:.2f}"
+
+
 def _summary(rs: list[dict[str, Any]]) -> str:
     ok = [r for r in rs if "frac_3crb" in r]
     med = lambda key: float(np.median([r[key] for r in ok])) if ok else float("nan")
@@ -213,6 +239,7 @@ def main(argv: list[str] | None = None) -> None:
     args = ap.parse_args(argv)
     seeds = list(range(3 if args.quick else 20))
     print(f"== speed, batch of one, case E (us per step): {_speed(5000 if args.quick else 20000)}")
+    print(f"== wrapped env speed: {_wrapped_speed(2000 if args.quick else 5000)}")
     print("== identification + denoising, case E, law rpem (default), square reference, R = 0.1 I, tau 3 deg")
     rs = [fly("E", "rpem", seed=s) for s in seeds]
     for r in rs:
