@@ -4,7 +4,9 @@ Contents
 --------
 - :class:`CLOEEstimator` -- the estimated model ``y`` (eq. 6/16), the output error ``e``
   (eq. 10), the update law (:mod:`estimators.laws`) and the denoised state ``x_hat`` (eq. 25) for a
-  batch of independent aircraft, advanced by one fused numba kernel per step.
+  batch of independent aircraft, advanced by one fused numba kernel per step; with
+  ``record=True`` its :meth:`~CLOEEstimator.refine` turns the recorded episode into the batch
+  output-error (ML) estimate (see docs/cloe_design.md, §5).
 
 One step ``t_k -> t_{k+1}`` (the wrapper calls :meth:`CLOEEstimator.step` once per env step with
 the measurement ``z_{k+1}``, the input applied over the step, and the reference and excitation at
