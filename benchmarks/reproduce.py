@@ -334,8 +334,8 @@ def plot_case(res: dict[str, Any], case: str, path: Path) -> None:
             ax.plot(fl.time, fl.x_hat[:, i], color=_LAW_COLORS[law], lw=1.0,
                     label=rf"$\hat x$ {law} (||eps||={met['eps_norm']:.3f})")  # fmt: skip
         for law, (fl, _) in flights.items():
-            ax.plot(fl.time, fl.state[:, i], color="k", lw=0.8, ls="--" if law == "gradient" else "-",
-                    label="x (true)" if law == DEFAULT_LAW else f"x (true, {law} flight)")  # fmt: skip
+            ax.plot(fl.time, fl.state[:, i], color="k" if law == DEFAULT_LAW else "saddlebrown", lw=0.9,
+                    ls="-" if law == DEFAULT_LAW else "--", label=f"x (true, {law} flight)")  # fmt: skip
         ax.set_ylim(*_state_ylim(np.concatenate([fl.state[:, i] for fl, _ in flights.values()])))
         ax.set_ylabel(_STATE_LABELS[i])
         if i == 0:
@@ -347,8 +347,10 @@ def plot_case(res: dict[str, Any], case: str, path: Path) -> None:
     for j, law in enumerate(LAWS):
         fl, met = flights[law]
         ax = fig.add_subplot(gs[2 * j : 2 * j + 2, 1])
-        ax.plot(fl.time, fl.theta_hat, lw=0.8)
-        ax.plot(np.full(theta_ref.shape, fl.time[-1]), theta_ref, "kx", ms=5, label=r"$\Theta$ (true, at the end)")
+        lines = ax.plot(fl.time, fl.theta_hat, lw=0.8)
+        for line, value in zip(lines, theta_ref):  # the truth of each entry, in the entry's colour
+            ax.plot([fl.time[-1]], [value], "x", color=line.get_color(), ms=6, mew=1.5)
+        ax.plot([], [], "kx", label=r"$\Theta_i$ (true), at the end, in the colour of $\hat\Theta_i$")
         ax.set_yscale("symlog", linthresh=0.1)
         stop = f", terminated at {fl.terminated_at:.0f} s" if fl.terminated_at is not None else ""
         ax.set_title(rf"$\hat\Theta$(t), law {law}{' (seed preset, Table I)' if law == 'gradient' else ' (default)'}: "
@@ -428,20 +430,25 @@ def plot_ekf(res: dict[str, Any], path: Path) -> None:
     path : Path
         PNG to write.
     """
-    fig = _figure(13, 9)
-    axes = fig.subplots(4, 1, sharex=True)
-    runs = [(f"EKF_wc (nominal, no input)", res["ekf"]["EKF_wc"][0], "tab:red"),
-            (f"EKF_c (nominal, with input)", res["ekf"]["EKF_c"][0], "tab:green"),
+    runs = [("EKF_wc (nominal model, no input)", res["ekf"]["EKF_wc"][0], "tab:red"),
+            ("EKF_c (nominal model, with input)", res["ekf"]["EKF_c"][0], "tab:green"),
             (f"CLOE case E ({DEFAULT_LAW})", res["cloe"][("E", DEFAULT_LAW)][0], "tab:blue")]  # fmt: skip
-    for i, ax in enumerate(axes):
-        for name, (fl, met), color in runs:
-            ax.plot(fl.time, fl.state[:, i], color=color, lw=0.6, ls="--")
-            ax.plot(fl.time, fl.x_hat[:, i], color=color, lw=1.0, label=f"{name}: ||e||={met['e_norm']:.3f}, ||x_hat-x||={met['eps_norm']:.3f}")
-        ax.set_ylim(*_state_ylim(np.concatenate([fl.state[:, i] for _, (fl, _), _ in runs])))
-        ax.set_ylabel(_STATE_LABELS[i])
-    axes[0].legend(fontsize=8, loc="upper right")
-    axes[0].set_title("EKF comparison (Fig. 9): x_hat (solid) and the true x of the same flight (dashed); LQR on each x_hat")
-    axes[-1].set_xlabel("t (s)")
+    fig = _figure(15, 9)
+    axes = fig.subplots(4, len(runs), sharex=True, sharey="row")
+    for j, (name, (fl, met), color) in enumerate(runs):
+        for i in range(4):
+            ax = axes[i, j]
+            ax.plot(fl.time, fl.measurement[:, i], color="0.82", lw=0.5, label="z")
+            ax.plot(fl.time, fl.state[:, i], color="k", lw=0.9, label="x (true)")
+            ax.plot(fl.time, fl.x_hat[:, i], color=color, lw=0.9, label=r"$\hat x$")
+            if j == 0:
+                ax.set_ylabel(_STATE_LABELS[i])
+        axes[0, j].set_title(f"{name}\n||e||={met['e_norm']:.3f}, ||x_hat-x||={met['eps_norm']:.3f}", fontsize=10)
+        axes[0, j].legend(fontsize=7, loc="upper right", ncol=3)
+        axes[-1, j].set_xlabel("t (s)")
+    for i in range(4):
+        axes[i, 0].set_ylim(*_state_ylim(np.concatenate([fl.state[:, i] for _, (fl, _), _ in runs])))
+    fig.suptitle("EKF comparison (Fig. 9): the LQR acts on each estimator's own x_hat (z clipped to the axes)")
     fig.savefig(path)
 
 
@@ -564,9 +571,10 @@ def report(res: dict[str, Any], figures: list[str], *, seconds: float, n_seeds: 
     L.append("| median CRB 1-sigma % | " + " | ".join(f"{v:.3g}" for v in crb_med) + " | - |")
     within = [float(np.mean(np.abs(ests[law] - THETA_TRUE) <= 3 * res["crb"][law][0] / 100 * np.abs(THETA_TRUE))) for law in LAWS]
     L.append("| share within 3 CRB-sigma | " + " | ".join(f"{v:.2f}" for v in within) + " | - |")
-    below = float(np.mean(SEED_TABLE2_PCT < np.array(res["crb"][DEFAULT_LAW][0])))
-    L += ["", f"{100 * below:.0f} % of the seed's Table II errors lie below the CRB 1-sigma of our `{DEFAULT_LAW}` flight: "
-          "an unbiased estimator reaches such errors on a few parameters by chance, not on most of them.", "",
+    below = int(np.sum(SEED_TABLE2_PCT < np.array(res["crb"][DEFAULT_LAW][0])))
+    L += ["", f"{below} of the seed's 22 Table II errors lie below the CRB 1-sigma of our `{DEFAULT_LAW}` flight. An "
+          "efficient unbiased estimator lands within 1 sigma on about 68 % of the parameters and within 0.1 sigma on "
+          "about 8 %; errors below the bound on most parameters are not what this flight's data can give.", "",
           "## Fig. 7: weighted PE condition (eq. 49, T = 5 s) and the Theorem-1 bounds", "",
           "beta_w1 / beta_w2: min / max of the level once the window is full; bounds by the seed's recipe "
           "(`estimators.pe_monitor.seed_practical_bounds`: eq. (21), and eq. (20) times p_pi, N = 1, lambda of Table I, "
@@ -574,13 +582,16 @@ def report(res: dict[str, Any], figures: list[str], *, seconds: float, n_seeds: 
           "p_pi = 22 and eps_bar = 0.047 give " + ", ".join(f"{b:.4f}" for b in seed_practical_bounds(
               SEED_PE["beta_w1"], SEED_PE["beta_w2"], SEED_PE["eps_bar"], SEED_PE["lam"], SEED_PE["N"], SEED_PE["p_pi"]))
           + f" (the seed prints {SEED_BOUNDS[0]} and {SEED_BOUNDS[1]}).", "",
-          "| case | law | p | beta_w1 | beta_w2 | ||e|| bound (21) | ||e|| measured | ||Theta~|| bound p x (20) | ||Theta~|| measured |",
-          "|---|---|---|---|---|---|---|---|---|"]  # fmt: skip
+          "| case | law | p | beta_w1 | beta_w2 | ||e|| bound (21) | ||e|| measured | holds | ||Theta~|| bound p x (20) | ||Theta~|| measured | holds |",
+          "|---|---|---|---|---|---|---|---|---|---|---|"]  # fmt: skip
+    yes = lambda v, b: "yes" if v <= b else ("no" if np.isfinite(b) else "-")  # noqa: E731
     for case in CASES:
         for law in LAWS:
             fl, m = res["cloe"][(case, law)][0]
+            th = m.get("theta_err_norm", float("nan"))
             L.append(f"| {case} | {law} | {fl.theta_hat.shape[1]} | {m['beta_w1']:.4g} | {m['beta_w2']:.4g} | {m['e_bound']:.3g} | "
-                     f"{m['e_norm']:.3g} | {m['theta_bound']:.3g} | {m.get('theta_err_norm', float('nan')):.3g} |")  # fmt: skip
+                     f"{m['e_norm']:.3g} | {yes(m['e_norm'], m['e_bound'])} | {m['theta_bound']:.3g} | {th:.3g} | "
+                     f"{yes(th, m['theta_bound'])} |")  # fmt: skip
     L += ["", "The weighted level w^T S_1 w lies between the extreme eigenvalues of the PE matrix S_1 of eq. (7), so bounds "
           "from it need not bound anything (pe_monitor module docstring); the table shows where they fail. For the default "
           "law the regressor behind eq. (49) is the output sensitivity, not the filtered h.", "",
