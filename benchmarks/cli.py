@@ -1,0 +1,82 @@
+"""``f16-cloe bench {accuracy,speed,crb,kalman,cloe} [args]``: dispatch to the benchmark scripts.
+
+Each subcommand is the ``main`` of one module; the arguments after the subcommand are passed on
+unchanged (``f16-cloe bench accuracy --help`` shows the benchmark's own options):
+
+========== ============================ ==========================================================
+accuracy   :mod:`benchmarks.accuracy`   every estimator x scenarios x seeds, markdown table
+speed      :mod:`benchmarks.speed`      env steps/s raw and under each wrapper, as ratios
+crb        :mod:`benchmarks.bench_crb`  Cramer-Rao bound of the identification
+kalman     :mod:`benchmarks.bench_kalman` the Kalman-filter baselines on the seed's scenario
+cloe       :mod:`benchmarks.bench_cloe` the CLOE targets of issue #3
+========== ============================ ==========================================================
+"""
+
+from __future__ import annotations
+
+import argparse
+import importlib
+import inspect
+import sys
+from typing import Final, Sequence
+
+__all__ = ["main", "COMMANDS"]
+
+COMMANDS: Final = {
+    "accuracy": ("benchmarks.accuracy", "every estimator x scenarios x seeds (markdown table)"),
+    "speed": ("benchmarks.speed", "env steps/s raw and under each wrapper"),
+    "crb": ("benchmarks.bench_crb", "Cramer-Rao bound of the identification"),
+    "kalman": ("benchmarks.bench_kalman", "the Kalman-filter baselines on the seed's scenario"),
+    "cloe": ("benchmarks.bench_cloe", "the CLOE estimator's targets (issue #3)"),
+}
+
+
+def _call(command: str, rest: list[str]) -> int:
+    """Run ``module.main`` with ``rest`` as its arguments; a ``main()`` without an ``argv``
+    parameter reads ``sys.argv``, which is set for the call and restored after it."""
+    module = importlib.import_module(COMMANDS[command][0])
+    entry = module.main
+    try:
+        if inspect.signature(entry).parameters:
+            result = entry(rest)
+        else:
+            saved = sys.argv
+            sys.argv = [f"f16-cloe bench {command}", *rest]
+            try:
+                result = entry()
+            finally:
+                sys.argv = saved
+    except SystemExit as stop:  # argparse's --help or a usage error
+        code = stop.code
+        return code if isinstance(code, int) else (0 if code is None else 2)
+    return int(result or 0)
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    """Entry point of ``f16-cloe bench``.
+
+    Parameters
+    ----------
+    argv : sequence of str, optional
+        ``[command, *args]`` (default ``sys.argv[1:]``); ``command`` is one of :data:`COMMANDS`.
+
+    Returns
+    -------
+    int
+        The benchmark's exit status (0 on success, 2 on a usage error).
+    """
+    argv = list(sys.argv[1:] if argv is None else argv)
+    if argv and argv[0] in COMMANDS:
+        return _call(argv[0], argv[1:])
+    parser = argparse.ArgumentParser(prog="f16-cloe bench", description="Run one of the project's benchmarks.")
+    sub = parser.add_subparsers(dest="command", required=True, metavar="{" + ",".join(COMMANDS) + "}")
+    for name, (_, text) in COMMANDS.items():
+        sub.add_parser(name, help=text)
+    try:
+        parser.parse_args(argv)  # only reached for --help or an unknown command: prints and exits
+    except SystemExit as stop:
+        return stop.code if isinstance(stop.code, int) else 2
+    return 2
+
+if __name__ == "__main__":
+    sys.exit(main())
