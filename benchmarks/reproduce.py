@@ -331,8 +331,8 @@ def plot_case(res: dict[str, Any], case: str, path: Path) -> None:
         ax = fig.add_subplot(gs[i, 0])
         ax.plot(ref_fl.time, ref_fl.measurement[:, i], color="0.8", lw=0.5, label="z (measured)")
         for law, (fl, met) in flights.items():
-            ax.plot(fl.time, fl.x_hat[:, i], color=_LAW_COLORS[law], lw=1.0,
-                    label=rf"$\hat x$ {law} (||eps||={met['eps_norm']:.3f})")  # fmt: skip
+            ax.plot(fl.time, fl.x_hat[:, i], color=_LAW_COLORS[law], lw=0.9, alpha=0.6 if law == "gradient" else 1.0,
+                    label=rf"$\hat x$ {law} (||eps||={met['eps_norm']:.3g})")  # fmt: skip
         for law, (fl, _) in flights.items():
             ax.plot(fl.time, fl.state[:, i], color="k" if law == DEFAULT_LAW else "saddlebrown", lw=0.9,
                     ls="-" if law == DEFAULT_LAW else "--", label=f"x (true, {law} flight)")  # fmt: skip
@@ -353,6 +353,8 @@ def plot_case(res: dict[str, Any], case: str, path: Path) -> None:
         ax.plot([], [], "kx", label=r"$\Theta_i$ (true), at the end, in the colour of $\hat\Theta_i$")
         ax.set_yscale("symlog", linthresh=0.1)
         stop = f", terminated at {fl.terminated_at:.0f} s" if fl.terminated_at is not None else ""
+        if np.nanmax(np.abs(fl.theta_hat)) >= 0.99e3:
+            stop += " (hits the +-1e3 box)"
         ax.set_title(rf"$\hat\Theta$(t), law {law}{' (seed preset, Table I)' if law == 'gradient' else ' (default)'}: "
                      rf"$||\hat\Theta-\Theta||$={met.get('theta_err_norm', float('nan')):.3g}{stop}", fontsize=9)  # fmt: skip
         ax.legend(fontsize=7, loc="lower left")
@@ -550,8 +552,11 @@ def report(res: dict[str, Any], figures: list[str], *, seconds: float, n_seeds: 
             runs = res["cloe"][(case, law)]
             L.append(f"| {case} | {law} | {_stops(runs)} | {_med(runs, 'eps_norm')} | {SEED_EPS[case]} | {_med(runs, 'e_norm')} | "
                      f"{_med(runs, 'attenuation')} | {_med(runs, 'theta_err_norm')} | {_med(runs, 'median_pct')} |")  # fmt: skip
+    e_runs = res["cloe"][("E", DEFAULT_LAW)]
     L += ["", f"The seed's ||e|| of case E is {SEED_E_NORM}; ours sits at or above the noise floor {np.sqrt(0.4):.3f} "
-          "because e contains the sensor noise. Theta for cases B, C is the closed-loop basis's exact value at gamma = 1 "
+          f"because e contains the sensor noise. The noise-free part, ||eps|| = ||x_hat - x||, is "
+          f"{_med(e_runs, 'eps_norm')} for case E with `{DEFAULT_LAW}`, against the seed's ||eps|| = {SEED_EPS['E']} and "
+          f"||e|| = {SEED_E_NORM}. Theta for cases B, C is the closed-loop basis's exact value at gamma = 1 "
           "(`Basis.theta_true`), for D the RNN weights that reproduce the model.", "",
           "## Table II: case E, final estimates (seed 0)", "",
           "| parameter | true | " + " | ".join(f"{law}: estimate | {law}: error % | {law}: CRB 1-sigma %" for law in LAWS)
@@ -593,7 +598,8 @@ def report(res: dict[str, Any], figures: list[str], *, seconds: float, n_seeds: 
                      f"{m['e_norm']:.3g} | {yes(m['e_norm'], m['e_bound'])} | {m['theta_bound']:.3g} | {th:.3g} | "
                      f"{yes(th, m['theta_bound'])} |")  # fmt: skip
     L += ["", "The weighted level w^T S_1 w lies between the extreme eigenvalues of the PE matrix S_1 of eq. (7), so bounds "
-          "from it need not bound anything (pe_monitor module docstring); the table shows where they fail. For the default "
+          "from it need not bound anything (pe_monitor module docstring); the table shows where they fail. Our ||e|| "
+          "contains the sensor noise, which (21) with eps_bar = ||eps|| does not account for. For the default "
           "law the regressor behind eq. (49) is the output sensitivity, not the filtered h.", "",
           f"## Fig. 9: EKF comparison{many}", "",
           "EKF with the approximate model `model=\"nominal\"` (the linear part A, B of the seed's model only: f and g u "
