@@ -62,6 +62,7 @@ def fly(
     tau_amp: float | None = None,
     crb: bool = True,
     refine: bool = True,
+    refine_at: tuple[float, ...] = (),
     **gains: Any,
 ) -> dict[str, Any]:
     """One closed-loop flight with the CLOE estimator in the loop; returns the metrics."""
@@ -74,7 +75,8 @@ def fly(
         tau_amp = 3.0 if preset.tau_site == "input" else 0.02
     tau = MultiSine(dim=preset.tau_dim, amplitude=tau_amp, f_min=0.1, f_max=3.0, period=10.0).reset(rng)(t)
     refine = refine and crb and case == "E" and law in ("rpem", "rls")
-    est = make_estimator(case, law=law, noise_cov=noise, record=refine, **gains)
+    est = make_estimator(case, law=law, noise_cov=noise, record=refine or bool(refine_at), **gains)
+    refine_steps = {int(round(t_r / dt)) for t_r in refine_at}
     chol = np.sqrt(noise) * np.eye(4)
     theta_true = as_theta_rows(THETA_TRUE, 1)
     x = np.zeros((1, 4))
@@ -96,6 +98,8 @@ def fly(
         t0 = time.perf_counter()
         est.step(z[None], u=u, x_d=xd[k + 1 : k + 2], tau=tau[k + 1 : k + 2])
         step_time += time.perf_counter() - t0
+        if k + 1 in refine_steps:  # mid-flight ML refinement (a one-off cost of ~1 s)
+            est.refine()
         states[k + 1], zs[k + 1], xhats[k + 1] = x[0], z, est.x_hat[0]
         if terminated < 0 and np.any(np.abs(x[0]) >= TERMINATION):
             terminated = k + 1
@@ -244,6 +248,12 @@ def main(argv: list[str] | None = None) -> None:
     rs = [fly("E", "rpem", seed=s) for s in seeds]
     for r in rs:
         print("  " + _fmt(r))
+    print("  summary: " + _summary(rs))
+    print("== best denoising configuration: case E, rpem + refine() once at t = 30 s (then recursive again)")
+    rs = [fly("E", "rpem", seed=s, refine_at=(30.0,)) for s in seeds]
+    att = [r["attenuation"] for r in rs]
+    print(f"  attenuation median {np.median(att):.3f}, range {min(att):.3f}-{max(att):.3f}, "
+          f"<= 0.08 in {sum(a <= 0.08 for a in att)}/{len(att)}; bounded {sum(r['terminated'] < 0 for r in rs)}/{len(rs)}")
     print("  summary: " + _summary(rs))
     print("== robustness (case E, rpem)")
     scen = [dict(noise=0.01), dict(noise=0.5), dict(reference="sine"), dict(reference="steps"), dict(tau_amp=6.0)]

@@ -844,14 +844,18 @@ class CLOEEstimator:
             (0.02, 0.05, 0.1, 0.2, 0.4, 0.7, 1.0),
         ),
         chi2_sigmas: float = 3.0,
+        prior_std: float = 30.0,
     ) -> Array:
         """Replace ``theta_hat`` by the output-error (ML) estimate of the recorded episode.
 
         Levenberg-Marquardt on the episode since the last :meth:`reset`
         (:func:`estimators.laws.refine_output_error`), warm-started at the current recursive
         estimate and at the first measurement; the initial state is estimated too. The
-        parameter covariance becomes the pseudo-inverse of the Fisher information at the
-        estimate (so ``theta_std`` is its CRB), the model state the re-simulated final state.
+        fit keeps a weak prior ``N(theta0, prior_std^2 I)``: the directions the flight determines
+        are (to within a negligible shrinkage) the ML estimate, the others stay bounded instead of
+        wandering. The parameter covariance becomes the inverse of the Fisher information plus
+        the prior precision (the CRB of the determined directions), the model state the
+        re-simulated final state.
         Costs about 0.1-0.3 s per row for 100 s of data.
 
         Parameters
@@ -868,6 +872,9 @@ class CLOEEstimator:
             ``4 n - 26`` degrees of freedom for a correct model) is within this many standard
             deviations of its mean; otherwise the row keeps its recursive estimate (and the
             returned cost shows why).
+        prior_std : float
+            Standard deviation of the weak prior, in parameter units (30: wider than any
+            physical parameter of the model, ``|A_p_beta| = 30.6``).
 
         Returns
         -------
@@ -900,7 +907,8 @@ class CLOEEstimator:
                     n_w = max(2, int(round(frac * (n_z - 1)))) + 1
                     th_s, x0_s, cov_s, cost_s = refine_output_error(
                         z[:n_w], u[: n_w - 1], th_s, x0_s, dt=self.dt, noise_cov=self.noise_cov,
-                        g_sign=self.basis.g_sign, iters=iters,
+                        g_sign=self.basis.g_sign, iters=iters, prior_precision=1.0 / prior_std**2,
+                        prior_mean=self.theta0,
                     )  # fmt: skip
                     if not np.isfinite(cost_s):
                         break

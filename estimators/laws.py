@@ -467,6 +467,8 @@ def refine_output_error(
     g_sign: float = -1.0,
     iters: int = 30,
     rcond: float = 1e-12,
+    prior_precision: npt.ArrayLike = 0.0,
+    prior_mean: npt.ArrayLike = 0.0,
 ) -> tuple[Array, Array, Array, float]:
     """Output-error (maximum-likelihood) estimate of a recorded flight by Levenberg-Marquardt.
 
@@ -497,6 +499,12 @@ def refine_output_error(
         Maximum number of accepted steps.
     rcond : float
         Relative cut-off of the pseudo-inverse of the (relatively scaled) Fisher matrix.
+    prior_precision : float or array of shape (22,)
+        Precision of a Gaussian prior on the parameters (0: none, the ML estimate). With the
+        recursive law's prior (``1 / p0`` around ``theta0``) the result is the MAP estimate and
+        the directions the flight does not determine stay at the prior instead of wandering.
+    prior_mean : float or array of shape (22,)
+        Mean of that prior.
 
     Returns
     -------
@@ -505,7 +513,8 @@ def refine_output_error(
     covariance : array of shape (26, 26)
         Pseudo-inverse of the Fisher information at the estimate (parameters, then x0).
     cost : float
-        Final weighted least-squares cost.
+        Final weighted least-squares cost of the data (without the prior term): a chi-square
+        variable with ``4 (T + 1) - 26`` degrees of freedom for a correct model.
 
     Raises
     ------
@@ -526,12 +535,18 @@ def refine_output_error(
     root = np.linalg.cholesky(w).T  # root^T root = R^-1: whitened residuals and sensitivities
     u_pad = np.vstack([u, u[-1:]]) if u.shape[0] else np.zeros((1, 2))
     xs = np.empty((z.shape[0], 4))
+    prec = np.broadcast_to(np.asarray(prior_precision, dtype=np.float64), (22,))
+    mean = np.broadcast_to(np.asarray(prior_mean, dtype=np.float64), (22,))
+    prec_full = np.r_[prec, np.zeros(4)]
 
-    def cost_of(th: Array, x_init: Array) -> float:
+    def data_cost(th: Array, x_init: Array) -> float:
         if not _simulate(x_init, u, float(dt), th[None, :], float(g_sign), xs):
             return np.inf
         r = (z - xs) @ root.T
         return float(np.sum(r * r))
+
+    def cost_of(th: Array, x_init: Array) -> float:
+        return data_cost(th, x_init) + float(np.sum(prec * (th - mean) ** 2))
 
     def normal_equations(th: Array) -> tuple[Array, Array]:
         sens = output_sensitivities(xs, u_pad, dt, th, g_sign, include_initial_state=True)
@@ -547,6 +562,8 @@ def refine_output_error(
     for _ in range(int(iters)):
         cost_of(theta, x0)  # xs at the current point
         fisher, grad = normal_equations(theta)
+        fisher = fisher + np.diag(prec_full)
+        grad = grad - np.r_[prec * (theta - mean), np.zeros(4)]
         accepted = False
         while mu < 1e8:
             step = np.linalg.solve(fisher + mu * np.diag(np.diag(fisher) + 1e-12), grad)
@@ -557,8 +574,9 @@ def refine_output_error(
             mu *= 10
         if not accepted or abs(step).max() < 1e-10:
             break
-    cost_of(theta, x0)
+    final = data_cost(theta, x0)
     fisher, _ = normal_equations(theta)
+    fisher = fisher + np.diag(prec_full)
     scale = np.r_[np.maximum(np.abs(theta), 1e-3), np.ones(4)]
     cov = scale[:, None] * np.linalg.pinv(scale[:, None] * fisher * scale[None, :], rcond=rcond, hermitian=True) * scale[None, :]
-    return theta, x0, cov, cost
+    return theta, x0, cov, final
