@@ -53,6 +53,10 @@ __all__ = [
     "fly",
     "flight_metrics",
     "pe_bounds",
+    "crb_pct",
+    "run_experiment",
+    "make_figures",
+    "report",
     "main",
     "FINAL_FRACTION",
     "SEED_E_NORM",
@@ -73,7 +77,9 @@ LAWS: Final = ("gradient", DEFAULT_LAW)  # the seed's preset, then the project's
 class Flight:
     """The record of one closed-loop flight (T = samples, reset included).
 
-    Attributes
+    The fields are the constructor's parameters (a dataclass), listed here.
+
+    Parameters
     ----------
     label : str
         Name in tables and plots.
@@ -132,6 +138,7 @@ def fly(make_wrapper: Callable[[gym.Env], gym.Env], *, label: str, seed: int, se
     Returns
     -------
     Flight
+        The flight's arrays (shorter than ``seconds`` when the env terminated it).
 
     Raises
     ------
@@ -159,6 +166,7 @@ def flight_metrics(fl: Flight, theta_ref: np.ndarray | None = None) -> dict[str,
     Parameters
     ----------
     fl : Flight
+        The flight.
     theta_ref : ndarray (p,), optional
         The parameters that reproduce the aircraft in the flight's basis
         (:meth:`estimators.bases.Basis.theta_true`); adds ``theta_err_norm`` and
@@ -231,6 +239,16 @@ def crb_pct(fl: Flight) -> np.ndarray:
     """CRB 1-sigma of the 22 case-E parameters for the flight's true states and applied inputs, %.
 
     :func:`estimators.crb.cramer_rao_bound` with R = 0.1 I and the initial state estimated too.
+
+    Parameters
+    ----------
+    fl : Flight
+        A flight of the physical basis (case E); its true states and applied inputs are used.
+
+    Returns
+    -------
+    ndarray (22,)
+        ``100 std_i / |Theta_i|`` in Table II order.
     """
     res = cramer_rao_bound(fl.state[:-1], fl.applied_action[1:], float(fl.time[1] - fl.time[0]),
                            noise_cov=0.1, include_initial_state=True)  # fmt: skip
@@ -455,7 +473,7 @@ def plot_ekf(res: dict[str, Any], path: Path) -> None:
 
 
 def make_figures(res: dict[str, Any], out: Path) -> list[str]:
-    """Write every PNG into ``out``; returns their file names.
+    """Write every PNG into ``out``.
 
     Parameters
     ----------
@@ -463,6 +481,11 @@ def make_figures(res: dict[str, Any], out: Path) -> list[str]:
         :func:`run_experiment` output.
     out : Path
         Output folder.
+
+    Returns
+    -------
+    list of str
+        The file names written.
     """
     names = []
     for case in CASES:
@@ -621,7 +644,8 @@ def report(res: dict[str, Any], figures: list[str], *, seconds: float, n_seeds: 
     for name in figures:
         cap = captions.get(name, f"Fig. 8 analogue, case {name[-5]}: x, z, x_hat per state (left) and Theta_hat(t) per law (right).")
         L += [f"![{cap}]({name})", "", cap, ""]
-    return "\n".join(L) + "\n"
+    # "||" would split a markdown table cell: norms are written with the double bar U+2016.
+    return "\n".join(L).replace("||", "\u2016") + "\n"
 
 
 def main(argv: Sequence[str] | None = None) -> int:
@@ -630,7 +654,12 @@ def main(argv: Sequence[str] | None = None) -> int:
     Parameters
     ----------
     argv : sequence of str, optional
-        ``[--quick] [--out DIR] [--seconds S] [--seeds N]``.
+        ``[--quick] [--out DIR] [--seconds S] [--seeds N]`` (default ``sys.argv[1:]``).
+
+    Returns
+    -------
+    int
+        Exit status, 0.
     """
     ap = argparse.ArgumentParser(prog="f16-cloe reproduce", description=__doc__.split("\n")[0])
     ap.add_argument("--quick", action="store_true", help="15 s flights, one seed (for tests; well under a minute)")

@@ -16,7 +16,7 @@ SECTIONS = (
     "# Reproduction of the seed's §VI",
     "## Setup",
     "## Where the project differs from the seed, and why",
-    "## Cases A-E: ||eps|| and ||e||",
+    "## Cases A-E: \u2016eps\u2016 and \u2016e\u2016",
     "## Table II: case E, final estimates",
     "## Fig. 7: weighted PE condition",
     "## Fig. 9: EKF comparison",
@@ -59,6 +59,7 @@ def test_report_and_figures_exist(quick_run):
         assert f"]({name})" in text  # embedded in the report
     for heading in SECTIONS:
         assert heading in text, heading
+    assert "||" not in text  # a double pipe would split a markdown table cell
 
 
 def test_progress_one_line_per_flight(quick_run):
