@@ -98,6 +98,15 @@ CASES: Final = {
 def get_case(case: str) -> CasePreset:
     """Return the preset of a case.
 
+    Parameters
+    ----------
+    case : str
+        ``"A"``-``"E"``.
+
+    Returns
+    -------
+    CasePreset
+
     Raises
     ------
     ValueError

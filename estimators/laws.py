@@ -325,7 +325,14 @@ def rls_update(
 
 
 def project_box(theta: npt.ArrayLike, lo: npt.ArrayLike, hi: npt.ArrayLike) -> Array:
-    """Project ``theta`` (n_batch, p) onto the box ``[lo, hi]`` (each broadcast to (p,)).
+    """Project ``theta`` onto the box ``[lo, hi]``.
+
+    Parameters
+    ----------
+    theta : array of shape (n_batch, p)
+        Parameter estimates.
+    lo, hi : float or array of shape (p,)
+        Lower and upper bounds, ``lo <= hi``.
 
     Returns
     -------
@@ -343,6 +350,15 @@ def project_box(theta: npt.ArrayLike, lo: npt.ArrayLike, hi: npt.ArrayLike) -> A
 
 def bound_covariance(P: npt.ArrayLike, *, trace_max: float, floor: float = 0.0) -> Array:
     """Scale each ``P[i]`` down so that ``trace(P[i]) <= trace_max``; raise its diagonal to ``floor``.
+
+    Parameters
+    ----------
+    P : array of shape (n_batch, p, p)
+        Covariances.
+    trace_max : float
+        Ceiling of the trace.
+    floor : float
+        Floor of each diagonal entry.
 
     Returns
     -------
