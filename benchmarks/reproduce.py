@@ -348,12 +348,18 @@ def plot_case(res: dict[str, Any], case: str, path: Path) -> None:
     for i in range(4):
         ax = fig.add_subplot(gs[i, 0])
         ax.plot(ref_fl.time, ref_fl.measurement[:, i], color="0.8", lw=0.5, label="z (measured)")
-        for law, (fl, met) in flights.items():
-            ax.plot(fl.time, fl.x_hat[:, i], color=_LAW_COLORS[law], lw=0.9, alpha=0.6 if law == "gradient" else 1.0,
-                    label=rf"$\hat x$ {law} (||eps||={met['eps_norm']:.3g})")  # fmt: skip
+        # Drawing order: the seed preset's x_hat (it may diverge) under the true states, the
+        # default law's x_hat thin on top of a wide true x, so that both stay visible.
+        fl, met = flights["gradient"]
+        ax.plot(fl.time, fl.x_hat[:, i], color=_LAW_COLORS["gradient"], lw=0.9, alpha=0.6,
+                label=rf"$\hat x$ gradient (||eps||={met['eps_norm']:.3g})")  # fmt: skip
         for law, (fl, _) in flights.items():
-            ax.plot(fl.time, fl.state[:, i], color="k" if law == DEFAULT_LAW else "saddlebrown", lw=0.9,
-                    ls="-" if law == DEFAULT_LAW else "--", label=f"x (true, {law} flight)")  # fmt: skip
+            ax.plot(fl.time, fl.state[:, i], color="k" if law == DEFAULT_LAW else "saddlebrown",
+                    lw=1.6 if law == DEFAULT_LAW else 0.9, ls="-" if law == DEFAULT_LAW else "--",
+                    label=f"x (true, {law} flight)")  # fmt: skip
+        fl, met = flights[DEFAULT_LAW]
+        ax.plot(fl.time, fl.x_hat[:, i], color=_LAW_COLORS[DEFAULT_LAW], lw=0.7,
+                label=rf"$\hat x$ {DEFAULT_LAW} (||eps||={met['eps_norm']:.3g})")  # fmt: skip
         ax.set_ylim(*_state_ylim(np.concatenate([fl.state[:, i] for fl, _ in flights.values()])))
         ax.set_ylabel(_STATE_LABELS[i])
         if i == 0:
