@@ -104,9 +104,16 @@ class CLOEEKFWrapper(EstimatorWrapper):
 
     Notes
     -----
-    ``DEFAULT_PROCESS_NOISE`` was chosen on seeds 0-1 of ``benchmarks.accuracy`` style flights
-    (seed's scenario, LQR on the wrapper's estimate, 60 s); see ``benchmarks/accuracy.py`` for
-    the table. A diverging EKF ends the episode with ``info["termination_reason"]``.
+    ``DEFAULT_PROCESS_NOISE`` was chosen by a grid on seeds 0 and 1 (seed's scenario, R = 0.1 I,
+    LQR on the wrapper's own estimate, 60 s; attenuation over the second half, NEES):
+    ``1e-8 I``: 0.072 / 0.127 (NEES 4189 / 10178: overconfident); ``diag(1e-6, 1e-6, 1e-4,
+    1e-5)``: 0.076 / 0.106 (NEES 7 / 17); ten times that: 0.125 / 0.134 (NEES 3.3 / 3.9); a
+    hundred times: 0.233 / 0.237. CLOE alone on the same flights: 0.083 / 0.124. A Schmidt
+    (consider-state) variant that widens ``P`` by CLOE's own parameter covariance instead of a
+    fixed ``Q`` was tried and did no better (0.079-0.126, NEES 50-900: CLOE's covariance is
+    overconfident for this purpose), so the simpler fixed ``Q`` is kept. Held-out figures are in
+    ``benchmarks/accuracy.py``'s table. A diverging EKF ends the episode with
+    ``info["termination_reason"]``.
 
     Examples
     --------
