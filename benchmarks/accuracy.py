@@ -32,7 +32,10 @@ beta = 0 is not stabilised by the seed's K is redrawn).
 
 Metrics (DESIGN.md): attenuation (second half), per-state RMSE, final parameter error against
 the aircraft's theta (median over entries), NEES for the Kalman filters (4 when consistent).
-Cells are the median over seeds with [min, max]; a flight that ended early (aircraft out of the
+The us/step column is the wall time of each flight's loop per step (env, wrapper, LQR and the
+harness's recording; median over seeds, after one short warm-up flight per estimator that loads
+the compiled kernels; on whatever else the machine was running). Cells are
+the median over seeds with [min, max]; a flight that ended early (aircraft out of the
 envelope or filter diverged) counts as "lost" and is left out of the statistics.
 
 Usage::
@@ -171,6 +174,7 @@ def mismatched_theta(seed: int, *, low: float = 0.1, high: float = 0.3) -> np.nd
 
 def _scores(ep: Episode, theta_true: np.ndarray, kalman: bool) -> dict[str, Any]:
     out: dict[str, Any] = {"lost": ep.terminated, "attenuation": np.nan, "rmse": np.full(4, np.nan), "nees": np.nan, "theta_pct": np.nan}
+    out["us_per_step"] = ep.seconds_wall / max(ep.n_steps, 1) * 1e6
     if ep.terminated:
         return out
     out["attenuation"] = attenuation(ep)
@@ -202,7 +206,8 @@ def run_benchmark(
     -------
     dict
         ``results[scenario][estimator]`` is a list (one per seed) of dicts with ``"lost"``,
-        ``"attenuation"``, ``"rmse"`` (4,), ``"nees"`` and ``"theta_pct"``.
+        ``"attenuation"``, ``"rmse"`` (4,), ``"nees"``, ``"theta_pct"`` and ``"us_per_step"`` (wall
+        time of the flight loop per step, env and policy included; NaN for the offline smoother).
 
     Raises
     ------
@@ -213,6 +218,8 @@ def run_benchmark(
     if unknown:
         raise ValueError(f"`scenarios` must be keys of {list(SCENARIOS)}, got {unknown}")
     results: dict[str, dict[str, list[dict[str, Any]]]] = {}
+    for make, _, _ in ESTIMATORS.values():  # load the compiled kernels before any flight is timed
+        run_episode(make, seed=0, seconds=0.05)
     for key in scenarios:
         sc = SCENARIOS[key]
         table = results.setdefault(key, {})
@@ -232,10 +239,11 @@ def run_benchmark(
                 table.setdefault(name, []).append(_scores(ep, theta_true, kalman))
                 if name == floor_source:
                     floor_ep = ep
-            floor = {"lost": True, "attenuation": np.nan, "rmse": np.full(4, np.nan), "nees": np.nan, "theta_pct": np.nan}
+            floor = {"lost": True, "attenuation": np.nan, "rmse": np.full(4, np.nan), "nees": np.nan, "theta_pct": np.nan, "us_per_step": np.nan}
             if floor_ep is not None and not floor_ep.terminated:
                 smoothed = Episode(**{**floor_ep.__dict__, "x_hat": smooth_offline(floor_ep, env_kwargs), "extra": {}})
                 floor = _scores(smoothed, theta_true, False)
+                floor["us_per_step"] = np.nan
             table.setdefault(SMOOTHER, []).append(floor)
             if log is not None:
                 log(f"{sc.name}: seed {seed} done in {time.perf_counter() - t0:.1f} s")
@@ -296,8 +304,8 @@ def format_tables(results: dict[str, dict[str, list[dict[str, Any]]]], *, seeds:
             f"### {SCENARIOS[k].name}",
             "",
             "| estimator | attenuation | RMSE beta (rad) | RMSE phi (rad) | RMSE p_s (rad/s) | RMSE r_s (rad/s) "
-            "| Theta err median % | NEES | lost |",
-            "|---|---|---|---|---|---|---|---|---|",
+            "| Theta err median % | NEES | us/step | lost |",
+            "|---|---|---|---|---|---|---|---|---|---|",
         ]
         for name, rows in results[k].items():
             rmse = np.array([r["rmse"] for r in rows])
@@ -305,7 +313,7 @@ def format_tables(results: dict[str, dict[str, list[dict[str, Any]]]], *, seeds:
                 f"| {name} | {_cell([r['attenuation'] for r in rows])} | "
                 + " | ".join(_cell(list(rmse[:, j]), "{:.4f}") for j in range(4))
                 + f" | {_cell([r['theta_pct'] for r in rows], '{:.0f}')} | {_cell([r['nees'] for r in rows], '{:.1f}')}"
-                + f" | {sum(r['lost'] for r in rows)}/{len(rows)} |"
+                + f" | {_cell([r['us_per_step'] for r in rows], '{:.0f}').split(' [')[0]} | {sum(r['lost'] for r in rows)}/{len(rows)} |"
             )
     return "\n".join(lines) + "\n"
 
