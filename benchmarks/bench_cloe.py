@@ -254,6 +254,7 @@ def main(argv: list[str] | None = None) -> None:
     att = [r["attenuation"] for r in rs]
     print(f"  attenuation median {np.median(att):.3f}, range {min(att):.3f}-{max(att):.3f}, "
           f"<= 0.08 in {sum(a <= 0.08 for a in att)}/{len(att)}; bounded {sum(r['terminated'] < 0 for r in rs)}/{len(rs)}")
+    print("  per seed: " + " ".join(f"{a:.3f}" for a in att))
     print("  summary: " + _summary(rs))
     print("== robustness (case E, rpem)")
     scen = [dict(noise=0.01), dict(noise=0.5), dict(reference="sine"), dict(reference="steps"), dict(tau_amp=6.0)]

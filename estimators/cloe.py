@@ -854,8 +854,9 @@ class CLOEEstimator:
         fit keeps a weak prior ``N(theta0, prior_std^2 I)``: the directions the flight determines
         are (to within a negligible shrinkage) the ML estimate, the others stay bounded instead of
         wandering. The parameter covariance becomes the inverse of the Fisher information plus
-        the prior precision (the CRB of the determined directions), the model state the
-        re-simulated final state.
+        the prior precision (the CRB of the determined directions); the model state keeps the
+        filter's estimate, with its covariance re-opened to R so that it re-converges under the
+        refined model.
         Costs about 0.1-0.3 s per row for 100 s of data.
 
         Parameters
@@ -927,7 +928,8 @@ class CLOEEstimator:
             self._P[i, off:, :] = 0.0
             self._P[i, :, off:] = 0.0
             self._P[i, off:, off:] = cov[: self.n_params, : self.n_params]
-            self._y[i] = xs[-1] + self._taum[i]
+            if off:  # the filter's own state estimate is kept; its covariance re-opened to R
+                self._P[i, :off, :off] = self.noise_cov
         return costs
 
     # ------------------------------------------------------------------ outputs

@@ -539,6 +539,13 @@ def refine_output_error(
     """
     from estimators.crb import output_sensitivities  # local: crb imports the bases, not the laws
 
+    with np.errstate(over="ignore", invalid="ignore"):  # trial steps may simulate a diverging model
+        return _refine_output_error(z, u, theta, x0, dt, noise_cov, g_sign, iters, rcond, prior_precision, prior_mean)
+
+
+def _refine_output_error(z, u, theta, x0, dt, noise_cov, g_sign, iters, rcond, prior_precision, prior_mean):
+    from estimators.crb import output_sensitivities
+
     z = np.ascontiguousarray(z, dtype=np.float64)
     u = np.ascontiguousarray(u, dtype=np.float64)
     theta = np.array(theta, dtype=np.float64)
