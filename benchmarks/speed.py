@@ -39,6 +39,9 @@ def configurations() -> dict[str, Callable[[], gym.Env]]:
         configs["CLOEWrapper(case E, default law)"] = _wrapped(lambda e: CLOEWrapper(e, case="E"))
         configs["CLOEWrapper(case E, gradient)"] = _wrapped(lambda e: CLOEWrapper(e, case="E", law="gradient"))
         configs["CLOEWrapper(case D)"] = _wrapped(lambda e: CLOEWrapper(e, case="D"))
+        from estimators import CLOEEKFWrapper
+
+        configs["CLOEEKFWrapper(case E)"] = _wrapped(lambda e: CLOEEKFWrapper(e, case="E"))
     except ImportError:
         pass
     try:
@@ -53,7 +56,17 @@ def configurations() -> dict[str, Callable[[], gym.Env]]:
 
 
 def measure(make_env: Callable[[], gym.Env], steps: int, seed: int = 0) -> float:
-    """Steps per second of one env over ``steps`` steps of a fixed small action."""
+    """Steps per second of one env over ``steps`` steps of a fixed small action.
+
+    Parameters
+    ----------
+    make_env : callable
+        Builds the (wrapped) env.
+    steps : int
+        Timed steps (after 100 warm-up steps).
+    seed : int
+        Seed of the env.
+    """
     env = make_env()
     action = np.full(env.action_space.shape, 0.05, dtype=np.float32)
     env.reset(seed=seed)
@@ -69,7 +82,13 @@ def measure(make_env: Callable[[], gym.Env], steps: int, seed: int = 0) -> float
 
 
 def main(argv: Sequence[str] | None = None) -> int:
-    """Print the throughput table (markdown)."""
+    """Print the throughput table (markdown).
+
+    Parameters
+    ----------
+    argv : sequence of str, optional
+        ``--steps N --repeats R``.
+    """
     parser = argparse.ArgumentParser(prog="python -m benchmarks.speed", description=__doc__.splitlines()[0])
     parser.add_argument("--steps", type=int, default=20_000)
     parser.add_argument("--repeats", type=int, default=5)

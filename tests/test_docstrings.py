@@ -12,7 +12,7 @@ import pytest
 
 numpydoc_validate = pytest.importorskip("numpydoc.validate")
 
-PACKAGES = ("f16_env", "estimators", "agents")
+PACKAGES = ("f16_env", "estimators", "agents", "benchmarks")
 
 
 def public_objects():
