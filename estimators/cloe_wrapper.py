@@ -17,6 +17,7 @@ from f16_env.references import TabulatedSignal
 __all__ = ["CLOEWrapper", "default_excitation"]
 
 _NOISE_FLOOR: Final = 1e-6  # R used by the estimator when the env is noise-free (R = 0)
+_REFINE_MODES: Final = ("never", "episode_end")
 
 
 def default_excitation(tau_site: str) -> tuple[str, dict[str, Any]]:
@@ -76,6 +77,13 @@ class CLOEWrapper(EstimatorWrapper):
         R assumed by the estimator; default the env's (floored at 1e-6 for a noise-free env).
     pe_window : float
         Window T of the PE level, s (the seed uses 5 s).
+    refine : {"never", "episode_end"}
+        ``"episode_end"`` (case E with a least-squares law): when the episode ends, replace
+        ``theta_hat`` by the batch output-error (maximum-likelihood) estimate of the flight
+        (:meth:`estimators.cloe.CLOEEstimator.refine`, warm-started at the recursive estimate and
+        kept only if its fit is consistent with the noise). This is the configuration that reaches
+        the Cramer-Rao bound (BENCHMARKS.md); it costs 2-6 s per 100 s episode, so it is off by
+        default. :meth:`refine` does the same on demand.
     **gains
         Keyword arguments of :func:`estimators.cases.make_estimator` / ``CLOEEstimator``
         (``lam``, ``gamma``, ``p0``, ``forgetting``, ``injection``, ``theta0``, ``K``, ...).
@@ -97,9 +105,14 @@ class CLOEWrapper(EstimatorWrapper):
         observation: str = "dict",
         noise_cov: Any = None,
         pe_window: float = 5.0,
+        refine: str = "never",
         **gains: Any,
     ) -> None:
         preset = get_case(case)
+        if refine not in _REFINE_MODES:
+            raise ValueError(f"`refine` must be one of {list(_REFINE_MODES)}, got {refine!r}")
+        if refine != "never":
+            gains["record"] = True
         base = env.unwrapped
         for attribute in ("dt", "noise_cov", "g_sign", "action_limits"):
             if not hasattr(base, attribute):
@@ -112,8 +125,9 @@ class CLOEWrapper(EstimatorWrapper):
         super().__init__(
             env, observation=observation, n_params=estimator.n_params, theta_bound=1e3,
             case=case, law=law, excitation=excitation, excitation_kwargs=excitation_kwargs,
-            noise_cov=noise_cov, pe_window=pe_window, **gains,
+            noise_cov=noise_cov, pe_window=pe_window, refine=refine, **gains,
         )  # fmt: skip
+        self.refine_mode: Final = refine
         self.case: Final = case
         self.law: Final = law
         self.estimator = estimator
@@ -203,6 +217,30 @@ class CLOEWrapper(EstimatorWrapper):
             "pe_level": float(self._pe.level[0]),
             "tau": np.array(self._tau, dtype=float),
         }
+
+    def step(self, action: Any) -> tuple[Any, float, bool, bool, dict]:
+        """Step the env and the estimator; with ``refine="episode_end"`` refine at the episode's end."""
+        obs, reward, terminated, truncated, info = super().step(action)
+        if (terminated or truncated) and self.refine_mode == "episode_end":
+            info["refine_cost"] = self.refine()
+            obs = self._finish(info)[0]  # the refined theta_hat in the last observation and info
+        return obs, reward, terminated, truncated, info
+
+    def refine(self) -> float:
+        """Replace ``theta_hat`` by the batch output-error estimate of this episode so far.
+
+        Needs ``refine="episode_end"`` at construction (which records the episode). Returns the
+        fit's weighted least-squares cost; the recursive estimate is kept when the fit is not
+        consistent with the noise level.
+
+        Raises
+        ------
+        ValueError
+            If the wrapper does not record the episode (``refine="never"``).
+        """
+        if self.refine_mode == "never":
+            raise ValueError('`refine()` needs CLOEWrapper(..., refine="episode_end"), which records the episode')
+        return float(self.estimator.refine()[0])
 
     # -- persistence ---------------------------------------------------------------------------
     def save(self, path: str | os.PathLike) -> None:

@@ -140,3 +140,29 @@ def test_works_in_gym_make_and_sb3_make_vec_env():
     obs = venv.reset()
     assert obs.shape == (2, 30)
     assert f16_env.THETA_TRUE.shape == (22,)
+
+
+def test_refine_at_episode_end_replaces_theta_hat():
+    env = CLOEWrapper(gym.make("F16Lateral-v0", max_episode_steps=1500), case="E", refine="episode_end")
+    obs, info = env.reset(seed=0)
+    recursive = None
+    for _ in range(1500):
+        recursive = info["theta_hat"]
+        obs, _, terminated, truncated, info = env.step(LQRPolicy().predict(obs)[0])
+        if terminated or truncated:
+            break
+    assert truncated and np.isfinite(info["refine_cost"])
+    np.testing.assert_allclose(obs["theta_hat"], info["theta_hat"], rtol=1e-6)
+    assert np.all(np.isfinite(info["theta_hat"])) and np.all(np.isfinite(info["theta_std"]))
+    # The fit was accepted (its quality is tested in tests/test_cloe.py): theta_hat moved, and the
+    # next episode starts from it.
+    assert not np.allclose(info["theta_hat"], recursive)
+    _, info2 = env.reset()
+    np.testing.assert_array_equal(info2["theta_hat"], info["theta_hat"])
+
+
+def test_refine_needs_recording():
+    with pytest.raises(ValueError, match="`refine` must be one of"):
+        make(case="E", refine="always")
+    with pytest.raises(ValueError, match="refine=\"episode_end\""):
+        make(case="E").refine()
