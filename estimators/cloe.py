@@ -63,6 +63,7 @@ from estimators.bases import (
     rnn_regressor_jacobian_row,
     rnn_regressor_row,
 )
+from estimators.crb import check_noise_cov
 from estimators.state_param import _filter_coefficients, _transition_row
 from f16_env.model import K_SEED, N_STATE
 
@@ -591,10 +592,10 @@ class CLOEEstimator:
             )
         if input_source in ("reference", "none") and tau_site != "measurement":
             raise ValueError(f"`input_source`={input_source!r} needs `tau_site`='measurement', got {tau_site!r}")
-        r = np.asarray(noise_cov, dtype=np.float64)
-        r = r * np.eye(N_STATE) if r.ndim == 0 else (np.diag(r) if r.ndim == 1 else r)
-        if r.shape != (N_STATE, N_STATE) or not np.all(np.isfinite(r)) or np.any(np.linalg.eigvalsh((r + r.T) / 2) <= 0):
-            raise ValueError(f"`noise_cov` must be a positive scalar, (4,) or SPD (4, 4), got {noise_cov!r}")
+        try:
+            r = check_noise_cov(noise_cov)  # the least-squares laws weight by R^-1: R must be SPD
+        except ValueError:
+            raise ValueError(f"`noise_cov` must be a positive scalar, (4,) or SPD (4, 4), got {noise_cov!r}") from None
         self.noise_cov = np.ascontiguousarray((r + r.T) / 2)
         self._winv = np.ascontiguousarray(np.linalg.inv(self.noise_cov))
         self.theta0 = np.zeros(p) if theta0 is None else _vector("theta0", theta0, p).copy()

@@ -52,6 +52,7 @@ import numpy as np
 import numpy.typing as npt
 
 from estimators.bases import get_basis, physical_regressor_jacobian_row, physical_regressor_row
+from f16_env.config import noise_covariance
 from f16_env.model import G_SIGN_DEFAULT, N_STATE, THETA_TRUE
 
 __all__ = [
@@ -219,17 +220,7 @@ def check_noise_cov(noise_cov: npt.ArrayLike) -> np.ndarray:
         If ``noise_cov`` has another shape or is not symmetric positive definite (the CRB needs
         ``R^-1``: a noise-free sensor carries infinite information).
     """
-    arr = np.asarray(noise_cov, dtype=float)
-    if arr.ndim == 0:
-        r = float(arr) * np.eye(N_STATE)
-    elif arr.shape == (N_STATE,):
-        r = np.diag(arr)
-    elif arr.shape == (N_STATE, N_STATE):
-        r = arr.copy()
-    else:
-        raise ValueError(f"`noise_cov` must be a scalar, a 4-vector or a 4x4 matrix, got shape {arr.shape}")
-    if not np.all(np.isfinite(r)) or not np.allclose(r, r.T):
-        raise ValueError(f"`noise_cov` must be finite and symmetric, got {noise_cov!r}")
+    r = noise_covariance(noise_cov)  # shape, finiteness, symmetry, PSD: one rule for the package
     if np.linalg.eigvalsh(r)[0] <= 0.0:
         raise ValueError(f"`noise_cov` must be positive definite for the CRB (R^-1 is used), got {noise_cov!r}")
     return r
