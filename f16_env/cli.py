@@ -117,9 +117,13 @@ def main(argv: Sequence[str] | None = None) -> int:
         ("bench", "benchmarks.cli", "run the accuracy and speed benchmarks"),
     ):
         cmd = sub.add_parser(name, help=text, add_help=False)
-        cmd.add_argument("rest", nargs=argparse.REMAINDER)
-        cmd.set_defaults(func=_delegate(module))
-    args = parser.parse_args(argv)
+        cmd.set_defaults(func=_delegate(module), delegated=True)
+    # The delegated commands parse their own options (argparse.REMAINDER would drop a leading
+    # "--out"), so everything this parser does not know is handed on.
+    args, rest = parser.parse_known_args(argv)
+    if rest and not getattr(args, "delegated", False):
+        parser.error(f"unrecognized arguments: {' '.join(rest)}")
+    args.rest = rest
     return int(args.func(args))
 
 

@@ -26,3 +26,14 @@ def test_fly_lqr_episode_logs_everything():
 def test_console_script_help():
     result = subprocess.run([sys.executable, "-m", "f16_env.cli", "--help"], capture_output=True, text=True, check=True)
     assert "demo" in result.stdout and "reproduce" in result.stdout
+
+
+def test_delegated_commands_receive_their_options(monkeypatch):
+    import benchmarks.reproduce
+
+    seen = {}
+    monkeypatch.setattr(benchmarks.reproduce, "main", lambda argv: seen.setdefault("argv", argv) and 0)
+    assert main(["reproduce", "--quick", "--out", "somewhere"]) == 0
+    assert seen["argv"] == ["--quick", "--out", "somewhere"]
+    with pytest.raises(SystemExit):
+        main(["demo", "--nonsense"])
