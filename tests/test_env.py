@@ -119,6 +119,7 @@ def test_bad_actions_raise_and_lose_nothing(action, message):
      ({"theta": np.zeros(3)}, "`theta`"), ({"initial_state_range": -1}, "`initial_state_range`"),
      ({"envelope": (1, 1, 1)}, "`envelope`"), ({"render_mode": "ascii"}, "`render_mode`")],
 )  # fmt: skip
+@pytest.mark.filterwarnings("ignore:.*render_mode='ascii'")  # gym.make warns before our error
 def test_bad_constructor_arguments(kwargs, message):
     with pytest.raises((ValueError, TypeError), match=message):
         make(**kwargs)
