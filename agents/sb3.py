@@ -59,9 +59,9 @@ def make_training_env(
     wrapper_kwargs : dict, optional
         Its arguments.
     """
+    _sb3()  # the clear "install the rl extra" message first
     from stable_baselines3.common.env_util import make_vec_env
 
-    _sb3()
     return make_vec_env(
         "F16Lateral-v0", n_envs=n_envs, seed=seed, env_kwargs=env_kwargs or {},
         wrapper_class=wrapper_class, wrapper_kwargs=wrapper_kwargs,
@@ -145,7 +145,7 @@ def evaluate(
     n_episodes : int
         Episodes flown.
     seed : int
-        Seed of the first episode (the others add their index).
+        Seed of the first episode's reset (later resets continue the env's generator).
     env_kwargs, wrapper_class, wrapper_kwargs
         As in :func:`make_training_env`.
     max_steps : int, optional
@@ -158,22 +158,27 @@ def evaluate(
         steps), ``terminated_fraction`` and ``episodes``.
     """
     returns, sq_errors, terminated_count = [], [], 0
-    for episode in range(n_episodes):
-        env = gym.make("F16Lateral-v0", **(env_kwargs or {}))
-        if wrapper_class is not None:
-            env = wrapper_class(env, **(wrapper_kwargs or {}))
-        obs, _ = env.reset(seed=seed + episode)
-        total, steps = 0.0, 0
-        while True:
-            action, _ = model.predict(obs, deterministic=True)
-            obs, reward, terminated, truncated, info = env.step(action)
-            total += reward
-            sq_errors.append((info["state"][1] - info["reference"][1]) ** 2)
-            steps += 1
-            if terminated or truncated or (max_steps is not None and steps >= max_steps):
-                terminated_count += int(terminated)
-                break
-        returns.append(total)
+    # One env for all episodes: an estimator wrapper keeps what it learned across resets, as in
+    # training; only the first reset is seeded (a seeded reset would restart the estimator).
+    env = gym.make("F16Lateral-v0", **(env_kwargs or {}))
+    if wrapper_class is not None:
+        env = wrapper_class(env, **(wrapper_kwargs or {}))
+    try:
+        for episode in range(n_episodes):
+            obs, _ = env.reset(seed=seed) if episode == 0 else env.reset()
+            total, steps = 0.0, 0
+            while True:
+                action, _ = model.predict(obs, deterministic=True)
+                obs, reward, terminated, truncated, info = env.step(action)
+                total += reward
+                sq_errors.append((info["state"][1] - info["reference"][1]) ** 2)
+                steps += 1
+                if terminated or truncated or (max_steps is not None and steps >= max_steps):
+                    terminated_count += int(terminated)
+                    break
+            returns.append(total)
+    finally:
+        env.close()
     return {
         "mean_return": float(np.mean(returns)),
         "std_return": float(np.std(returns)),

@@ -138,6 +138,8 @@ class CLOEEKFWrapper(EstimatorWrapper):
         observation: str = "dict",
         **cloe_gains: Any,
     ) -> None:
+        if "refine" in cloe_gains:
+            raise ValueError("`refine` is not supported by CLOEEKFWrapper (its CLOE part is never stepped as a wrapper); use CLOEWrapper")
         get_case(case)  # an unknown case raises here with the list of cases
         if case not in PHYSICAL_CASES:
             raise ValueError(f"`case` must be one of {list(PHYSICAL_CASES)} (physical basis), got {case!r}")

@@ -53,7 +53,8 @@ class CLOEWrapper(EstimatorWrapper):
 
     ``reset()`` clears the estimated model, the filters and the PE window; ``theta_hat`` and its
     covariance persist across episodes (the aircraft does not change between them) unless
-    ``reset(options={"reset_estimator": True})``. With ``training = False`` the estimate is
+    ``reset(options={"reset_estimator": True})`` or a seeded ``reset(seed=...)`` (which starts the
+    experiment over: call :meth:`load` after a seeded reset). With ``training = False`` the estimate is
     frozen (the model still runs). :meth:`save` / :meth:`load` keep what was learned.
 
     Parameters
@@ -112,6 +113,8 @@ class CLOEWrapper(EstimatorWrapper):
         if refine not in _REFINE_MODES:
             raise ValueError(f"`refine` must be one of {list(_REFINE_MODES)}, got {refine!r}")
         if refine != "never":
+            if law not in ("rpem", "rls"):
+                raise ValueError(f"`refine`={refine!r} needs a least-squares law ('rpem' or 'rls'), got law={law!r}")
             gains["record"] = True
         base = env.unwrapped
         for attribute in ("dt", "noise_cov", "g_sign", "action_limits"):
@@ -145,9 +148,10 @@ class CLOEWrapper(EstimatorWrapper):
             if excitation.dim != dim:
                 raise ValueError(f"`excitation` must have dim {dim} for this case (tau on the {tau_site}), got {excitation.dim}")
             return excitation
-        if excitation is None:
-            name, defaults = default_excitation(tau_site)
-            kwargs = {**defaults, **(kwargs or {})}
+        default_name, defaults = default_excitation(tau_site)
+        if excitation is None or excitation == default_name:
+            # Naming the default signal gives the default amplitude and band too.
+            name, kwargs = default_name, {**defaults, **(kwargs or {})}
         elif isinstance(excitation, str):
             name = excitation
         else:

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import copy
 from dataclasses import dataclass
 from typing import Any, Callable
 
@@ -157,8 +158,8 @@ def make_config(
     make_reference(reference, **kwargs)  # validate now, not at the first reset
 
     def factory() -> Reference:
-        ref = make_reference(reference, **kwargs)
-        return ref if not isinstance(reference, Reference) else reference
+        # A Reference instance is copied: every sub-environment draws its own randomness.
+        return copy.deepcopy(reference) if isinstance(reference, Reference) else make_reference(reference, **kwargs)
 
     theta_arr = np.array(THETA_TRUE if theta is None else theta, dtype=float)
     if theta_arr.shape != THETA_TRUE.shape or not np.all(np.isfinite(theta_arr)):

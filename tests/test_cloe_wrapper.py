@@ -166,3 +166,22 @@ def test_refine_needs_recording():
         make(case="E", refine="always")
     with pytest.raises(ValueError, match="refine=\"episode_end\""):
         make(case="E").refine()
+
+
+def test_refine_needs_a_least_squares_law():
+    with pytest.raises(ValueError, match="needs a least-squares law"):
+        make(case="E", law="gradient", refine="episode_end")
+
+
+def test_naming_the_default_excitation_gives_the_default():
+    a, b = make(case="E"), make(case="E", excitation="multisine")
+    t = np.arange(0, 10, 0.001)  # one period of the default multi-sine
+    np.testing.assert_array_equal(a.excitation(t), b.excitation(t))
+    assert np.abs(a.excitation(t)).max() == pytest.approx(3.0, rel=0.01)
+
+
+def test_cloe_ekf_rejects_refine():
+    from estimators import CLOEEKFWrapper
+
+    with pytest.raises(ValueError, match="`refine` is not supported"):
+        CLOEEKFWrapper(gym.make("F16Lateral-v0"), refine="episode_end")

@@ -86,3 +86,14 @@ def test_bad_actions():
         vec.step(np.array([[0.0, 0.0], [np.nan, 0.0]]))
     with pytest.raises(ValueError, match=r"shape \(2, 2\)"):
         vec.step(np.zeros(2))
+
+
+def test_reference_instance_is_copied_per_sub_env():
+    from f16_env.references import RandomStepReference
+
+    vec = F16LateralVectorEnv(3, reference=RandomStepReference(hold=1.0))
+    vec.reset(seed=0)
+    for _ in range(150):
+        _, _, _, _, info = vec.step(np.zeros((3, 2)))
+    roll = info["reference"][:, 1]
+    assert len(set(np.round(roll, 9))) == 3  # three independent draws, not one shared object
