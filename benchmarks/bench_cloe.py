@@ -98,7 +98,7 @@ def fly(
         t0 = time.perf_counter()
         est.step(z[None], u=u, x_d=xd[k + 1 : k + 2], tau=tau[k + 1 : k + 2])
         step_time += time.perf_counter() - t0
-        if k + 1 in refine_steps:  # mid-flight ML refinement (a one-off cost of ~1 s)
+        if k + 1 in refine_steps:  # mid-flight ML refinement (a one-off cost of a few s)
             est.refine()
         states[k + 1], zs[k + 1], xhats[k + 1] = x[0], z, est.x_hat[0]
         if terminated < 0 and np.any(np.abs(x[0]) >= TERMINATION):

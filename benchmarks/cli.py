@@ -1,4 +1,4 @@
-"""``f16-cloe bench {accuracy,speed,crb,kalman,cloe} [args]``: dispatch to the benchmark scripts.
+"""``f16-cloe bench {accuracy,speed,crb,kalman,cloe,episodes} [args]``: dispatch to the benchmark scripts.
 
 Each subcommand is the ``main`` of one module; the arguments after the subcommand are passed on
 unchanged (``f16-cloe bench accuracy --help`` shows the benchmark's own options):
@@ -9,6 +9,7 @@ speed      :mod:`benchmarks.speed`      env steps/s raw and under each wrapper, 
 crb        :mod:`benchmarks.bench_crb`  Cramer-Rao bound of the identification
 kalman     :mod:`benchmarks.bench_kalman` the Kalman-filter baselines on the seed's scenario
 cloe       :mod:`benchmarks.bench_cloe` the CLOE targets of issue #3
+episodes   :mod:`benchmarks.bench_episodes` CLOEWrapper over consecutive episodes
 ========== ============================ ==========================================================
 """
 
@@ -28,6 +29,7 @@ COMMANDS: Final = {
     "crb": ("benchmarks.bench_crb", "Cramer-Rao bound of the identification"),
     "kalman": ("benchmarks.bench_kalman", "the Kalman-filter baselines on the seed's scenario"),
     "cloe": ("benchmarks.bench_cloe", "the CLOE estimator's targets (issue #3)"),
+    "episodes": ("benchmarks.bench_episodes", "CLOEWrapper over consecutive episodes (persisting theta_hat)"),
 }
 
 

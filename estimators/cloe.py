@@ -858,7 +858,7 @@ class CLOEEstimator:
         the prior precision (the CRB of the determined directions); the model state keeps the
         filter's estimate, with its covariance re-opened to R so that it re-converges under the
         refined model.
-        Costs about 0.1-0.3 s per row for 100 s of data.
+        Costs 2-6 s per row for 100 s of data (BENCHMARKS.md §3 measured 2.5-4.1 s).
 
         Parameters
         ----------

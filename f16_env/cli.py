@@ -1,4 +1,4 @@
-"""The ``f16-cloe`` command line: ``demo`` (and, as they land, ``reproduce`` and ``bench``)."""
+"""The ``f16-cloe`` command line: ``demo``, ``reproduce`` (:mod:`benchmarks.reproduce`) and ``bench`` (:mod:`benchmarks.cli`)."""
 
 from __future__ import annotations
 
