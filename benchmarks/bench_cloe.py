@@ -24,6 +24,7 @@ from typing import Any
 
 import numpy as np
 
+from benchmarks.harness import attenuation_of
 from estimators.cases import get_case, make_estimator
 from estimators.crb import cramer_rao_bound
 from estimators.excitation import MultiSine
@@ -105,8 +106,7 @@ def fly(
             terminated = k + 1
             break
     m = terminated if terminated > 0 else n
-    half = slice(m // 2, m + 1)
-    att = float(np.sqrt(np.mean((xhats[half] - states[half]) ** 2) / np.mean((zs[half] - states[half]) ** 2)))
+    att = attenuation_of(xhats[: m + 1], zs[: m + 1], states[: m + 1])  # second half of t = 0..m dt
     theta_hat, theta_std = est.theta_hat[0], est.theta_std[0]
     out: dict[str, Any] = {
         "case": case, "law": law, "seed": seed, "noise": noise, "reference": reference,

@@ -23,6 +23,7 @@ import numpy as np
 
 import f16_env
 from agents.lqr import LQRPolicy
+from benchmarks.harness import attenuation_of
 from estimators import CLOEWrapper
 
 __all__ = ["fly_episodes", "main"]
@@ -47,18 +48,17 @@ def fly_episodes(seed: int, episodes: int, refine: str, seconds: float = 100.0) 
     out = []
     for episode in range(episodes):
         obs, info = env.reset(seed=seed) if episode == 0 else env.reset()
-        err_hat, err_z, terminated = [], [], False
-        n = int(round(seconds / 0.01))
-        for k in range(n):
+        log = {key: [info[key]] for key in ("x_hat", "measurement", "state")}
+        terminated = False
+        for _ in range(int(round(seconds / 0.01))):
             obs, _, terminated, truncated, info = env.step(policy.predict(obs)[0])
-            if k >= n // 2:
-                err_hat.append(info["x_hat"] - info["state"])
-                err_z.append(info["measurement"] - info["state"])
+            for key, values in log.items():
+                values.append(info[key])
             if terminated or truncated:
                 break
         pct = 100 * np.abs(info["theta_hat"] - f16_env.THETA_TRUE) / np.abs(f16_env.THETA_TRUE)
         out.append({
-            "attenuation": float(np.sqrt(np.mean(np.square(err_hat)) / np.mean(np.square(err_z)))),
+            "attenuation": attenuation_of(*(np.array(log[key]) for key in ("x_hat", "measurement", "state"))),
             "median_pct": float(np.median(pct)),
             "terminated": bool(terminated),
         })  # fmt: skip

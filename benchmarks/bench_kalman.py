@@ -30,6 +30,7 @@ from typing import Callable
 
 import numpy as np
 
+from benchmarks.harness import attenuation_of
 from estimators.ekf_models import make_f16_ekf
 from estimators.excitation import MultiSine
 from estimators.kalman import BatchEKF, FilterDivergenceError
@@ -85,9 +86,14 @@ def simulate(
 
 
 def attenuation(x_hat: np.ndarray, x: np.ndarray, z: np.ndarray) -> float:
-    """RMSE(x_hat - x) / RMSE(z - x) over the second half of the arrays (time on axis 0)."""
-    h = x.shape[0] // 2
-    return float(np.sqrt(np.mean((x_hat[h:] - x[h:]) ** 2)) / np.sqrt(np.mean((z[h:] - x[h:]) ** 2)))
+    """RMSE(x_hat - x) / RMSE(z - x) over the second half (:func:`benchmarks.harness.attenuation_of`).
+
+    Parameters
+    ----------
+    x_hat, x, z : arrays (T + 1, 4)
+        Estimate, true state and measurement, time on axis 0.
+    """
+    return attenuation_of(x_hat, z, x)
 
 
 def ekf_estimator(ekf: BatchEKF, use_input: bool) -> Callable[[np.ndarray, np.ndarray, np.ndarray], np.ndarray]:

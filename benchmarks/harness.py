@@ -43,6 +43,7 @@ __all__ = [
     "Episode",
     "run_episode",
     "attenuation",
+    "attenuation_of",
     "per_state_rmse",
     "parameter_error",
     "time_to_converge",
@@ -244,10 +245,34 @@ def run_episode(
     )  # fmt: skip
 
 
-def _window(ep: Episode, start_fraction: float) -> slice:
+def _window(ep: Episode | int, start_fraction: float) -> slice:
     if not 0.0 <= start_fraction < 1.0:
         raise ValueError(f"`start_fraction` must be in [0, 1), got {start_fraction!r}")
-    return slice(int(ep.time.shape[0] * start_fraction), None)
+    n = ep if isinstance(ep, int) else ep.time.shape[0]
+    return slice(int(n * start_fraction), None)
+
+
+def attenuation_of(x_hat: Array, measurement: Array, state: Array, *, start_fraction: float = 0.5) -> float:
+    """``RMSE(x_hat - x) / RMSE(z - x)`` of time-major arrays over their end: the one definition.
+
+    Every benchmark computes the attenuation (DESIGN.md) through this function.
+
+    Parameters
+    ----------
+    x_hat, measurement, state : arrays (T + 1, 4)
+        Estimate, measurement z and true state x, time on axis 0 (t = 0 first).
+    start_fraction : float, default 0.5
+        The window starts at entry ``int((T + 1) * start_fraction)`` (0.5: the second half).
+
+    Returns
+    -------
+    float
+        Pooled over the four states; 1 for ``x_hat = z``.
+    """
+    w = _window(int(np.shape(state)[0]), start_fraction)
+    num = np.sqrt(np.mean((np.asarray(x_hat)[w] - np.asarray(state)[w]) ** 2))
+    den = np.sqrt(np.mean((np.asarray(measurement)[w] - np.asarray(state)[w]) ** 2))
+    return float(num / den)
 
 
 def attenuation(ep: Episode, *, start_fraction: float = 0.5) -> float:
@@ -270,10 +295,7 @@ def attenuation(ep: Episode, *, start_fraction: float = 0.5) -> float:
     ValueError
         If ``start_fraction`` is outside [0, 1).
     """
-    w = _window(ep, start_fraction)
-    num = np.sqrt(np.mean((ep.x_hat[w] - ep.state[w]) ** 2))
-    den = np.sqrt(np.mean((ep.measurement[w] - ep.state[w]) ** 2))
-    return float(num / den)
+    return attenuation_of(ep.x_hat, ep.measurement, ep.state, start_fraction=start_fraction)
 
 
 def per_state_rmse(ep: Episode, *, start_fraction: float = 0.5) -> Array:

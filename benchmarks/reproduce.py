@@ -39,7 +39,7 @@ import numpy as np
 
 import f16_env  # noqa: F401  (registers F16Lateral-v0)
 from benchmarks.bench_cloe import SEED_EPS, SEED_TABLE2_PCT
-from benchmarks.harness import run_episode
+from benchmarks.harness import attenuation_of, run_episode
 from estimators import CLOEWrapper, EKFWrapper
 from estimators.bases import CASE_BASIS, get_basis
 from estimators.cases import DEFAULT_LAW
@@ -180,13 +180,10 @@ def flight_metrics(fl: Flight, theta_ref: np.ndarray | None = None) -> dict[str,
     """
     m = len(fl.time)
     fin = slice(m - max(int(round(FINAL_FRACTION * m)), 1), m)
-    half = slice(m // 2, m)
     out = {
         "e_norm": _rms_norm(fl.error[fin]),
         "eps_norm": _rms_norm(fl.x_hat[fin] - fl.state[fin]),
-        "attenuation": float(
-            np.sqrt(np.mean((fl.x_hat[half] - fl.state[half]) ** 2) / np.mean((fl.measurement[half] - fl.state[half]) ** 2))
-        ),
+        "attenuation": attenuation_of(fl.x_hat[:m], fl.measurement[:m], fl.state[:m]),
         "seconds": float(fl.time[-1]),
     }
     if theta_ref is not None and fl.theta_hat is not None:
