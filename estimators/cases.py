@@ -175,12 +175,13 @@ def make_estimator(
             kwargs.update(nu=1.0, gamma=np.full(basis.n_params, 1000.0))
     else:
         kwargs.update(RPEM_DEFAULTS)
-        if preset.tau_site == "measurement":
-            # tau on the measurement is not a trajectory of the model: keep a process-noise floor
-            kwargs.update(injection_final=MEASUREMENT_TAU_Q_FINAL)
-        elif law == "rpem":
-            kwargs.update(INPUT_TAU_RPEM)
         if law == "rls":
             kwargs.update(RLS_DEFAULTS, lam=seed_gains(case, basis.n_params)[0])
+        elif preset.tau_site == "measurement":
+            # rpem: tau on the measurement is not a trajectory of the model, so the process noise
+            # (``injection_final`` is its intensity under this law) keeps a floor
+            kwargs.update(injection_final=MEASUREMENT_TAU_Q_FINAL)
+        else:
+            kwargs.update(INPUT_TAU_RPEM)
     kwargs.update(gains)
     return CLOEEstimator(basis, n_batch=n_batch, dt=dt, law=law, noise_cov=noise_cov, **kwargs)
