@@ -63,8 +63,8 @@ from estimators.bases import (
     rnn_regressor_jacobian_row,
     rnn_regressor_row,
 )
-from estimators.crb import check_noise_cov
 from estimators.state_param import _filter_coefficients, _transition_row
+from f16_env.config import noise_covariance
 from f16_env.model import K_SEED, N_STATE
 
 __all__ = ["CLOEEstimator", "INPUT_SOURCES", "TAU_SITES"]
@@ -593,7 +593,7 @@ class CLOEEstimator:
         if input_source in ("reference", "none") and tau_site != "measurement":
             raise ValueError(f"`input_source`={input_source!r} needs `tau_site`='measurement', got {tau_site!r}")
         try:
-            r = check_noise_cov(noise_cov)  # the least-squares laws weight by R^-1: R must be SPD
+            r = noise_covariance(noise_cov, definite=True)  # the least-squares laws weight by R^-1
         except ValueError:
             raise ValueError(f"`noise_cov` must be a positive scalar, (4,) or SPD (4, 4), got {noise_cov!r}") from None
         self.noise_cov = np.ascontiguousarray((r + r.T) / 2)

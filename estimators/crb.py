@@ -220,10 +220,7 @@ def check_noise_cov(noise_cov: npt.ArrayLike) -> np.ndarray:
         If ``noise_cov`` has another shape or is not symmetric positive definite (the CRB needs
         ``R^-1``: a noise-free sensor carries infinite information).
     """
-    r = noise_covariance(noise_cov)  # shape, finiteness, symmetry, PSD: one rule for the package
-    if np.linalg.eigvalsh(r)[0] <= 0.0:
-        raise ValueError(f"`noise_cov` must be positive definite for the CRB (R^-1 is used), got {noise_cov!r}")
-    return r
+    return noise_covariance(noise_cov, definite=True)  # one rule for the package
 
 
 def _check_positive_dt(dt: float) -> float:

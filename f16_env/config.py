@@ -21,7 +21,7 @@ DEFAULT_STATE_COST = (1.0, 1.0, 0.1, 0.1)  # per rad^2 (beta, phi) and (rad/s)^2
 DEFAULT_ACTION_COST = 0.01  # per unit normalised action squared
 
 
-def noise_covariance(noise_cov: Any, name: str = "noise_cov") -> np.ndarray:
+def noise_covariance(noise_cov: Any, name: str = "noise_cov", *, definite: bool = False) -> np.ndarray:
     """Return the sensor-noise covariance R (4x4) from a scalar, a 4-vector or a 4x4 matrix.
 
     Parameters
@@ -30,11 +30,14 @@ def noise_covariance(noise_cov: Any, name: str = "noise_cov") -> np.ndarray:
         ``c`` (R = c I), the diagonal, or the matrix.
     name : str
         Argument name used in error messages.
+    definite : bool
+        Require positive definiteness (estimators weighting by ``R^-1``), not semi-definiteness.
 
     Raises
     ------
     ValueError
-        Unless the result is finite, symmetric and positive semi-definite (0 means no noise).
+        Unless the result is finite, symmetric and positive semi-definite (0 means no noise), or
+        positive definite with ``definite=True``.
 
     Examples
     --------
@@ -58,6 +61,8 @@ def noise_covariance(noise_cov: Any, name: str = "noise_cov") -> np.ndarray:
     if not np.allclose(cov, cov.T, rtol=0, atol=1e-12 * max(1.0, np.abs(cov).max())):
         raise ValueError(f"`{name}` must be symmetric, got {cov.tolist()}")
     eig_min = float(np.linalg.eigvalsh(cov).min())
+    if definite and eig_min <= 0.0:
+        raise ValueError(f"`{name}` must be positive definite (R^-1 is used); smallest eigenvalue {eig_min:.3g}")
     if eig_min < -1e-12 * max(1.0, np.abs(cov).max()):
         raise ValueError(f"`{name}` must be positive semi-definite (0 means no noise); smallest eigenvalue {eig_min:.3g}")
     return cov
