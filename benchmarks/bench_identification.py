@@ -334,7 +334,8 @@ def format_table(rows: list[dict[str, Any]], *, refine: bool = False) -> str:
     count = lambda pred: f"{sum(bool(pred(r)) for r in rows)}/{n}"  # noqa: E731
     summary = [
         "median / count", f"{_f(_median(rows, 'frac_3crb'), '.2f')}; >=0.9: {count(lambda r: r['frac_3crb'] >= TARGET_FRACTION)}",
-        f"{count(lambda r: r['tight_ok'])}", f"{_f(_median(rows, 'frac_3std'), '.2f')}; >=0.9: {count(lambda r: r['frac_3std'] >= TARGET_FRACTION)}",
+        f"{count(lambda r: r['tight_ok'])}",
+        f"{_f(_median(rows, 'frac_3std'), '.2f')}; >=0.9: {count(lambda r: r['frac_3std'] >= TARGET_FRACTION)}",
         f"{_f(_median(rows, 'std_over_crb'), '.2f')}; <=3: {count(lambda r: r['std_over_crb'] <= STD_OVER_CRB_MAX)}",
         _f(_median(rows, "median_err_pct"), ".1f"), _f(_median(rows, "max_err_pct"), ".0f"),
         _f(_median(rows, "median_crb_pct"), ".1f"),
