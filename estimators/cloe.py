@@ -65,6 +65,7 @@ from estimators.bases import (
 )
 from estimators.state_param import _filter_coefficients, _transition_row
 from f16_env.config import noise_covariance
+from f16_env.dynamics import _derivative_row, _jacobian_row
 from f16_env.model import K_SEED, N_STATE
 
 __all__ = ["CLOEEstimator", "INPUT_SOURCES", "TAU_SITES"]
@@ -76,7 +77,41 @@ TAU_SITES: Final = ("measurement", "input")
 _LAW_CODE: Final = {"gradient": (0, 0), "normalized_gradient": (0, 0), "rls": (0, 1), "rpem": (1, 2)}
 
 # Float configuration vector of the kernel.
-_DT, _LAM, _NU, _F_FINAL, _F_RATE, _INJ0, _INJ1, _INJ_T, _TRACE_MAX, _P_FLOOR, _Y_MAX, _FD, _MARGIN, _G_RATE, _P_RESET, _QSHAPE = range(16)  # _QSHAPE: 4 entries
+_DT, _LAM, _NU, _F_FINAL, _F_RATE, _INJ0, _INJ1, _INJ_T, _TRACE_MAX, _P_FLOOR, _Y_MAX, _FD, _P_RESET, _QSHAPE = range(14)  # _QSHAPE: 4 entries
+
+
+# Layout of the estimator's memory (see CLOEEstimator.__init__): the int buffer holds the
+# kernel's switches, the sizes, the offsets of the float blocks and the guard counts.
+_I_BCODE, _I_TAU_IN, _I_N, _I_P, _I_Q, _I_R, _I_M, _I_OFFSETS = 5, 6, 7, 8, 9, 10, 11, 12  # 0-4: icfg
+_BLOCK_NAMES: Final = (
+    "cfg", "g_sign", "gamma", "noise_cov", "winv", "lo", "hi", "K", "reset_times",
+    "y", "theta", "h", "P", "free", "l", "t", "lam_f", "e", "phi",
+    "xd", "taum", "taui", "taum_next", "u0", "taui_k",
+)  # fmt: skip
+(_B_CFG, _B_GSIGN, _B_GAMMA, _B_R, _B_WINV, _B_LO, _B_HI, _B_K, _B_RESET, _B_Y, _B_THETA, _B_H, _B_P, _B_FREE,
+ _B_L, _B_T, _B_LAMF, _B_E, _B_PHI, _B_XD, _B_TAUM, _B_TAUI, _B_TAUM_NEXT, _B_U0,
+ _B_TAUI_K) = range(len(_BLOCK_NAMES))  # fmt: skip
+
+
+def _input_width(input_source: str) -> int:
+    return {"applied": 2, "model": 2, "reference": 4, "none": 4}[input_source]
+
+
+def _memory_blocks(n: int, p: int, q: int, r: int) -> tuple[tuple[str, tuple[int, ...]], ...]:
+    """(name, shape) of each float block of the estimator's memory, in the order of ``_BLOCK_NAMES``."""
+    shapes = {
+        "cfg": (_QSHAPE + 4,), "g_sign": (1,), "gamma": (p,), "noise_cov": (4, 4), "winv": (4, 4), "lo": (p,),
+        "hi": (p,), "K": (2, 4), "reset_times": (r,), "y": (n, 4), "theta": (n, p), "h": (n, p, 4),
+        "P": (n, q, q), "free": (n, 4), "l": (n, 4), "t": (n,), "lam_f": (n,), "e": (n, 4),
+        "phi": (n, p, 4), "xd": (n, 4), "taum": (n, 4), "taui": (n, 2), "taum_next": (n, 4),
+        "u0": (n, 2), "taui_k": (n, 2),
+    }  # fmt: skip
+    return tuple((name, shapes[name]) for name in _BLOCK_NAMES)
+
+
+@numba.njit(cache=True, inline="always")
+def _block(imem, fmem, b):
+    return fmem[imem[_I_OFFSETS + b] : imem[_I_OFFSETS + b + 1]]
 
 
 @numba.njit(cache=True, inline="always")
@@ -133,189 +168,46 @@ def _rhs(phi, theta, out):
 
 
 @numba.njit(cache=True)
-def _cloe_step(
+def _filter_law_step(
     bcode, g_sign, icfg, cfg, gamma, weight, winv, lo, hi, K, reset_times,
-    y, theta, h, P, free, lfilt, t, lam_f, n_guard, e_out, pvec, growth, phi_out,
+    y, theta, h, P, free, lfilt, t, lam_f, n_guard, e_out, phi_out,
     z_next, u, xd, taum, taui, taum_next,
 ):  # fmt: skip
-    """Advance every row of the batch by one step (see the module docstring)."""
+    """One step of every row with the filter regressor h of eq. (14): the gradient and rls laws."""
     n, p = theta.shape
-    input_mode, reg_mode, law, track_info, adapt = icfg[0], icfg[1], icfg[2], icfg[3], icfg[4]
+    input_mode, law, track_info, adapt = icfg[0], icfg[2], icfg[3], icfg[4]
     dt, lam = cfg[_DT], cfg[_LAM]
     m_in = u.shape[1] if input_mode == 0 else (K.shape[0] if input_mode == 1 else 4)
     inp = np.empty(m_in)
-    inp2 = np.empty(m_in)
-    phi = np.empty((p, 4))
-    phi2 = np.empty((p, 4))
     h_new = np.empty((p, 4))
     th_new = np.empty(p)
     dth = np.empty(p)
     y_pred = np.empty(4)
     y_new = np.empty(4)
-    ytmp = np.empty(4)
-    k1, k2, k3, k4 = np.empty(4), np.empty(4), np.empty(4), np.empty(4)
-    jac = np.empty((4, 4))
-    mm = np.empty((4, 4))
-    gg = np.empty((4, 4))
     x_tau = np.empty(4)
     e = np.empty(4)
     ph = np.empty((p, 4))
     ss = np.empty((4, 4))
     p_old = np.empty((p, p))
-    pa_old = np.empty((p + 4, p + 4))
-    nmat = np.empty((4, p))
-    dphi = np.empty((p, 4, 4))
-    q_vec = np.empty(4)
     l_new = np.empty(4)
     free_new = np.empty(4)
     a, b, c = _filter_coefficients(lam, dt)
     for i in range(n):
         yi, thi, hi_, Pi = y[i], theta[i], h[i], P[i]
         _basis_input(input_mode, yi, u[i], xd[i], taum[i], taui[i], K, inp)
+        phi = phi_out[i]
         _regressor(bcode, yi, inp, g_sign, phi)
+        # (14) h exactly (ZOH), (16) y with l under a first-order hold (see state_param)
         for k in range(p):
             for j in range(4):
-                phi_out[i, k, j] = phi[k, j]
-        if reg_mode == 0:
-            # (14) h exactly (ZOH), (16) y with l under a first-order hold (see state_param)
+                h_new[k, j] = a * hi_[k, j] + b * phi[k, j]  # (14)
+        for j in range(4):
+            acc = a * free[i, j] + lam * (a * lfilt[i, j] + (b - c) * yi[j])
             for k in range(p):
-                for j in range(4):
-                    h_new[k, j] = a * hi_[k, j] + b * phi[k, j]  # (14)
-            for j in range(4):
-                acc = a * free[i, j] + lam * (a * lfilt[i, j] + (b - c) * yi[j])
-                for k in range(p):
-                    acc += h_new[k, j] * thi[k]
-                y_pred[j] = acc / (1.0 - lam * c)  # (16), solved for y_{k+1} in l(y)
-                l_new[j] = a * lfilt[i, j] + (b - c) * yi[j] + c * y_pred[j]  # (14), FOH
-                free_new[j] = a * free[i, j]
-        else:
-            # RK4 of (6) with the basis input held, then the sensitivity dS/dt = J S + Phi^T
-            _rhs(phi, thi, k1)
-            for j in range(4):
-                ytmp[j] = yi[j] + 0.5 * dt * k1[j]
-            _regressor(bcode, ytmp, inp, g_sign, phi2)
-            _rhs(phi2, thi, k2)
-            for j in range(4):
-                ytmp[j] = yi[j] + 0.5 * dt * k2[j]
-            _regressor(bcode, ytmp, inp, g_sign, phi2)
-            _rhs(phi2, thi, k3)
-            for j in range(4):
-                ytmp[j] = yi[j] + dt * k3[j]
-            _regressor(bcode, ytmp, inp, g_sign, phi2)
-            _rhs(phi2, thi, k4)
-            for j in range(4):
-                y_pred[j] = yi[j] + dt / 6.0 * (k1[j] + 2.0 * k2[j] + 2.0 * k3[j] + k4[j])
-            _regressor_jacobian(bcode, yi, inp, g_sign, dphi)
-            for a_ in range(4):
-                for b_ in range(4):
-                    acc = 0.0
-                    for k in range(p):
-                        acc += thi[k] * dphi[k, a_, b_]
-                    jac[a_, b_] = acc  # d(Phi^T Theta)/dy with the input held
-            if input_mode == 1:
-                # the model input v = -K (y - ...) moves with y: add (d f / d v) (-K) by differences
-                for a_ in range(inp.shape[0]):
-                    step = cfg[_FD] * max(1.0, abs(inp[a_]))
-                    for j in range(inp.shape[0]):
-                        inp2[j] = inp[j]
-                    inp2[a_] = inp[a_] + step
-                    _regressor(bcode, yi, inp2, g_sign, phi2)
-                    _rhs(phi2, thi, k2)
-                    inp2[a_] = inp[a_] - step
-                    _regressor(bcode, yi, inp2, g_sign, phi2)
-                    _rhs(phi2, thi, k3)
-                    for j in range(4):
-                        dfdv = (k2[j] - k3[j]) / (2.0 * step)
-                        for q in range(4):
-                            jac[j, q] -= dfdv * K[a_, q]
-            _transition_row(jac, dt, mm, gg)
-            if law != 2:
-                # growth rate of the model by power iteration on M (one product per step)
-                nrm = 0.0
-                for j in range(4):
-                    acc = 0.0
-                    for q in range(4):
-                        acc += mm[j, q] * pvec[i, q]
-                    ytmp[j] = acc
-                    nrm += acc * acc
-                nrm = math.sqrt(nrm)
-                if nrm > 0.0 and math.isfinite(nrm):
-                    for j in range(4):
-                        pvec[i, j] = ytmp[j] / nrm
-                    growth[i] = cfg[_G_RATE] * growth[i] + (1.0 - cfg[_G_RATE]) * math.log(nrm) / dt
-                else:
-                    for j in range(4):
-                        pvec[i, j] = 0.5
-            for k in range(p if law != 2 else 0):
-                for j in range(4):
-                    acc = 0.0
-                    for q in range(4):
-                        acc += hi_[k, q] * mm[j, q] + phi[k, q] * gg[j, q]
-                    h_new[k, j] = acc
-            if law == 2:
-                # joint recursive Gauss-Newton over (y, Theta): the "rpem" law
-                for j in range(4):
-                    for k in range(p):
-                        acc = 0.0
-                        for q in range(4):
-                            acc += gg[j, q] * phi[k, q]
-                        nmat[j, k] = acc  # dy_{k+1}/dTheta over this step
-                for j in range(4):
-                    x_tau[j] = z_next[i, j] + taum_next[i, j]  # (8)
-                    e_out[i, j] = x_tau[j] - y_pred[j]  # (10)
-                for r in range(p + 4):
-                    for q in range(p + 4):
-                        pa_old[r, q] = Pi[r, q]
-                q_sched = (cfg[_INJ1] + (cfg[_INJ0] - cfg[_INJ1]) * math.exp(-t[i] / cfg[_INJ_T])) * dt
-                for j in range(4):
-                    q_vec[j] = q_sched * cfg[_QSHAPE + j]
-                ok = _joint_gn_row(y_pred, thi, mm, nmat, Pi, weight, x_tau, q_vec, lam_f[i], y_new, th_new)
-                _project_row(th_new, lo, hi)
-                if adapt == 0:  # frozen: Theta_hat and its covariance stay, no cross-covariance
-                    for k in range(p):
-                        th_new[k] = thi[k]
-                        for r in range(p):
-                            Pi[4 + k, 4 + r] = pa_old[4 + k, 4 + r]
-                        for j in range(4):
-                            Pi[j, 4 + k] = 0.0
-                            Pi[4 + k, j] = 0.0
-                fine = ok
-                for r in range(p + 4):
-                    if not (Pi[r, r] > 0.0):
-                        fine = False
-                    for q in range(p + 4):
-                        if not math.isfinite(Pi[r, q]):
-                            fine = False
-                for k in range(p):
-                    if not math.isfinite(th_new[k]):
-                        fine = False
-                for j in range(4):
-                    if not math.isfinite(y_new[j]) or abs(y_new[j]) > cfg[_Y_MAX]:
-                        fine = False
-                if fine:
-                    for k in range(p):
-                        thi[k] = th_new[k]
-                    for j in range(4):
-                        yi[j] = y_new[j]
-                else:  # keep the last finite estimate; re-start the model at the measurement
-                    n_guard[i] += 1
-                    for r in range(p + 4):
-                        for q in range(p + 4):
-                            Pi[r, q] = pa_old[r, q]
-                    for j in range(4):
-                        Pi[j, j] += cfg[_P_RESET]
-                        if math.isfinite(x_tau[j]):
-                            yi[j] = x_tau[j]
-                for q in range(reset_times.shape[0]):  # covariance resetting
-                    if t[i] < reset_times[q] <= t[i] + dt:
-                        for k in range(4, p + 4):
-                            for r in range(p + 4):
-                                Pi[k, r] = 0.0
-                                Pi[r, k] = 0.0
-                            Pi[k, k] = cfg[_P_RESET]
-                lam_f[i] = cfg[_F_FINAL] + (lam_f[i] - cfg[_F_FINAL]) * cfg[_F_RATE]
-                t[i] += dt
-                continue
+                acc += h_new[k, j] * thi[k]
+            y_pred[j] = acc / (1.0 - lam * c)  # (16), solved for y_{k+1} in l(y)
+            l_new[j] = a * lfilt[i, j] + (b - c) * yi[j] + c * y_pred[j]  # (14), FOH
+            free_new[j] = a * free[i, j]
         for j in range(4):
             x_tau[j] = z_next[i, j] + taum_next[i, j]  # (8)
             e[j] = x_tau[j] - y_pred[j]  # (10)
@@ -353,8 +245,6 @@ def _cloe_step(
                     Pi[k, q] = p_old[k, q]
         # ---- the model after the update, and the output injection
         ell = cfg[_INJ1] + (cfg[_INJ0] - cfg[_INJ1]) * math.exp(-t[i] / cfg[_INJ_T])
-        if reg_mode == 1:  # the injection out-runs any instability of the estimated model
-            ell = max(ell, growth[i] + cfg[_MARGIN])
         kx = -math.expm1(-ell * dt)
         bad_theta = not ok
         bad_y = False
@@ -364,14 +254,9 @@ def _cloe_step(
                 acc += h_new[k, j] * (th_new[k] - thi[k])
             inj = kx * (x_tau[j] - acc)
             y_new[j] = acc + inj
-            if reg_mode == 0:
-                free_new[j] += inj  # keeps (16) exact with the injection in its free response
+            free_new[j] += inj  # keeps (16) exact with the injection in its free response
             if not math.isfinite(y_new[j]) or abs(y_new[j]) > cfg[_Y_MAX]:
                 bad_y = True
-        if reg_mode == 1:
-            for k in range(p):
-                for j in range(4):
-                    h_new[k, j] *= 1.0 - kx
         for k in range(p):
             if not math.isfinite(th_new[k]):
                 bad_theta = True
@@ -405,9 +290,8 @@ def _cloe_step(
                     hi_[k, j] = h_new[k, j]
             for j in range(4):
                 yi[j] = y_new[j]
-                if reg_mode == 0:
-                    free[i, j] = free_new[j]
-                    lfilt[i, j] = l_new[j]
+                free[i, j] = free_new[j]
+                lfilt[i, j] = l_new[j]
         if law >= 1:
             for q in range(reset_times.shape[0]):  # covariance resetting
                 if t[i] < reset_times[q] <= t[i] + dt:
@@ -417,6 +301,193 @@ def _cloe_step(
                         Pi[k, k] = cfg[_P_RESET]
             lam_f[i] = cfg[_F_FINAL] + (lam_f[i] - cfg[_F_FINAL]) * cfg[_F_RATE]
         t[i] += dt
+
+
+@numba.njit(cache=True, inline="always")
+def _model_rhs(bcode, y, inp, theta, g_sign, phi_work, out):
+    """``Phi(y, s)^T Theta`` (6); for the physical basis the model's own right-hand side (the same sum)."""
+    if bcode == 0:
+        _derivative_row(y, inp, theta, g_sign, out)
+    else:
+        _regressor(bcode, y, inp, g_sign, phi_work)
+        _rhs(phi_work, theta, out)
+
+
+@numba.njit(cache=True)
+def _model_jacobian(bcode, y, inp, theta, g_sign, dphi, jac):
+    """``d(Phi^T Theta)/dy`` with the input held; the physical basis has it in closed form."""
+    if bcode == 0:
+        _jacobian_row(y, inp, theta, g_sign, jac)
+        return
+    _regressor_jacobian(bcode, y, inp, g_sign, dphi)
+    jac[:] = 0.0  # summed along contiguous dphi[k]
+    for k in range(theta.shape[0]):
+        v = theta[k]
+        for a in range(4):
+            for b in range(4):
+                jac[a, b] += v * dphi[k, a, b]
+
+
+@numba.njit(cache=True)
+def _rpem_step(
+    bcode, g_sign, icfg, cfg, weight, lo, hi, K, reset_times,
+    y, theta, P, t, lam_f, n_guard, e_out, phi_out,
+    z_next, u, xd, taum, taui, taum_next,
+):  # fmt: skip
+    """One step of every row with the sensitivity regressor: the ``"rpem"`` law.
+
+    RK4 of (6) with the basis input held, the transition ``M, G`` of the sensitivity
+    ``dS/dt = J S + Phi^T``, then the joint Gauss-Newton step over ``(y, Theta)``.
+    """
+    n, p = theta.shape
+    q = p + 4
+    input_mode, adapt = icfg[0], icfg[4]
+    dt = cfg[_DT]
+    m_in = u.shape[1] if input_mode == 0 else (K.shape[0] if input_mode == 1 else 4)
+    inp = np.empty(m_in)
+    inp2 = np.empty(m_in)
+    phi2 = np.empty((p, 4))
+    dphi = np.empty((p if bcode != 0 else 0, 4, 4))
+    th_new = np.empty(p)
+    y_pred = np.empty(4)
+    y_new = np.empty(4)
+    ytmp = np.empty(4)
+    k1, k2, k3, k4 = np.empty(4), np.empty(4), np.empty(4), np.empty(4)
+    jac = np.empty((4, 4))
+    mm = np.empty((4, 4))
+    gg = np.empty((4, 4))
+    x_tau = np.empty(4)
+    pa_old = np.empty((q, q))
+    q_vec = np.empty(4)
+    for i in range(n):
+        yi, thi, Pi, phi = y[i], theta[i], P[i], phi_out[i]
+        _basis_input(input_mode, yi, u[i], xd[i], taum[i], taui[i], K, inp)
+        _regressor(bcode, yi, inp, g_sign, phi)
+        _rhs(phi, thi, k1)
+        for j in range(4):
+            ytmp[j] = yi[j] + 0.5 * dt * k1[j]
+        _model_rhs(bcode, ytmp, inp, thi, g_sign, phi2, k2)
+        for j in range(4):
+            ytmp[j] = yi[j] + 0.5 * dt * k2[j]
+        _model_rhs(bcode, ytmp, inp, thi, g_sign, phi2, k3)
+        for j in range(4):
+            ytmp[j] = yi[j] + dt * k3[j]
+        _model_rhs(bcode, ytmp, inp, thi, g_sign, phi2, k4)
+        for j in range(4):
+            y_pred[j] = yi[j] + dt / 6.0 * (k1[j] + 2.0 * k2[j] + 2.0 * k3[j] + k4[j])
+        _model_jacobian(bcode, yi, inp, thi, g_sign, dphi, jac)
+        if input_mode == 1:
+            # the model input v = -K (y - ...) moves with y: add (d f / d v) (-K) by differences
+            for a_ in range(inp.shape[0]):
+                step = cfg[_FD] * max(1.0, abs(inp[a_]))
+                for j in range(inp.shape[0]):
+                    inp2[j] = inp[j]
+                inp2[a_] = inp[a_] + step
+                _model_rhs(bcode, yi, inp2, thi, g_sign, phi2, k2)
+                inp2[a_] = inp[a_] - step
+                _model_rhs(bcode, yi, inp2, thi, g_sign, phi2, k3)
+                for j in range(4):
+                    dfdv = (k2[j] - k3[j]) / (2.0 * step)
+                    for c in range(4):
+                        jac[j, c] -= dfdv * K[a_, c]
+        _transition_row(jac, dt, mm, gg)
+        for j in range(4):
+            x_tau[j] = z_next[i, j] + taum_next[i, j]  # (8)
+            e_out[i, j] = x_tau[j] - y_pred[j]  # (10)
+        for r in range(q):
+            for c in range(q):
+                pa_old[r, c] = Pi[r, c]
+        q_sched = (cfg[_INJ1] + (cfg[_INJ0] - cfg[_INJ1]) * math.exp(-t[i] / cfg[_INJ_T])) * dt
+        for j in range(4):
+            q_vec[j] = q_sched * cfg[_QSHAPE + j]
+        ok = _joint_gn_row(y_pred, thi, mm, gg, phi, Pi, weight, x_tau, q_vec, lam_f[i], y_new, th_new)
+        _project_row(th_new, lo, hi)
+        if adapt == 0:  # frozen: Theta_hat and its covariance stay, no cross-covariance
+            for k in range(p):
+                th_new[k] = thi[k]
+                for r in range(p):
+                    Pi[4 + k, 4 + r] = pa_old[4 + k, 4 + r]
+                for j in range(4):
+                    Pi[j, 4 + k] = 0.0
+                    Pi[4 + k, j] = 0.0
+        fine = ok
+        for r in range(q):
+            if not (Pi[r, r] > 0.0):
+                fine = False
+            for c in range(q):
+                if not math.isfinite(Pi[r, c]):
+                    fine = False
+        for k in range(p):
+            if not math.isfinite(th_new[k]):
+                fine = False
+        for j in range(4):
+            if not math.isfinite(y_new[j]) or abs(y_new[j]) > cfg[_Y_MAX]:
+                fine = False
+        if fine:
+            for k in range(p):
+                thi[k] = th_new[k]
+            for j in range(4):
+                yi[j] = y_new[j]
+        else:  # keep the last finite estimate; re-start the model at the measurement
+            n_guard[i] += 1
+            for r in range(q):
+                for c in range(q):
+                    Pi[r, c] = pa_old[r, c]
+            for j in range(4):
+                Pi[j, j] += cfg[_P_RESET]
+                if math.isfinite(x_tau[j]):
+                    yi[j] = x_tau[j]
+        for c in range(reset_times.shape[0]):  # covariance resetting
+            if t[i] < reset_times[c] <= t[i] + dt:
+                for k in range(4, q):
+                    for r in range(q):
+                        Pi[k, r] = 0.0
+                        Pi[r, k] = 0.0
+                    Pi[k, k] = cfg[_P_RESET]
+        lam_f[i] = cfg[_F_FINAL] + (lam_f[i] - cfg[_F_FINAL]) * cfg[_F_RATE]
+        t[i] += dt
+
+
+@numba.njit(cache=True)
+def _cloe_step_packed(imem, fmem, z_next, u, xd_next, tau_next):
+    """One step of :class:`CLOEEstimator` on its packed memory (``_cloe_step`` on views).
+
+    ``tau_next`` (the excitation at ``t_{k+1}``) and ``xd_next`` (the reference at ``t_{k+1}``,
+    kept for the next step) may be the estimator's own blocks (unchanged).
+    """
+    n, p, q, r = imem[_I_N], imem[_I_P], imem[_I_Q], imem[_I_R]
+    taum, taui, taum_next = _block(imem, fmem, _B_TAUM).reshape((n, 4)), _block(imem, fmem, _B_TAUI).reshape((n, 2)), _block(imem, fmem, _B_TAUM_NEXT).reshape((n, 4))
+    taui_k = _block(imem, fmem, _B_TAUI_K).reshape((n, 2))
+    xd = _block(imem, fmem, _B_XD).reshape((n, 4))
+    if imem[_I_TAU_IN] == 1:
+        taui_k[:] = taui  # tau at t_k, for the model input of this step
+        taui[:] = tau_next
+        taui_use = taui_k
+    else:
+        taum_next[:] = tau_next
+        taui_use = taui
+    bcode, g_sign, icfg, cfg = imem[_I_BCODE], _block(imem, fmem, _B_GSIGN)[0], imem[:_I_BCODE], _block(imem, fmem, _B_CFG)
+    weight, lo, hi = _block(imem, fmem, _B_R).reshape((4, 4)), _block(imem, fmem, _B_LO), _block(imem, fmem, _B_HI)
+    K, reset_times = _block(imem, fmem, _B_K).reshape((2, 4)), _block(imem, fmem, _B_RESET)
+    y, theta = _block(imem, fmem, _B_Y).reshape((n, 4)), _block(imem, fmem, _B_THETA).reshape((n, p))
+    P, t, lam_f = _block(imem, fmem, _B_P).reshape((n, q, q)), _block(imem, fmem, _B_T), _block(imem, fmem, _B_LAMF)
+    n_guard, e_out = imem[imem.shape[0] - n :], _block(imem, fmem, _B_E).reshape((n, 4))
+    phi = _block(imem, fmem, _B_PHI).reshape((n, p, 4))
+    if icfg[2] == 2:
+        _rpem_step(
+            bcode, g_sign, icfg, cfg, weight, lo, hi, K, reset_times, y, theta, P, t, lam_f, n_guard, e_out, phi,
+            z_next, u, xd, taum, taui_use, taum_next,
+        )  # fmt: skip
+    else:
+        _filter_law_step(
+            bcode, g_sign, icfg, cfg, _block(imem, fmem, _B_GAMMA), weight,
+            _block(imem, fmem, _B_WINV).reshape((4, 4)), lo, hi, K, reset_times, y, theta,
+            _block(imem, fmem, _B_H).reshape((n, p, 4)), P, _block(imem, fmem, _B_FREE).reshape((n, 4)),
+            _block(imem, fmem, _B_L).reshape((n, 4)), t, lam_f, n_guard, e_out, phi,
+            z_next, u, xd, taum, taui_use, taum_next,
+        )  # fmt: skip
+    taum[:] = taum_next
+    xd[:] = xd_next
 
 
 def _simulate_ok(x0: Array, u: Array, dt: float, theta: Array, g_sign: float, out: Array) -> bool:
@@ -507,10 +578,6 @@ class CLOEEstimator:
     record : bool
         Keep the episode's measurements and applied inputs (since the last :meth:`reset`) for
         :meth:`refine` (case-E setting: physical basis, ``input_source="applied"``).
-    injection_margin : float
-        With the sensitivity regressor the injection rate is at least the estimated model's
-        growth rate (power iteration on its transition matrix, smoothed over 0.5 s) plus this
-        margin, 1/s: the predictor stays stable whatever Theta_hat is.
 
     Attributes
     ----------
@@ -559,7 +626,6 @@ class CLOEEstimator:
         theta_bound: npt.ArrayLike = 1000.0,
         trace_max: float = 1e6,
         y_max: float = 100.0,
-        injection_margin: float = 1.0,
         reset_times: npt.ArrayLike = (),
         p_reset: float | None = None,
         process_noise_shape: npt.ArrayLike = 1.0,
@@ -584,7 +650,7 @@ class CLOEEstimator:
         self.K = np.ascontiguousarray(K, dtype=np.float64)
         if self.K.shape != (2, N_STATE):
             raise ValueError(f"`K` must have shape (2, 4), got {self.K.shape}")
-        m_needed = {"applied": 2, "model": 2, "reference": 4, "none": 4}[input_source]
+        m_needed = _input_width(input_source)
         if basis.input_dim != m_needed:
             raise ValueError(
                 f"`input_source`={input_source!r} gives a {m_needed}-entry input but the basis "
@@ -613,7 +679,7 @@ class CLOEEstimator:
                 raise ValueError(f"`{name}` must be in (0, 1], got {val!r}")
         self.forgetting = float(forgetting)
         reg_mode, law_code = _LAW_CODE[law]
-        self._icfg = np.array(
+        icfg = np.array(
             [INPUT_SOURCES.index(input_source), reg_mode, law_code, 1 if law_code == 0 else 0, 1], dtype=np.int64
         )
         cfg = np.zeros(_QSHAPE + 4)
@@ -628,8 +694,6 @@ class CLOEEstimator:
         cfg[_P_FLOOR] = 0.0
         cfg[_Y_MAX] = _positive("y_max", y_max)
         cfg[_FD] = 1e-6
-        cfg[_MARGIN] = _positive("injection_margin", injection_margin, allow_zero=True)
-        cfg[_G_RATE] = math.exp(-self.dt / 0.5)
         cfg[_P_RESET] = self.p0 if p_reset is None else _positive("p_reset", p_reset)
         shape = _vector("process_noise_shape", process_noise_shape, N_STATE)
         if np.any(shape < 0):
@@ -638,28 +702,34 @@ class CLOEEstimator:
         self.reset_times = np.ascontiguousarray(np.atleast_1d(np.asarray(reset_times, dtype=np.float64)))
         if self.reset_times.ndim != 1 or not np.all(np.isfinite(self.reset_times)) or np.any(self.reset_times <= 0):
             raise ValueError(f"`reset_times` must be a 1-D sequence of positive times (s), got {reset_times!r}")
-        self._cfg = cfg
         n = self.n_batch
-        self._y = np.zeros((n, N_STATE))
-        self._theta = np.tile(self.theta0, (n, 1))
-        self._h = np.zeros((n, p, N_STATE))
         self._q = p + 4 if law == "rpem" else p  # size of the covariance
-        self._P = np.zeros((n, self._q, self._q))
-        self._free = np.zeros((n, N_STATE))
-        self._l = np.zeros((n, N_STATE))
-        self._t = np.zeros(n)
-        self._lam_f = np.full(n, self.forgetting)
-        self.n_guard = np.zeros(n, dtype=np.int64)
-        self._e = np.zeros((n, N_STATE))
-        self._pvec = np.full((n, N_STATE), 0.5)
-        self._growth = np.zeros(n)
-        self._xd = np.zeros((n, N_STATE))
-        self._taum = np.zeros((n, N_STATE))
-        self._taui = np.zeros((n, 2))
-        self._taum_next = np.zeros((n, N_STATE))
-        self._u0 = np.zeros((n, 2))
-        self._taui_k = np.zeros((n, 2))
-        self._phi = np.zeros((n, p, N_STATE))
+        # One float and one int buffer hold every array of the kernel (as views): a compiled call
+        # costs ~0.1 us per array argument, and the kernel had 30.
+        blocks = _memory_blocks(n, p, self._q, self.reset_times.shape[0])
+        offsets = np.cumsum([0] + [math.prod(shape) for _, shape in blocks])
+        self._fmem = np.zeros(int(offsets[-1]))
+        self._imem = np.zeros(_I_OFFSETS + len(blocks) + 1 + n, dtype=np.int64)
+        self._imem[_I_OFFSETS : _I_OFFSETS + len(blocks) + 1] = offsets
+        self._imem[_I_BCODE], self._imem[_I_TAU_IN] = self._bcode, 1 if tau_site == "input" else 0
+        self._imem[_I_N], self._imem[_I_P], self._imem[_I_Q] = n, p, self._q
+        self._imem[_I_R], self._imem[_I_M] = self.reset_times.shape[0], _input_width(input_source)
+        views = {
+            name: self._fmem[offsets[i] : offsets[i + 1]].reshape(shape) for i, (name, shape) in enumerate(blocks)
+        }
+        views["cfg"][:], views["g_sign"][:] = cfg, float(basis.g_sign)
+        for name in ("gamma", "noise_cov", "K", "reset_times"):
+            views[name][:] = getattr(self, name)
+            setattr(self, name, views[name])
+        for name in ("cfg", "winv", "lo", "hi", "y", "theta", "h", "P", "free", "l", "t", "lam_f", "e", "phi", "xd", "taum", "taui", "taum_next", "u0", "taui_k"):  # fmt: skip
+            if name in ("winv", "lo", "hi"):
+                views[name][:] = getattr(self, "_" + name)
+            setattr(self, "_" + name, views[name])
+        self._icfg = self._imem[: _I_BCODE]
+        self._icfg[:] = icfg
+        self.n_guard = self._imem[_I_OFFSETS + len(blocks) + 1 :]
+        self._theta[:] = self.theta0
+        self._lam_f[:] = self.forgetting
         self.record = bool(record)
         if self.record and (basis.name != "physical" or input_source != "applied"):
             raise ValueError(
@@ -674,14 +744,6 @@ class CLOEEstimator:
         self._theta_diag = (off + np.arange(p)) * (self._q + 1)  # flat indices of diag(P_Theta)
         self._applied = input_source == "applied"
         self._tau_in = tau_site == "input"
-        self._static = (
-            self._bcode, float(basis.g_sign), self._icfg, self._cfg, self.gamma, self.noise_cov, self._winv,
-            self._lo, self._hi, self.K, self.reset_times,
-        )  # fmt: skip
-        self._state = (
-            self._y, self._theta, self._h, self._P, self._free, self._l, self._t, self._lam_f, self.n_guard,
-            self._e, self._pvec, self._growth, self._phi,
-        )  # fmt: skip
         self.reset_theta()
 
     # ------------------------------------------------------------------ state
@@ -758,8 +820,6 @@ class CLOEEstimator:
         self._h[:] = 0.0
         self._l[:] = 0.0
         self._t[:] = 0.0
-        self._pvec[:] = 0.5
-        self._growth[:] = 0.0
         if self.record:
             self._rec_n = 0
             self._append(z0, None)
@@ -808,23 +868,15 @@ class CLOEEstimator:
             u = self._batch("u", u, 2)
         else:
             u = self._u0
-        if tau is not None:
-            if self._tau_in:
-                self._taui_k[:] = self._taui  # tau at t_k, for the model input of this step
-                self._set_tau(tau)
-                taui_k = self._taui_k
-            else:
-                self._set_tau(tau)
-                taui_k = self._taui
+        if tau is None:
+            tau = self._taui if self._tau_in else self._taum_next  # unchanged
         else:
-            taui_k = self._taui
+            tau = self._batch("tau", tau, 2 if self._tau_in else N_STATE)
+        x_d = self._xd if x_d is None else self._batch("x_d", x_d, N_STATE)
         self._icfg[4] = 1 if adapt else 0
-        _cloe_step(*self._static, *self._state, z_next, u, self._xd, self._taum, taui_k, self._taum_next)
+        _cloe_step_packed(self._imem, self._fmem, z_next, u, x_d, tau)
         if self.record:
             self._append(z_next, u)
-        self._taum[:] = self._taum_next
-        if x_d is not None:
-            self._xd[:] = self._batch("x_d", x_d, N_STATE)
 
     def _append(self, z: Array, u: Array | None) -> None:
         if self._rec_n >= self._rec_z.shape[0]:

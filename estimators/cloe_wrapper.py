@@ -2,16 +2,20 @@
 
 from __future__ import annotations
 
+import math
 import os
 from typing import Any, Final
 
 import gymnasium as gym
+import numba
 import numpy as np
+from numba.core.errors import TypingError as NumbaTypingError
 
 from estimators.cases import DEFAULT_LAW, get_case, make_estimator
+from estimators.cloe import _B_E, _B_P, _B_TAUM, _B_THETA, _B_XD, _B_Y, _B_PHI, _I_N, _I_P, _I_Q, _block, _cloe_step_packed
 from estimators.excitation import Excitation, get_excitation
-from estimators.pe_monitor import PEMonitor
-from estimators.wrapper_base import EstimatorWrapper
+from estimators.pe_monitor import PEMonitor, _window_update_packed
+from estimators.wrapper_base import EstimatorWrapper, _divergence_reason
 from f16_env.references import TabulatedSignal
 
 __all__ = ["CLOEWrapper", "default_excitation"]
@@ -139,6 +143,12 @@ class CLOEWrapper(EstimatorWrapper):
         self._pe = PEMonitor(1, estimator.n_params, window=pe_window, dt=base.dt, n_out=4, store_regressor=False)
         self._tau_table = TabulatedSignal(self._excitation, base.dt)
         self._tau = np.zeros(preset.tau_dim)
+        p = estimator.n_params
+        self._wmem = np.concatenate([self._high, np.zeros(4 + p)])  # box, last finite x_hat / theta_hat
+        self._n_out = 9 + 2 * p + preset.tau_dim
+        self._n_obs = 8 + p
+        self._out_slices = (slice(0, 4), slice(4, 4 + p), slice(4 + p, 4 + 2 * p), slice(4 + 2 * p, 8 + 2 * p), 8 + 2 * p, slice(9 + 2 * p, None))
+        self._std_in_kernel: Final = law in ("rls", "rpem")  # the gradient laws' theta_std is a pseudo-inverse
 
     @staticmethod
     def _make_excitation(tau_site: str, dim: int, excitation: Any, kwargs: dict | None) -> Excitation:
@@ -196,35 +206,66 @@ class CLOEWrapper(EstimatorWrapper):
     def _env_action(self, action: Any) -> Any:
         if not self._tau_on_input:
             return action
-        # eq. (48): tau is added to the control input, in deg, before the env's clipping.
-        try:
-            a0, a1 = float(action[0]), float(action[1])
-        except (TypeError, IndexError, ValueError):
-            return action  # let the env raise its own clear error
-        if np.shape(action) != (2,):
-            return action
-        tau = self._tau
-        return np.array([min(1.0, max(-1.0, a0)) + tau[0] / self._limits[0], min(1.0, max(-1.0, a1)) + tau[1] / self._limits[1]])
+        # eq. (48): tau is added to the control input, in deg, after the agent's action is clipped.
+        if type(action) is not np.ndarray or action.shape != (2,):
+            try:
+                action = np.asarray(action, dtype=np.float64)
+            except (TypeError, ValueError):
+                return action  # let the env raise its own clear error
+            if action.shape != (2,):
+                return action
+        return _excited_action(action, self._tau, self._limits)
 
     def _update_estimator(self, info: dict) -> None:
-        self._tau = self._tau_at(info)
-        self.estimator.step(
-            info["measurement"][None], u=info["applied_action"][None], x_d=info["reference"][None],
-            tau=self._tau[None], adapt=self.training,
-        )  # fmt: skip
-        self._pe.update(self.estimator.regressor)
+        self._advance(info)
 
     def _estimator_info(self) -> dict[str, Any]:
-        return {
-            "theta_std": self.theta_std,
-            "error": self.estimator.error[0],
-            "pe_level": float(self._pe.level[0]),
-            "tau": np.array(self._tau, dtype=float),
-        }
+        return {}  # filled by _publish
+
+    def _advance(self, info: dict) -> tuple[Any, str]:
+        # One compiled call: the estimator's step, the PE window and the observation.
+        self._tau = tau = self._tau_table.at(int(round(info["time"] / self._tau_table.dt)))
+        est, pe = self.estimator, self._pe
+        est._icfg[4] = self.training
+        obs, out = np.empty(self._n_obs, dtype=np.float32), np.empty(self._n_out)
+        z, u, x_d = info["measurement"], info["applied_action"], info["reference"]
+        try:
+            status = _wrapper_step(est._imem, est._fmem, z, u, x_d, tau, pe._fmem, pe._imem, self._wmem, obs, out)
+        except (TypeError, NumbaTypingError):  # not the env's own float64 arrays
+            z, u, x_d = (np.ascontiguousarray(v, dtype=np.float64) for v in (z, u, x_d))
+            status = _wrapper_step(est._imem, est._fmem, z, u, x_d, tau, pe._fmem, pe._imem, self._wmem, obs, out)
+        if est.record:
+            est._append(np.asarray(z, dtype=np.float64)[None], np.asarray(u, dtype=np.float64)[None])
+        return self._publish(info, obs, out, status)
+
+    def _finish(self, info: dict) -> tuple[Any, str]:
+        est, pe = self.estimator, self._pe
+        obs, out = np.empty(self._n_obs, dtype=np.float32), np.empty(self._n_out)
+        status = _observe(est._imem, est._fmem, pe._fmem, pe._imem, self._tau, self._wmem, obs, out)
+        return self._publish(info, obs, out, status)
+
+    def _publish(self, info: dict, obs: np.ndarray, out: np.ndarray, status: int) -> tuple[Any, str]:
+        """Put the estimator's outputs (slices of ``out``, fresh every step) into ``info``."""
+        s_x, s_theta, s_std, s_err, i_pe, s_tau = self._out_slices
+        if not self._std_in_kernel:
+            out[s_std] = self.estimator.theta_std[0]
+        info["x_hat"] = out[s_x]
+        info["theta_hat"] = out[s_theta]
+        info["theta_std"] = out[s_std]
+        info["error"] = out[s_err]
+        info["pe_level"] = float(out[i_pe])
+        info["tau"] = out[s_tau]
+        if self.observation_mode == "flat":
+            return obs, _divergence_reason(status) if status else ""
+        return {"x_hat": obs[:4], "reference": obs[4:8], "theta_hat": obs[8:]}, _divergence_reason(status) if status else ""
 
     def step(self, action: Any) -> tuple[Any, float, bool, bool, dict]:
         """Step the env and the estimator; with ``refine="episode_end"`` refine at the episode's end."""
-        obs, reward, terminated, truncated, info = super().step(action)
+        _, reward, terminated, truncated, info = self.env.step(self._env_action(action))
+        obs, diverged = self._advance(info)
+        if diverged and not terminated:
+            terminated = True
+            info["termination_reason"] = diverged
         if (terminated or truncated) and self.refine_mode == "episode_end":
             info["refine_cost"] = self.refine()
             obs = self._finish(info)[0]  # the refined theta_hat in the last observation and info
@@ -266,3 +307,81 @@ class CLOEWrapper(EstimatorWrapper):
                     f"case {self.case!r} / law {self.law!r}"
                 )
             self.estimator.load_learned_state({k: data[k] for k in data.files if k not in ("case", "law")})
+
+
+# ---- the wrapper's step in one compiled call (batch of one) ----------------------------------
+# ``out`` (float64, a fresh array per step, its slices become the info entries):
+# [x_hat (4), theta_hat (p), theta_std (p), error (4), pe_level (1), tau (m)].
+# ``wmem``: [high of the observation box (8 + p), last finite x_hat (4), last finite theta_hat (p)].
+
+
+@numba.njit(cache=True)
+def _observe(imem, fmem, pe_f, pe_i, tau, wmem, obs, out):
+    """Fill ``obs`` (float32, clipped to the box) and ``out`` from the estimator's memory.
+
+    Returns 0, or 1 (2) when ``x_hat`` (``theta_hat``) was not finite: the last finite one is
+    returned instead.
+    """
+    p, q = imem[_I_P], imem[_I_Q]
+    y, taum = _block(imem, fmem, _B_Y), _block(imem, fmem, _B_TAUM)
+    theta, err, xd = _block(imem, fmem, _B_THETA), _block(imem, fmem, _B_E), _block(imem, fmem, _B_XD)
+    n_obs = 8 + p
+    for j in range(4):
+        out[j] = y[j] - taum[j]  # (25)
+    for k in range(p):
+        out[4 + k] = theta[k]
+    bad_x = not np.all(np.isfinite(out[:4]))
+    bad_theta = not np.all(np.isfinite(out[4 : 4 + p]))
+    for j in range(4):  # keep the last finite estimate
+        if bad_x:
+            out[j] = wmem[n_obs + j]
+        wmem[n_obs + j] = out[j]
+    for k in range(p):
+        if bad_theta:
+            out[4 + k] = wmem[n_obs + 4 + k]
+        wmem[n_obs + 4 + k] = out[4 + k]
+    if imem[2] >= 1:  # least-squares laws: theta_std = sqrt(diag(P_Theta)), capped as CLOEEstimator.theta_std
+        P = _block(imem, fmem, _B_P)
+        off = q - p
+        for k in range(p):
+            v = P[(off + k) * (q + 1)]
+            out[4 + p + k] = min(math.sqrt(max(v, 0.0)), 1e6)
+    for j in range(4):
+        out[4 + 2 * p + j] = err[j]
+    w_n = pe_i[1] * pe_i[2]
+    out[8 + 2 * p] = pe_f[1 + w_n]  # the window sum of row 0
+    for j in range(tau.shape[0]):
+        out[9 + 2 * p + j] = tau[j]
+    for i in range(n_obs):
+        if i < 4:
+            v = out[i]
+        elif i < 8:
+            v = xd[i - 4]
+        else:
+            v = out[i - 4]
+        obs[i] = min(wmem[i], max(-wmem[i], v))
+    return 1 if bad_x else (2 if bad_theta else 0)
+
+
+@numba.njit(cache=True)
+def _wrapper_step(imem, fmem, z_next, u, xd_next, tau_next, pe_f, pe_i, wmem, obs, out):
+    """``CLOEEstimator.step`` + ``PEMonitor.update`` + :func:`_observe` for a batch of one."""
+    m = tau_next.shape[0]
+    _cloe_step_packed(imem, fmem, z_next.reshape((1, 4)), u.reshape((1, 2)), xd_next.reshape((1, 4)), tau_next.reshape((1, m)))
+    p = imem[_I_P]
+    _window_update_packed(_block(imem, fmem, _B_PHI).reshape((1, p, 4)), pe_f, pe_i)  # (49); a non-finite regressor is skipped
+    return _observe(imem, fmem, pe_f, pe_i, tau_next, wmem, obs, out)
+
+
+@numba.njit(cache=True)
+def _excited_action(action, tau, limits):
+    """eq. (48): the agent's action clipped to [-1, 1] plus ``tau`` (deg) in action units; NaN passes."""
+    out = np.empty(2)
+    for j in range(2):
+        v = action[j]
+        if v > 1.0:
+            v = 1.0
+        elif v < -1.0:
+            v = -1.0
+        out[j] = v + tau[j] / limits[j]
+    return out

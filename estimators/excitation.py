@@ -32,6 +32,7 @@ from __future__ import annotations
 import math
 from typing import Final
 
+import numba
 import numpy as np
 import numpy.typing as npt
 
@@ -311,8 +312,9 @@ class MultiSine(Excitation):
 
     def _evaluate(self, t: np.ndarray) -> np.ndarray:
         # all harmonics of all channels at once: phase of line k of channel j at t + shift_j
-        arg = np.outer(t, self._omega) + self._phase0
-        return np.sin(arg) @ self._mix  # (n_t, n_lines) @ (n_lines, dim)
+        out = np.zeros((t.shape[0], self.dim))
+        _sum_of_sines(np.ascontiguousarray(t), self._omega, self._phase0, self._channel, self._gain, out)
+        return out
 
     def _draw(self, rng: np.random.Generator) -> None:
         self.shifts = rng.uniform(0.0, self.period, size=self.dim)
@@ -323,8 +325,35 @@ class MultiSine(Excitation):
         self._omega = 2.0 * np.pi * np.concatenate(self.frequencies)
         channel = np.concatenate([np.full(f.size, j) for j, f in enumerate(self.frequencies)])
         self._phase0 = np.concatenate(self.phases) + self._omega * self.shifts[channel]
-        self._mix = np.zeros((self._omega.size, self.dim))
-        self._mix[np.arange(channel.size), channel] = (self.amplitude / self._unit_peak)[channel]
+        self._channel = channel.astype(np.int64)
+        self._gain = (self.amplitude / self._unit_peak)[channel]
+
+
+@numba.njit(cache=True)
+def _sum_of_sines(t, omega, phase0, channel, gain, out):
+    """``out[k, channel_l] += gain_l sin(omega_l t_k + phase0_l)`` over the lines l.
+
+    On an evenly spaced grid (a tabulated signal) each line is advanced by a rotation through
+    ``omega_l dt`` instead of a new sine, re-started from the exact values every 64 points (the
+    rotation's rounding then stays below 1e-13).
+    """
+    n_lines = omega.shape[0]
+    s, c = np.empty(n_lines), np.empty(n_lines)
+    rot_s, rot_c = np.empty(n_lines), np.empty(n_lines)
+    dt = t[1] - t[0] if t.shape[0] > 1 else 0.0
+    for l in range(n_lines):
+        rot_s[l], rot_c[l] = math.sin(omega[l] * dt), math.cos(omega[l] * dt)
+    for k in range(t.shape[0]):
+        even = k % 64 != 0 and abs(t[k] - t[k - 1] - dt) <= 1e-12 * max(1.0, abs(t[k]))
+        for l in range(n_lines):
+            if even:
+                s_l = s[l] * rot_c[l] + c[l] * rot_s[l]
+                c[l] = c[l] * rot_c[l] - s[l] * rot_s[l]
+                s[l] = s_l
+            else:
+                arg = omega[l] * t[k] + phase0[l]
+                s[l], c[l] = math.sin(arg), math.cos(arg)
+            out[k, channel[l]] += gain[l] * s[l]
 
 
 class PRBS(Excitation):

@@ -164,6 +164,40 @@ def _cholesky_solve(a, b):
 
 
 @numba.njit(cache=True)
+def _spd_inverse(a, out):
+    """``out = a^-1`` for a small SPD ``a`` by its Cholesky factor; False if ``a`` is not PD."""
+    n = a.shape[0]
+    low = np.zeros((n, n))
+    for i in range(n):
+        for j in range(i + 1):
+            acc = a[i, j]
+            for k in range(j):
+                acc -= low[i, k] * low[j, k]
+            if i == j:
+                if not acc > 0.0:
+                    return False
+                low[i, i] = np.sqrt(acc)
+            else:
+                low[i, j] = acc / low[j, j]
+    inv_low = np.zeros((n, n))  # L^-1, lower triangular
+    for i in range(n):
+        inv_low[i, i] = 1.0 / low[i, i]
+        for j in range(i):
+            acc = 0.0
+            for k in range(j, i):
+                acc -= low[i, k] * inv_low[k, j]
+            inv_low[i, j] = acc * inv_low[i, i]
+    for i in range(n):
+        for j in range(i, n):
+            acc = 0.0
+            for k in range(j, n):
+                acc += inv_low[k, i] * inv_low[k, j]
+            out[i, j] = acc  # a^-1 = L^-T L^-1
+            out[j, i] = acc
+    return True
+
+
+@numba.njit(cache=True)
 def _rls_row(h, e, P, weight, forgetting, out, ph, s):
     """Least-squares step: ``out = K e``, ``P`` updated in place; scratch ``ph`` (p, n), ``s`` (n, n).
 
@@ -371,37 +405,54 @@ def bound_covariance(P: npt.ArrayLike, *, trace_max: float, floor: float = 0.0) 
 
 
 @numba.njit(cache=True)
-def _joint_gn_row(y_pred, theta, mm, nn, P, weight, x_tau, q_y, forgetting, y_out, th_out):  # q_y: (4,)
+def _joint_gn_row(y_pred, theta, mm, gg, phi, P, weight, x_tau, q_y, forgetting, y_out, th_out):  # q_y: (4,)
     """Recursive Gauss-Newton over the model state and the parameters jointly (the ``"rpem"`` law).
 
     The augmented vector is ``[y (4), Theta (p)]`` with the step's linearisation
-    ``F = [[M, N], [0, I]]``, ``M = dy_{k+1}/dy_k``, ``N = dy_{k+1}/dTheta`` (the sensitivity
-    increment ``G Phi^T``). ``P`` ((4 + p) x (4 + p)) is propagated as ``F P F^T`` (plus ``diag(q_y)`` on
-    the state block, ``/ forgetting`` on the parameter block), then updated with the measurement
-    ``x_tau = y + omega``, ``omega ~ N(0, weight)``. Its cross block ``P_y,Theta`` is the
-    sensitivity ``dy/dTheta`` times the parameter covariance: the seed's filter h with the model's
-    Jacobian in place of ``-lambda I``, and the state correction ``K_y e`` is an output injection
-    whose gain comes from the Riccati recursion. Returns False if ``S`` is not positive definite.
+    ``F = [[M, N], [0, I]]``, ``M = dy_{k+1}/dy_k``, ``N = dy_{k+1}/dTheta = G Phi^T`` (the
+    sensitivity increment; ``phi`` is ``Phi``, (p, 4), whose zeros are skipped: a physical
+    parameter enters one state equation). ``P`` ((4 + p) x (4 + p)) is propagated as ``F P F^T``
+    (plus ``diag(q_y)`` on the state block, ``/ forgetting`` on the parameter block), then updated
+    with the measurement ``x_tau = y + omega``, ``omega ~ N(0, weight)``. Its cross block
+    ``P_y,Theta`` is the sensitivity ``dy/dTheta`` times the parameter covariance: the seed's
+    filter h with the model's Jacobian in place of ``-lambda I``, and the state correction
+    ``K_y e`` is an output injection whose gain comes from the Riccati recursion. Returns False if
+    ``S`` is not positive definite.
     """
     p = theta.shape[0]
     q = p + 4
-    a1 = np.empty((4, q))
+    # rows of F P = M P[:4, :] + G (Phi^T P[4:, :]), accumulated along rows of P (contiguous)
+    b = np.zeros((4, q))  # Phi^T P[4:, :]
+    for k in range(p):
+        for s in range(4):
+            v = phi[k, s]
+            if v != 0.0:
+                for c in range(q):
+                    b[s, c] += v * P[4 + k, c]
+    a1 = np.zeros((4, q))
     for j in range(4):
-        for c in range(q):
-            acc = 0.0
-            for r in range(4):
-                acc += mm[j, r] * P[r, c]
-            for k in range(p):
-                acc += nn[j, k] * P[4 + k, c]
-            a1[j, c] = acc  # rows of F P
+        for r in range(4):
+            v = mm[j, r]
+            for c in range(q):
+                a1[j, c] += v * P[r, c]
+        for s in range(4):
+            v = gg[j, s]
+            for c in range(q):
+                a1[j, c] += v * b[s, c]
+    # the state block (F P F^T)_yy = a1[:, :4] M^T + (a1[:, 4:] Phi) G^T
+    cc = np.zeros((4, 4))
+    for k in range(p):
+        for s in range(4):
+            v = phi[k, s]
+            if v != 0.0:
+                for j in range(4):
+                    cc[j, s] += a1[j, 4 + k] * v
     pyy = np.empty((4, 4))
     for j in range(4):
         for c in range(4):
             acc = 0.0
             for r in range(4):
-                acc += a1[j, r] * mm[c, r]
-            for k in range(p):
-                acc += a1[j, 4 + k] * nn[c, k]
+                acc += a1[j, r] * mm[c, r] + cc[j, r] * gg[c, r]
             pyy[j, c] = acc
     inv_f = 1.0 / forgetting
     for j in range(4):
@@ -414,17 +465,20 @@ def _joint_gn_row(y_pred, theta, mm, nn, P, weight, x_tau, q_y, forgetting, y_ou
     for k in range(p):
         for c in range(p):
             P[4 + k, 4 + c] *= inv_f
-    # measurement update
+    # measurement update: S^-1 once (4 x 4), then K^T = S^-1 P[:4, :] row-wise (contiguous)
     s = np.empty((4, 4))
     for j in range(4):
         for c in range(4):
             s[j, c] = P[j, c] + weight[j, c]
-    kt = np.empty((4, q))  # S^-1 P[:4, :]
-    for j in range(4):
-        for c in range(q):
-            kt[j, c] = P[j, c]
-    if not _cholesky_solve(s, kt):
+    s_inv = np.empty((4, 4))
+    if not _spd_inverse(s, s_inv):
         return False
+    kt = np.zeros((4, q))  # S^-1 P[:4, :]
+    for j in range(4):
+        for i in range(4):
+            v = s_inv[j, i]
+            for c in range(q):
+                kt[j, c] += v * P[i, c]
     e = np.empty(4)
     for j in range(4):
         e[j] = x_tau[j] - y_pred[j]
@@ -436,18 +490,15 @@ def _joint_gn_row(y_pred, theta, mm, nn, P, weight, x_tau, q_y, forgetting, y_ou
             y_out[c] = y_pred[c] + acc
         else:
             th_out[c - 4] = theta[c - 4] + acc
-    top = np.empty((4, q))
     for j in range(4):
         for c in range(q):
-            top[j, c] = P[j, c]
+            a1[j, c] = P[j, c]  # a1 re-used: the top rows P[:4, :] before the update
     for r in range(q):
+        t0, t1, t2, t3 = a1[0, r], a1[1, r], a1[2, r], a1[3, r]
         for c in range(r, q):
-            acc = 0.0
-            for j in range(4):
-                acc += top[j, r] * kt[j, c]
-            v = P[r, c] - acc
-            P[r, c] = v
-            P[c, r] = v
+            P[r, c] -= t0 * kt[0, c] + t1 * kt[1, c] + t2 * kt[2, c] + t3 * kt[3, c]
+        for c in range(r):
+            P[r, c] = P[c, r]  # exactly symmetric (the upper triangle is final above row r)
     return True
 
 

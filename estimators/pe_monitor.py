@@ -116,6 +116,34 @@ def _window_update(pi, samples, ptr, sums, count, mins, maxs, scale):
     return True
 
 
+@numba.njit(cache=True)
+def _window_update_packed(pi, fmem, imem):
+    """One step of eq. (49) on a :class:`PEMonitor`'s packed memory (for compiled callers).
+
+    Parameters
+    ----------
+    pi : array of shape (n_batch, n_params, n_out)
+        The regressor of this step.
+    fmem, imem : arrays
+        ``PEMonitor._fmem`` and ``PEMonitor._imem``.
+
+    Returns
+    -------
+    bool
+        False (nothing changed) if ``pi`` is not finite.
+    """
+    ptr, n_window, n_batch = imem[0], imem[1], imem[2]
+    w_n = n_window * n_batch
+    samples = fmem[1 : 1 + w_n].reshape((n_window, n_batch))
+    sums = fmem[1 + w_n : 1 + w_n + n_batch]
+    mins = fmem[1 + w_n + n_batch : 1 + w_n + 2 * n_batch]
+    maxs = fmem[1 + w_n + 2 * n_batch : 1 + w_n + 3 * n_batch]
+    if not _window_update(pi, samples, ptr, sums, imem[3:], mins, maxs, fmem[0]):
+        return False
+    imem[0] = (ptr + 1) % n_window
+    return True
+
+
 class PEMonitor:
     """Sliding-window PE levels of eq. (49) (streaming) and eq. (7) (on demand), batched.
 
@@ -182,15 +210,21 @@ class PEMonitor:
         self.n_window = int(round(window / dt))
         self.window = self.n_window * self.dt
         self.store_regressor = bool(store_regressor)
-        self._samples = np.zeros((self.n_window, self.n_batch))
         self._regressors = (
             np.zeros((self.n_window, self.n_batch, self.n_params, self.n_out)) if self.store_regressor else None
         )
-        self._sum = np.zeros(self.n_batch)
-        self._ptr = 0
-        self.count = np.zeros(self.n_batch, dtype=np.int64)
-        self._min = np.full(self.n_batch, np.inf)
-        self._max = np.full(self.n_batch, -np.inf)
+        # Packed memory (views below), so that compiled callers pass two arrays:
+        # floats [scale, samples (n_window x n_batch), sum, min, max], ints [ptr, n_window, n_batch, count].
+        w, n = self.n_window, self.n_batch
+        self._fmem = np.zeros(1 + w * n + 3 * n)
+        self._imem = np.zeros(3 + n, dtype=np.int64)
+        self._fmem[0] = self.dt / self.n_params
+        self._imem[1], self._imem[2] = w, n
+        self._samples = self._fmem[1 : 1 + w * n].reshape(w, n)
+        self._sum, self._min, self._max = (self._fmem[1 + w * n + k * n : 1 + w * n + (k + 1) * n] for k in range(3))
+        self.count = self._imem[3:]
+        self._min[:] = np.inf
+        self._max[:] = -np.inf
 
     def reset(self, mask: npt.ArrayLike | None = None) -> None:
         """Forget the window (and the running extremes) of the rows in ``mask`` (default: all).
@@ -235,11 +269,11 @@ class PEMonitor:
                 f"`regressor` must have shape ({self.n_batch}, {self.n_params}, {self.n_out}), got {pi.shape}"
             )
         pi = np.ascontiguousarray(pi, dtype=np.float64)
-        if not _window_update(pi, self._samples, self._ptr, self._sum, self.count, self._min, self._max, self.dt / self.n_params):
+        ptr = int(self._imem[0])
+        if not _window_update_packed(pi, self._fmem, self._imem):
             raise ValueError("`regressor` must be finite")
         if self._regressors is not None:
-            self._regressors[self._ptr] = pi
-        self._ptr = (self._ptr + 1) % self.n_window
+            self._regressors[ptr] = pi
         return self._sum.copy()
 
     @property

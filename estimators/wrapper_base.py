@@ -133,13 +133,17 @@ class EstimatorWrapper(gym.Wrapper, gym.utils.RecordConstructorArgs):
     def step(self, action: Any) -> tuple[Any, float, bool, bool, dict]:
         """Step the env and update the estimate with its measurement."""
         _, reward, terminated, truncated, info = self.env.step(self._env_action(action))
-        self._update_estimator(info)
-        self._reference = np.asarray(info["reference"], dtype=float)
-        obs, diverged = self._finish(info)
+        obs, diverged = self._advance(info)
         if diverged and not terminated:
             terminated = True
             info["termination_reason"] = diverged
         return obs, reward, terminated, truncated, info
+
+    def _advance(self, info: dict) -> tuple[Any, str]:
+        """Absorb one env step and build the observation (a subclass may fuse the two)."""
+        self._update_estimator(info)
+        self._reference = np.asarray(info["reference"], dtype=float)
+        return self._finish(info)
 
     def _finish(self, info: dict) -> tuple[Any, str]:
         """Build the observation, fill ``info`` and guard against non-finite estimates."""
@@ -147,9 +151,7 @@ class EstimatorWrapper(gym.Wrapper, gym.utils.RecordConstructorArgs):
         theta_hat = np.ascontiguousarray(self.theta_hat, dtype=np.float64) if self.n_params else _NO_PARAMS
         obs = np.empty(self._high.size, dtype=np.float32)
         status = _pack_observation(x_hat, self._reference, theta_hat, self._high, obs)
-        reason = ""
         if status:
-            reason = f"estimator diverged: non-finite {'x_hat' if status == 1 else 'theta_hat'}; the last finite estimate is returned"
             x_hat = self._last_x_hat if not np.all(np.isfinite(x_hat)) else x_hat
             theta_hat = self._last_theta_hat if not np.all(np.isfinite(theta_hat)) else theta_hat
             _pack_observation(x_hat, self._reference, theta_hat, self._high, obs)
@@ -159,12 +161,23 @@ class EstimatorWrapper(gym.Wrapper, gym.utils.RecordConstructorArgs):
             self._last_theta_hat = theta_hat.copy()
             info["theta_hat"] = self._last_theta_hat.copy()
         info.update(self._estimator_info())
+        return self._split_observation(obs), _divergence_reason(status)
+
+    def _split_observation(self, obs: np.ndarray) -> Any:
+        """The flat float32 observation, or its dict of views."""
         if self.observation_mode == "flat":
-            return obs, reason
+            return obs
         out = {"x_hat": obs[:_N_STATE], "reference": obs[_N_STATE : 2 * _N_STATE]}
         if self.n_params:
             out["theta_hat"] = obs[2 * _N_STATE :]
-        return out, reason
+        return out
+
+
+def _divergence_reason(status: int) -> str:
+    """``info["termination_reason"]`` of a packing status (0: none, 1: x_hat, 2: theta_hat)."""
+    if not status:
+        return ""
+    return f"estimator diverged: non-finite {'x_hat' if status == 1 else 'theta_hat'}; the last finite estimate is returned"
 
 
 _NO_PARAMS: Final = np.zeros(0)

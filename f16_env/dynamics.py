@@ -78,28 +78,32 @@ def _rk4_step(x, u, dt, theta, g_sign, out):
             out[i, j] = xi[j] + dt / 6.0 * (k1[j] + 2.0 * k2[j] + 2.0 * k3[j] + k4[j])
 
 
+@numba.njit(cache=True, inline="always")
+def _jacobian_row(x, u, th, g_sign, jac):
+    """d(dx/dt)/dx of :func:`_derivative_row` at one state ``x`` and input ``u``, into ``jac`` (4, 4)."""
+    beta, p, r = x[0], x[2], x[3]
+    gamma = math.exp(-beta * beta * _GAMMA_SCALE)
+    dgamma = -2.0 * _GAMMA_SCALE * beta * gamma  # d gamma / d beta
+    cos_p, sin_p = math.cos(0.1 * p - 1.5), math.sin(0.1 * p - 1.5)
+    cos_r, sin_r = math.cos(0.1 * r), math.sin(0.1 * r)
+    dcs_dp = -0.1 * sin_p * sin_r
+    dcs_dr = 0.1 * cos_p * cos_r
+    jac[:, :] = 0.0
+    jac[0, 0], jac[0, 1], jac[0, 2], jac[0, 3] = th[0], th[1], th[2], th[3]
+    jac[1, 2], jac[1, 3] = th[4], th[5]
+    jac[2, 0] = th[6] + (th[16] + g_sign * th[20] * u[0]) * dgamma
+    jac[2, 2] = th[7] + th[17] * dcs_dp
+    jac[2, 3] = th[8] + th[17] * dcs_dr
+    jac[3, 0] = th[9] + (th[18] + g_sign * th[21] * u[1]) * dgamma
+    jac[3, 2] = th[10] + th[19] * dcs_dp
+    jac[3, 3] = th[11] + th[19] * dcs_dr
+
+
 @numba.njit(cache=True)
 def _state_jacobian(x, u, theta, g_sign, out):
     shared = theta.shape[0] == 1
     for i in range(x.shape[0]):
-        th = theta[0] if shared else theta[i]
-        beta, p, r = x[i, 0], x[i, 2], x[i, 3]
-        gamma = math.exp(-beta * beta * _GAMMA_SCALE)
-        dgamma = -2.0 * _GAMMA_SCALE * beta * gamma  # d gamma / d beta
-        cos_p, sin_p = math.cos(0.1 * p - 1.5), math.sin(0.1 * p - 1.5)
-        cos_r, sin_r = math.cos(0.1 * r), math.sin(0.1 * r)
-        dcs_dp = -0.1 * sin_p * sin_r
-        dcs_dr = 0.1 * cos_p * cos_r
-        jac = out[i]
-        jac[:, :] = 0.0
-        jac[0, 0], jac[0, 1], jac[0, 2], jac[0, 3] = th[0], th[1], th[2], th[3]
-        jac[1, 2], jac[1, 3] = th[4], th[5]
-        jac[2, 0] = th[6] + (th[16] + g_sign * th[20] * u[i, 0]) * dgamma
-        jac[2, 2] = th[7] + th[17] * dcs_dp
-        jac[2, 3] = th[8] + th[17] * dcs_dr
-        jac[3, 0] = th[9] + (th[18] + g_sign * th[21] * u[i, 1]) * dgamma
-        jac[3, 2] = th[10] + th[19] * dcs_dp
-        jac[3, 3] = th[11] + th[19] * dcs_dr
+        _jacobian_row(x[i], u[i], theta[0] if shared else theta[i], g_sign, out[i])
 
 
 def as_theta_rows(theta: np.ndarray, n_batch: int) -> np.ndarray:

@@ -141,3 +141,15 @@ def test_invalid_arguments_name_the_argument(make, word):
 def test_non_finite_time_rejected():
     with pytest.raises(ValueError, match="`t`"):
         ExpSine()(np.array([0.0, np.nan]))
+
+
+def test_multisine_grid_recurrence_matches_the_closed_form():
+    """The tabulated (rotation) evaluation equals sum_l a_l sin(w_l (t + shift) + phi_l) on any grid."""
+    sig = MultiSine(dim=2, amplitude=[3.0, 2.0], f_min=0.1, f_max=3.0, period=10.0).reset(np.random.default_rng(4))
+    rng = np.random.default_rng(5)
+    for t in ((5000 + np.arange(1000)) * 0.01, np.sort(rng.uniform(0.0, 200.0, 300)), np.array([7.3])):
+        expected = np.zeros((t.size, 2))
+        for j, (freqs, phases) in enumerate(zip(sig.frequencies, sig.phases)):
+            lines = np.sin(2 * np.pi * np.outer(t + sig.shifts[j], freqs) + phases)
+            expected[:, j] = sig.amplitude[j] * lines.sum(axis=1) / sig._unit_peak[j]
+        np.testing.assert_allclose(sig(t), expected, atol=1e-11, rtol=0)

@@ -80,7 +80,10 @@ def test_joint_gauss_newton_is_a_kalman_update():
     q = p + 4
     a = rng.normal(size=(q, q))
     P = a @ a.T + np.eye(q)
-    mm, nn = np.eye(4) + 0.01 * rng.normal(size=(4, 4)), 0.01 * rng.normal(size=(4, p))
+    mm, gg = np.eye(4) + 0.01 * rng.normal(size=(4, 4)), 0.01 * np.eye(4) + 1e-4 * rng.normal(size=(4, 4))
+    phi = rng.normal(size=(p, 4))
+    phi[0, 1:] = 0.0  # a sparse row: the zeros are skipped by the law
+    nn = gg @ phi.T  # dy_{k+1}/dTheta
     y_pred, theta, x_tau = rng.normal(size=(3, 4))[0], rng.normal(size=p), rng.normal(size=4)
     w, qy = 0.1 * np.eye(4), 1e-3
     F = np.block([[mm, nn], [np.zeros((p, 4)), np.eye(p)]])
@@ -93,6 +96,6 @@ def test_joint_gauss_newton_is_a_kalman_update():
     P_post = Pm - K @ H @ Pm
     P_k = P.copy()
     y_out, th_out = np.empty(4), np.empty(p)
-    assert laws._joint_gn_row(y_pred, theta, mm, nn, P_k, w, x_tau, np.full(4, qy), 1.0, y_out, th_out)
+    assert laws._joint_gn_row(y_pred, theta, mm, gg, phi, P_k, w, x_tau, np.full(4, qy), 1.0, y_out, th_out)
     np.testing.assert_allclose(np.r_[y_out, th_out], x_post, atol=1e-12)
     np.testing.assert_allclose(P_k, P_post, atol=1e-12)
