@@ -63,7 +63,7 @@ from estimators.bases import (
     rnn_regressor_jacobian_row,
     rnn_regressor_row,
 )
-from estimators.state_param import _filter_coefficients, _transition_row
+from estimators.state_param import _filter_coefficients, _rk4_transition_row
 from f16_env.config import noise_covariance
 from f16_env.dynamics import _derivative_row, _jacobian_row
 from f16_env.model import K_SEED, N_STATE
@@ -344,21 +344,17 @@ def _rpem_step(
     input_mode, adapt = icfg[0], icfg[4]
     dt = cfg[_DT]
     m_in = u.shape[1] if input_mode == 0 else (K.shape[0] if input_mode == 1 else 4)
-    inp = np.empty(m_in)
-    inp2 = np.empty(m_in)
+    # scratch: few allocations, sliced (a 1-D slice or an integer index is free, an array is not)
+    vec = np.empty(2 * m_in + p + 9 * 4)
+    inp, inp2, th_new = vec[:m_in], vec[m_in : 2 * m_in], vec[2 * m_in : 2 * m_in + p]
+    o = 2 * m_in + p
+    y_pred, y_new, ytmp, x_tau, q_vec = vec[o : o + 4], vec[o + 4 : o + 8], vec[o + 8 : o + 12], vec[o + 12 : o + 16], vec[o + 16 : o + 20]
+    k1, k2, k3, k4 = vec[o + 20 : o + 24], vec[o + 24 : o + 28], vec[o + 28 : o + 32], vec[o + 32 : o + 36]
+    mats = np.empty((3, 4, 4))
+    jac, mm, gg = mats[0], mats[1], mats[2]
     phi2 = np.empty((p, 4))
     dphi = np.empty((p if bcode != 0 else 0, 4, 4))
-    th_new = np.empty(p)
-    y_pred = np.empty(4)
-    y_new = np.empty(4)
-    ytmp = np.empty(4)
-    k1, k2, k3, k4 = np.empty(4), np.empty(4), np.empty(4), np.empty(4)
-    jac = np.empty((4, 4))
-    mm = np.empty((4, 4))
-    gg = np.empty((4, 4))
-    x_tau = np.empty(4)
     pa_old = np.empty((q, q))
-    q_vec = np.empty(4)
     for i in range(n):
         yi, thi, Pi, phi = y[i], theta[i], P[i], phi_out[i]
         _basis_input(input_mode, yi, u[i], xd[i], taum[i], taui[i], K, inp)
@@ -390,7 +386,7 @@ def _rpem_step(
                     dfdv = (k2[j] - k3[j]) / (2.0 * step)
                     for c in range(4):
                         jac[j, c] -= dfdv * K[a_, c]
-        _transition_row(jac, dt, mm, gg)
+        _rk4_transition_row(jac, dt, mm, gg)  # the sensitivity of this RK4 step (J held)
         for j in range(4):
             x_tau[j] = z_next[i, j] + taum_next[i, j]  # (8)
             e_out[i, j] = x_tau[j] - y_pred[j]  # (10)
@@ -411,12 +407,14 @@ def _rpem_step(
                     Pi[j, 4 + k] = 0.0
                     Pi[4 + k, j] = 0.0
         fine = ok
+        total = 0.0  # one sum: a NaN or an infinity anywhere in P makes it non-finite
         for r in range(q):
             if not (Pi[r, r] > 0.0):
                 fine = False
             for c in range(q):
-                if not math.isfinite(Pi[r, c]):
-                    fine = False
+                total += Pi[r, c]
+        if not math.isfinite(total):
+            fine = False
         for k in range(p):
             if not math.isfinite(th_new[k]):
                 fine = False

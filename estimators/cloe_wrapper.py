@@ -253,7 +253,7 @@ class CLOEWrapper(EstimatorWrapper):
         info["theta_hat"] = out[s_theta]
         info["theta_std"] = out[s_std]
         info["error"] = out[s_err]
-        info["pe_level"] = float(out[i_pe])
+        info["pe_level"] = out.item(i_pe)
         info["tau"] = out[s_tau]
         if self.observation_mode == "flat":
             return obs, _divergence_reason(status) if status else ""

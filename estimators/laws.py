@@ -167,7 +167,8 @@ def _cholesky_solve(a, b):
 def _spd_inverse(a, out):
     """``out = a^-1`` for a small SPD ``a`` by its Cholesky factor; False if ``a`` is not PD."""
     n = a.shape[0]
-    low = np.zeros((n, n))
+    work = np.zeros((2, n, n))
+    low, inv_low = work[0], work[1]  # L and L^-1, lower triangular
     for i in range(n):
         for j in range(i + 1):
             acc = a[i, j]
@@ -179,7 +180,6 @@ def _spd_inverse(a, out):
                 low[i, i] = np.sqrt(acc)
             else:
                 low[i, j] = acc / low[j, j]
-    inv_low = np.zeros((n, n))  # L^-1, lower triangular
     for i in range(n):
         inv_low[i, i] = 1.0 / low[i, i]
         for j in range(i):
@@ -422,32 +422,32 @@ def _joint_gn_row(y_pred, theta, mm, gg, phi, P, weight, x_tau, q_y, forgetting,
     p = theta.shape[0]
     q = p + 4
     # rows of F P = M P[:4, :] + G (Phi^T P[4:, :]), accumulated along rows of P (contiguous)
-    b = np.zeros((4, q))  # Phi^T P[4:, :]
+    rows = np.zeros((3, 4, q))  # scratch: b, a1, kt
+    b, a1, kt = rows[0], rows[1], rows[2]  # b = Phi^T P[4:, :]
     for k in range(p):
-        for s in range(4):
-            v = phi[k, s]
+        for col in range(4):
+            v = phi[k, col]
             if v != 0.0:
                 for c in range(q):
-                    b[s, c] += v * P[4 + k, c]
-    a1 = np.zeros((4, q))
+                    b[col, c] += v * P[4 + k, c]
     for j in range(4):
         for r in range(4):
             v = mm[j, r]
             for c in range(q):
                 a1[j, c] += v * P[r, c]
-        for s in range(4):
-            v = gg[j, s]
+        for col in range(4):
+            v = gg[j, col]
             for c in range(q):
-                a1[j, c] += v * b[s, c]
+                a1[j, c] += v * b[col, c]
     # the state block (F P F^T)_yy = a1[:, :4] M^T + (a1[:, 4:] Phi) G^T
-    cc = np.zeros((4, 4))
+    small = np.zeros((4, 4, 4))  # scratch: cc, pyy, s, s_inv
+    cc, pyy, s, s_inv = small[0], small[1], small[2], small[3]
     for k in range(p):
-        for s in range(4):
-            v = phi[k, s]
+        for col in range(4):
+            v = phi[k, col]
             if v != 0.0:
                 for j in range(4):
-                    cc[j, s] += a1[j, 4 + k] * v
-    pyy = np.empty((4, 4))
+                    cc[j, col] += a1[j, 4 + k] * v
     for j in range(4):
         for c in range(4):
             acc = 0.0
@@ -466,26 +466,20 @@ def _joint_gn_row(y_pred, theta, mm, gg, phi, P, weight, x_tau, q_y, forgetting,
         for c in range(p):
             P[4 + k, 4 + c] *= inv_f
     # measurement update: S^-1 once (4 x 4), then K^T = S^-1 P[:4, :] row-wise (contiguous)
-    s = np.empty((4, 4))
     for j in range(4):
         for c in range(4):
             s[j, c] = P[j, c] + weight[j, c]
-    s_inv = np.empty((4, 4))
     if not _spd_inverse(s, s_inv):
         return False
-    kt = np.zeros((4, q))  # S^-1 P[:4, :]
+    # kt = S^-1 P[:4, :] (zero from the allocation)
     for j in range(4):
         for i in range(4):
             v = s_inv[j, i]
             for c in range(q):
                 kt[j, c] += v * P[i, c]
-    e = np.empty(4)
-    for j in range(4):
-        e[j] = x_tau[j] - y_pred[j]
+    e0, e1, e2, e3 = x_tau[0] - y_pred[0], x_tau[1] - y_pred[1], x_tau[2] - y_pred[2], x_tau[3] - y_pred[3]
     for c in range(q):
-        acc = 0.0
-        for j in range(4):
-            acc += kt[j, c] * e[j]  # (K e)_c = sum_j P[c, j] (S^-1 e)_j by symmetry
+        acc = kt[0, c] * e0 + kt[1, c] * e1 + kt[2, c] * e2 + kt[3, c] * e3  # (K e)_c by symmetry of P
         if c < 4:
             y_out[c] = y_pred[c] + acc
         else:

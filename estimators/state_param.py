@@ -271,6 +271,39 @@ def _transition_row(jac, dt, m_out, g_out):
             break
 
 
+@numba.njit(cache=True)
+def _rk4_transition_row(jac, dt, m_out, g_out):
+    """``M``, ``G`` of one RK4 step of ``dy/dt = J y + b`` (J, b held): the sensitivities the
+    estimator's RK4 model actually has.
+
+    With ``A = J dt``: ``M = I + A + A^2/2 + A^3/6 + A^4/24`` and
+    ``G = dt (I + A/2 + A^2/6 + A^3/24)`` (the degree-4 Taylor polynomials of ``expm(J dt)`` and
+    its integral), by Horner: ``X = I + A/2 (I + A/3 (I + A/4))``, ``G = dt X``, ``M = I + A X``.
+    """
+    a = np.empty((2, 4, 4))
+    x, tmp = a[0], a[1]
+    for i in range(4):
+        for j in range(4):
+            x[i, j] = (1.0 if i == j else 0.0) + jac[i, j] * dt / 4.0
+    for div in (3.0, 2.0):
+        for i in range(4):
+            for j in range(4):
+                acc = 0.0
+                for q in range(4):
+                    acc += jac[i, q] * x[q, j]
+                tmp[i, j] = acc
+        for i in range(4):
+            for j in range(4):
+                x[i, j] = (1.0 if i == j else 0.0) + tmp[i, j] * dt / div
+    for i in range(4):
+        for j in range(4):
+            acc = 0.0
+            for q in range(4):
+                acc += jac[i, q] * x[q, j]
+            m_out[i, j] = (1.0 if i == j else 0.0) + acc * dt
+            g_out[i, j] = dt * x[i, j]
+
+
 def transition_coefficients(jac: npt.ArrayLike, dt: float) -> tuple[Array, Array]:
     """``M = expm(J dt)`` and ``G = int_0^dt expm(J s) ds`` for each row of a batch of Jacobians.
 

@@ -106,3 +106,29 @@ def test_sensitivity_step_matches_finite_differences_of_linear_model():
     fd = np.stack([(step(theta + 1e-6 * e) - step(theta - 1e-6 * e)) / 2e-6 for e in np.eye(3)])
     h = sp.sensitivity_step(np.zeros((1, 3, 4)), phi[None], m, g)
     np.testing.assert_allclose(h[0], fd, atol=1e-8)
+
+
+def test_rk4_transition_is_the_rk4_step_of_the_linear_model():
+    """M, G of the rpem law are exactly dy1/dy0 and dy1/db of one RK4 step of dy/dt = J y + b."""
+    from estimators.state_param import _rk4_transition_row
+
+    rng = np.random.default_rng(7)
+    jac, dt = rng.normal(scale=20.0, size=(4, 4)), 0.01
+
+    def rk4(y0, b):
+        f = lambda y: jac @ y + b  # noqa: E731
+        k1 = f(y0)
+        k2 = f(y0 + 0.5 * dt * k1)
+        k3 = f(y0 + 0.5 * dt * k2)
+        k4 = f(y0 + dt * k3)
+        return y0 + dt / 6.0 * (k1 + 2 * k2 + 2 * k3 + k4)
+
+    eye = np.eye(4)
+    m_ref = np.column_stack([rk4(eye[i], np.zeros(4)) for i in range(4)])
+    g_ref = np.column_stack([rk4(np.zeros(4), eye[i]) for i in range(4)])
+    m, g = np.empty((4, 4)), np.empty((4, 4))
+    _rk4_transition_row(jac, dt, m, g)
+    np.testing.assert_allclose(m, m_ref, atol=1e-13)
+    np.testing.assert_allclose(g, g_ref, atol=1e-15)
+    exact_m = sp.transition_coefficients(jac[None], dt)[0][0]
+    assert np.abs(m - exact_m).max() > 1e-8  # not expm: the RK4 step's own derivative
