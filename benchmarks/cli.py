@@ -1,16 +1,16 @@
-"""``f16-cloe bench {accuracy,speed,crb,kalman,cloe,episodes} [args]``: dispatch to the benchmark scripts.
+"""``f16-cloe bench {accuracy,speed,crb,kalman,cloe,episodes,identification} [args]``: dispatch to the benchmark scripts.
 
 Each subcommand is the ``main`` of one module; the arguments after the subcommand are passed on
 unchanged (``f16-cloe bench accuracy --help`` shows the benchmark's own options):
 
-========== ============================ ==========================================================
-accuracy   :mod:`benchmarks.accuracy`   every estimator x scenarios x seeds, markdown table
-speed      :mod:`benchmarks.speed`      env steps/s raw and under each wrapper, as ratios
-crb        :mod:`benchmarks.bench_crb`  Cramer-Rao bound of the identification
-kalman     :mod:`benchmarks.bench_kalman` the Kalman-filter baselines on the seed's scenario
-cloe       :mod:`benchmarks.bench_cloe` the CLOE targets of issue #3
-episodes   :mod:`benchmarks.bench_episodes` CLOEWrapper over consecutive episodes
-========== ============================ ==========================================================
+- ``accuracy``: :mod:`benchmarks.accuracy`, every estimator x scenarios x seeds, markdown table;
+- ``speed``: :mod:`benchmarks.speed`, env steps/s raw and under each wrapper, as ratios;
+- ``crb``: :mod:`benchmarks.bench_crb`, the Cramer-Rao bound of the identification;
+- ``kalman``: :mod:`benchmarks.bench_kalman`, the Kalman-filter baselines on the seed's scenario;
+- ``cloe``: :mod:`benchmarks.bench_cloe`, the CLOE targets of issue #3 (the estimator core);
+- ``episodes``: :mod:`benchmarks.bench_episodes`, CLOEWrapper over consecutive episodes;
+- ``identification``: :mod:`benchmarks.bench_identification`, issue #3's identification
+  criterion through CLOEWrapper.
 """
 
 from __future__ import annotations
@@ -30,6 +30,7 @@ COMMANDS: Final = {
     "kalman": ("benchmarks.bench_kalman", "the Kalman-filter baselines on the seed's scenario"),
     "cloe": ("benchmarks.bench_cloe", "the CLOE estimator's targets (issue #3)"),
     "episodes": ("benchmarks.bench_episodes", "CLOEWrapper over consecutive episodes (persisting theta_hat)"),
+    "identification": ("benchmarks.bench_identification", "issue #3's identification criterion through CLOEWrapper, 20 seeds"),
 }
 
 

@@ -890,6 +890,7 @@ class CLOEEstimator:
         *,
         iters: int = 20,
         schedules: tuple[tuple[float, ...], ...] = (
+            (1.0,),
             (0.1, 0.2, 0.4, 0.7, 1.0),
             (0.3, 0.6, 1.0),
             (0.02, 0.05, 0.1, 0.2, 0.4, 0.7, 1.0),
@@ -908,17 +909,20 @@ class CLOEEstimator:
         the prior precision (the CRB of the determined directions); the model state keeps the
         filter's estimate, with its covariance re-opened to R so that it re-converges under the
         refined model.
-        Costs 2-6 s per row for 100 s of data (BENCHMARKS.md §3 measured 2.5-4.1 s).
+        Costs about 5 s per row for 100 s of data (BENCHMARKS.md §3: the 100 s flight with its
+        refinement takes 5.6 s, median of 20, against 0.34 s without).
 
         Parameters
         ----------
         iters : int
             Maximum number of accepted Gauss-Newton steps per window.
         schedules : tuple of tuples of float
-            Window schedules tried in turn: each is a sequence of fractions of the episode fitted
-            one after the other, each warm-started by the previous (an unstable start cannot run
-            away on a short window). The lowest cost wins; the search stops at the first cost
-            within 2 standard deviations of its chi-square mean.
+            Window schedules, each a sequence of fractions of the episode fitted one after the
+            other, each warm-started by the previous (an unstable start cannot run away on a
+            short window); every schedule starts from the recursive estimate. The cost has local
+            minima, and a chi-square-consistent one can still be far from the ML estimate (a
+            likelihood ratio of e^250 on one seed of BENCHMARKS.md §3): all schedules run and the
+            lowest cost wins.
         chi2_sigmas : float
             The refined estimate is kept only if its cost (a chi-square variable with
             ``4 n - 26`` degrees of freedom for a correct model) is within this many standard
@@ -966,8 +970,6 @@ class CLOEEstimator:
                         break
                 if np.isfinite(cost_s) and n_w == n_z and cost_s < cost:
                     cost, theta, x0, cov = cost_s, th_s, x0_s, cov_s
-                if cost <= dof + 2.0 * np.sqrt(2.0 * dof):
-                    break
             # keep only a fit consistent with white noise of covariance R
             xs = np.empty((n_z, N_STATE))
             ok = bool(np.isfinite(cost) and np.all(np.isfinite(cov)) and cost <= dof + chi2_sigmas * np.sqrt(2.0 * dof))
