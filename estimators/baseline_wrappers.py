@@ -22,7 +22,6 @@ asks), or the filter diverged in the previous episode.
 
 from __future__ import annotations
 
-import warnings
 from typing import Any, Final
 
 import gymnasium as gym
@@ -32,7 +31,7 @@ import numpy.typing as npt
 from estimators.ekf_models import MODELS, ModelName, make_f16_ekf
 from estimators.kalman import BatchEKF, FilterDivergenceError
 from estimators.lowpass import LowPassFilter
-from estimators.wrapper_base import EstimatorWrapper
+from estimators.wrapper_base import EstimatorWrapper, env_noise_covariance
 from f16_env.model import K_SEED, N_STATE, N_THETA
 
 __all__ = ["EKFWrapper", "LowPassWrapper", "RawMeasurementWrapper"]
@@ -42,16 +41,7 @@ _R_FLOOR: Final = 1e-12  # added to a singular env noise_cov so that the EKF's S
 
 
 def _env_measurement_noise(env: gym.Env) -> Array:
-    R = np.asarray(env.unwrapped.noise_cov, dtype=np.float64)  # type: ignore[attr-defined]
-    if np.linalg.eigvalsh(R).min() <= 0.0:
-        warnings.warn(
-            f"the env's noise_cov is singular (smallest eigenvalue {np.linalg.eigvalsh(R).min():.3g}); "
-            f"the EKF assumes R = noise_cov + {_R_FLOOR:g} I",
-            UserWarning,
-            stacklevel=3,
-        )
-        R = R + _R_FLOOR * np.eye(N_STATE)
-    return R
+    return env_noise_covariance(env, floor=_R_FLOOR, estimator="EKF")
 
 
 class EKFWrapper(EstimatorWrapper):

@@ -15,7 +15,7 @@ from estimators.cases import DEFAULT_LAW, get_case, make_estimator
 from estimators.cloe import _B_E, _B_P, _B_TAUM, _B_THETA, _B_XD, _B_Y, _B_PHI, _I_N, _I_P, _I_Q, _block, _cloe_step_packed
 from estimators.excitation import Excitation, get_excitation
 from estimators.pe_monitor import PEMonitor, _window_update_packed
-from estimators.wrapper_base import EstimatorWrapper, _divergence_reason
+from estimators.wrapper_base import EstimatorWrapper, _divergence_reason, env_noise_covariance
 from f16_env.references import TabulatedSignal
 
 __all__ = ["CLOEWrapper", "default_excitation"]
@@ -79,7 +79,8 @@ class CLOEWrapper(EstimatorWrapper):
     observation : {"dict", "flat"}
         Observation layout.
     noise_cov : float or array, optional
-        R assumed by the estimator; default the env's (floored at 1e-6 for a noise-free env).
+        R assumed by the estimator; default the env's (plus 1e-6 I, with a warning, for a
+        noise-free env).
     pe_window : float
         Window T of the PE level, s (the seed uses 5 s).
     refine : {"never", "episode_end"}
@@ -124,9 +125,8 @@ class CLOEWrapper(EstimatorWrapper):
         for attribute in ("dt", "noise_cov", "g_sign", "action_limits"):
             if not hasattr(base, attribute):
                 raise ValueError(f"`env` must be an F16Lateral-v0 env (it has no `{attribute}`), got {base}")
-        r = np.asarray(base.noise_cov if noise_cov is None else noise_cov, dtype=float)
-        if noise_cov is None and np.linalg.eigvalsh(r).min() <= 0:
-            r = r + _NOISE_FLOOR * np.eye(4)  # the least-squares laws need R > 0 as their weight
+        # the least-squares laws weight by R^-1: a noise-free env's R gets a floor (with a warning)
+        r = env_noise_covariance(env, floor=_NOISE_FLOOR, estimator="CLOE estimator") if noise_cov is None else noise_cov
         estimator = make_estimator(case, law=law, dt=base.dt, g_sign=base.g_sign, noise_cov=r, **gains)
         self._excitation = self._make_excitation(preset.tau_site, preset.tau_dim, excitation, excitation_kwargs)
         super().__init__(

@@ -20,6 +20,7 @@ and returns the last finite estimate.
 
 from __future__ import annotations
 
+import warnings
 from typing import Any, Final
 
 import gymnasium as gym
@@ -27,10 +28,42 @@ import numba
 import numpy as np
 from gymnasium import spaces
 
-__all__ = ["EstimatorWrapper", "OBSERVATION_MODES"]
+__all__ = ["EstimatorWrapper", "OBSERVATION_MODES", "env_noise_covariance"]
 
 OBSERVATION_MODES: Final = ("dict", "flat")
 _N_STATE: Final = 4
+
+
+def env_noise_covariance(env: gym.Env, *, floor: float, estimator: str) -> np.ndarray:
+    """The env's measurement covariance R, made positive definite for an estimator that needs R^-1.
+
+    A noise-free (or singular) ``noise_cov`` gets ``floor * I`` added, with a warning that names
+    the estimator and the floor.
+
+    Parameters
+    ----------
+    env : gymnasium.Env
+        An ``F16Lateral-v0`` env (possibly wrapped).
+    floor : float
+        Added to the diagonal when R is singular.
+    estimator : str
+        Name used in the warning.
+
+    Returns
+    -------
+    array of shape (4, 4)
+    """
+    r = np.asarray(env.unwrapped.noise_cov, dtype=np.float64)  # type: ignore[attr-defined]
+    eig_min = float(np.linalg.eigvalsh(r).min())
+    if eig_min <= 0.0:
+        warnings.warn(
+            f"the env's noise_cov is singular (smallest eigenvalue {eig_min:.3g}); "
+            f"the {estimator} assumes R = noise_cov + {floor:g} I",
+            UserWarning,
+            stacklevel=3,
+        )
+        r = r + floor * np.eye(_N_STATE)
+    return r
 
 
 class EstimatorWrapper(gym.Wrapper, gym.utils.RecordConstructorArgs):

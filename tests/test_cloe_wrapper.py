@@ -122,12 +122,6 @@ def test_bad_arguments(kwargs, message):
         make(**kwargs)
 
 
-def test_noise_free_env_is_accepted():
-    env = make(case="E", env_kwargs={"noise_cov": 0.0})
-    _, info = fly(env, 50, seed=0)
-    assert np.all(np.isfinite(info["x_hat"]))
-
-
 def test_works_in_gym_make_and_sb3_make_vec_env():
     env = CLOEWrapper(gym.make("F16Lateral-v0"), case="E", observation="flat")
     assert env.observation_space.shape == (30,)
@@ -185,3 +179,14 @@ def test_cloe_ekf_rejects_refine():
 
     with pytest.raises(ValueError, match="`refine` is not supported"):
         CLOEEKFWrapper(gym.make("F16Lateral-v0"), refine="episode_end")
+
+
+def test_noise_free_env_gets_a_floor_with_a_warning():
+    """R = 0 cannot weight the least-squares laws: the wrapper says what it assumes instead."""
+    with pytest.warns(UserWarning, match=r"noise_cov is singular.*CLOE estimator assumes R = noise_cov \+ 1e-06 I"):
+        env = CLOEWrapper(gym.make("F16Lateral-v0", noise_cov=0.0), case="E")
+    np.testing.assert_allclose(env.estimator.noise_cov, 1e-6 * np.eye(4))
+    _, info = env.reset(seed=0)
+    for _ in range(50):
+        _, _, terminated, _, info = env.step(np.zeros(2))
+    assert not terminated and np.all(np.isfinite(info["x_hat"]))
