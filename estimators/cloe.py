@@ -372,8 +372,11 @@ def _rpem_step(
         for j in range(4):
             y_pred[j] = yi[j] + dt / 6.0 * (k1[j] + 2.0 * k2[j] + 2.0 * k3[j] + k4[j])
         _model_jacobian(bcode, yi, inp, thi, g_sign, dphi, jac)
+        # the sensitivity of this RK4 step with the basis input held (Phi, J frozen over the step)
+        _rk4_transition_row(jac, dt, mm, gg)
         if input_mode == 1:
-            # the model input v = -K (y - ...) moves with y: add (d f / d v) (-K) by differences
+            # The model input v = -K (y_k - ...) is held over the step but moves with y_k:
+            # dy_{k+1}/dy_k gains G (df/dv) (-K), with df/dv by central differences.
             for a_ in range(inp.shape[0]):
                 step = cfg[_FD] * max(1.0, abs(inp[a_]))
                 for j in range(inp.shape[0]):
@@ -383,10 +386,13 @@ def _rpem_step(
                 inp2[a_] = inp[a_] - step
                 _model_rhs(bcode, yi, inp2, thi, g_sign, phi2, k3)
                 for j in range(4):
-                    dfdv = (k2[j] - k3[j]) / (2.0 * step)
+                    ytmp[j] = (k2[j] - k3[j]) / (2.0 * step)  # df/dv_a
+                for j in range(4):
+                    gd = 0.0
+                    for r in range(4):
+                        gd += gg[j, r] * ytmp[r]  # (G df/dv_a)_j
                     for c in range(4):
-                        jac[j, c] -= dfdv * K[a_, c]
-        _rk4_transition_row(jac, dt, mm, gg)  # the sensitivity of this RK4 step (J held)
+                        mm[j, c] -= gd * K[a_, c]
         for j in range(4):
             x_tau[j] = z_next[i, j] + taum_next[i, j]  # (8)
             e_out[i, j] = x_tau[j] - y_pred[j]  # (10)

@@ -7,7 +7,7 @@ from estimators.bases import get_basis
 from estimators.cases import CASES, get_case, make_estimator
 from estimators.cloe import CLOEEstimator
 from estimators import state_param as sp
-from f16_env.dynamics import rk4_step, state_derivative
+from f16_env.dynamics import rk4_step, state_derivative, state_jacobian
 from f16_env.model import K_SEED, THETA_TRUE
 
 
@@ -204,3 +204,34 @@ def test_refine_reaches_the_output_error_estimate():
         make_estimator("E").refine()
     with pytest.raises(ValueError, match="`record` needs the physical basis"):
         make_estimator("B", record=True)
+
+
+def test_rpem_state_transition_is_the_derivative_of_the_model_input_step():
+    """Case A (v = -K (y - x_d) held over the step): the propagated P_yy is M P_yy M^T with M the
+    finite-difference derivative of the estimator's own discrete step y_k -> y_{k+1}."""
+    y0, x_d = np.array([0.05, -0.2, 0.3, -0.1]), np.array([0.0, 0.4, 0.0, 0.0])
+    est = make_estimator("A", law="rpem", theta0=THETA_TRUE, noise_cov=1e12, injection=0.0, injection_final=0.0)
+    est.reset(y0[None], x_d=x_d[None])
+    state = est.learned_state()
+    cov = np.zeros_like(state["covariance"])
+    cov[0] = 1e-14 * np.eye(cov.shape[1])  # (almost) no parameter uncertainty
+    cov[0, :4, :4] = np.eye(4)  # P_yy = I: P_yy+ = M M^T (R huge, no process noise)
+    est.load_learned_state({**state, "covariance": cov})
+    est.step(y0[None], x_d=x_d[None])
+
+    def step(y):
+        v = -K_SEED @ (y - x_d)
+        return rk4_step(y[None], v[None], 0.01, THETA_TRUE, -1.0)[0]
+
+    h = 1e-6
+    m_fd = np.column_stack([(step(y0 + h * e) - step(y0 - h * e)) / (2 * h) for e in np.eye(4)])
+    # to the accuracy of a Jacobian frozen over the step (the model is nonlinear)
+    np.testing.assert_allclose(est.covariance[0, :4, :4], m_fd @ m_fd.T, rtol=0, atol=1e-4)
+    # the exponential of the closed loop's Jacobian (v fed back continuously) is further off
+    v0 = -K_SEED @ (y0 - x_d)
+    dfdv = np.column_stack([(state_derivative(y0[None], (v0 + h * e)[None], THETA_TRUE, -1.0)[0]
+                             - state_derivative(y0[None], (v0 - h * e)[None], THETA_TRUE, -1.0)[0]) / (2 * h)
+                            for e in np.eye(2)])  # fmt: skip
+    jac = state_jacobian(y0[None], v0[None], THETA_TRUE, -1.0)[0]
+    m_exp = sp.transition_coefficients((jac - dfdv @ K_SEED)[None], 0.01)[0][0]
+    assert np.abs(m_exp @ m_exp.T - m_fd @ m_fd.T).max() > 1e-3
