@@ -27,11 +27,10 @@ The sensitivity is the **exact derivative of the RK4 map** that simulates the da
 sensitivity, differentiated stage by stage with ``u`` held), not an RK4 integration of the
 continuous sensitivity equation ``dS/dt = (df/dx) S + Phi(x, u)^T`` of DESIGN.md; the two agree
 to O(dt^4), and the discrete one matches finite differences of ``f16_env.dynamics.rk4_step`` to
-rounding (``tests/test_crb.py``). Each RK4 stage uses the case-E regressor ``Phi`` of
-:mod:`estimators.bases` (``dx/dt = Phi^T Theta``, 22 parameters in Table II order) and
-``df/dx = sum_k Theta_k dPhi_k/dx`` from its regressor Jacobian, both called inside the numba
-kernel; they equal the model of :mod:`f16_env.dynamics` (``state_derivative``,
-``state_jacobian``; tested).
+rounding (``tests/test_crb.py``). The step and its sensitivity are the kernel
+:func:`estimators.sensitivity.rk4_step_sensitivity` (``z = [Theta, x_0]``), shared with the joint
+EKF of :mod:`estimators.ekf_models`: each stage uses the case-E regressor ``Phi^T`` and
+``df/dx`` of the model of :mod:`f16_env.dynamics`.
 
 References
 ----------
@@ -51,7 +50,8 @@ import numba
 import numpy as np
 import numpy.typing as npt
 
-from estimators.bases import get_basis, physical_regressor_jacobian_row, physical_regressor_row
+from estimators.bases import get_basis
+from estimators.sensitivity import rk4_step_sensitivity, sensitivity_work
 from f16_env.config import noise_covariance
 from f16_env.model import G_SIGN_DEFAULT, N_STATE, THETA_TRUE
 
@@ -110,98 +110,27 @@ def _add_information(S, l_t, root, w):
 
 
 @numba.njit(cache=True)
-def _stage(xs, dxs, u, th, g_sign, phi, dphi, f, dk):
-    """One RK4 stage: f = Phi^T th at xs and dk = (df/dx) dxs + [Phi^T | 0]."""
-    p = th.shape[0]
-    q = dxs.shape[1]
-    physical_regressor_row(xs, u, g_sign, phi)
-    physical_regressor_jacobian_row(xs, u, g_sign, dphi)
-    for i in range(N_STATE):
-        acc = 0.0
-        for k in range(p):
-            acc += phi[k, i] * th[k]
-        f[i] = acc
-    for i in range(N_STATE):
-        for c in range(q):
-            dk[i, c] = 0.0
-        for j in range(N_STATE):
-            jij = 0.0
-            for k in range(p):
-                jij += th[k] * dphi[k, i, j]
-            if jij != 0.0:
-                for c in range(q):
-                    dk[i, c] += jij * dxs[j, c]
-        for k in range(p):
-            dk[i, k] += phi[k, i]
-
-
-@numba.njit(cache=True)
-def _sens_step_row(x, u, dt, th, g_sign, S, x_next, phi, dphi, f, dk, xs, dxs, acc):
-    """S <- d x_{k+1} / d(Theta, x0) through one RK4 step from (x, S); x_next <- the RK4 state."""
-    q = S.shape[1]
-    for i in range(N_STATE):
-        x_next[i] = x[i]
-        for c in range(q):
-            acc[i, c] = 0.0
-    coeffs = (0.5, 0.5, 1.0, 0.0)
-    weights = (1.0, 2.0, 2.0, 1.0)
-    for i in range(N_STATE):
-        xs[i] = x[i]
-        for c in range(q):
-            dxs[i, c] = S[i, c]
-    for s in range(4):
-        _stage(xs, dxs, u, th, g_sign, phi, dphi, f, dk)
-        w = weights[s]
-        for i in range(N_STATE):
-            x_next[i] += dt / 6.0 * w * f[i]
-            for c in range(q):
-                acc[i, c] += w * dk[i, c]
-        a = coeffs[s] * dt
-        for i in range(N_STATE):
-            xs[i] = x[i] + a * f[i]
-            for c in range(q):
-                dxs[i, c] = S[i, c] + a * dk[i, c]
-    for i in range(N_STATE):
-        for c in range(q):
-            S[i, c] += dt / 6.0 * acc[i, c]
-
-
-@numba.njit(cache=True)
 def _batch_update(x, u, dt, theta, g_sign, l_t, S, root):
     n, q = S.shape[0], S.shape[2]
-    p = theta.shape[1]
     shared = theta.shape[0] == 1
-    phi = np.empty((p, N_STATE))
-    dphi = np.empty((p, N_STATE, N_STATE))
-    f = np.empty(N_STATE)
-    dk = np.empty((N_STATE, q))
-    xs = np.empty(N_STATE)
-    dxs = np.empty((N_STATE, q))
-    acc = np.empty((N_STATE, q))
+    work = sensitivity_work(q)
     x_next = np.empty(N_STATE)
     m = np.empty((N_STATE, q))
     for b in range(n):
         th = theta[0] if shared else theta[b]
-        _sens_step_row(x[b], u[b], dt, th, g_sign, S[b], x_next, phi, dphi, f, dk, xs, dxs, acc)
+        rk4_step_sensitivity(x[b], u[b], th, dt, g_sign, S[b], q, -1, 0, x_next, work)  # z = [Theta, x0]
         _add_information(S[b], l_t, root[b], m)
 
 
 @numba.njit(cache=True)
 def _trajectory(states, inputs, dt, th, g_sign, S, sens):
     """Sensitivities along a recorded trajectory: sens[k] = S_k, starting from S (= S_0)."""
-    p = th.shape[0]
     q = S.shape[1]
-    phi = np.empty((p, N_STATE))
-    dphi = np.empty((p, N_STATE, N_STATE))
-    f = np.empty(N_STATE)
-    dk = np.empty((N_STATE, q))
-    xs = np.empty(N_STATE)
-    dxs = np.empty((N_STATE, q))
-    acc = np.empty((N_STATE, q))
+    work = sensitivity_work(q)
     x_next = np.empty(N_STATE)
     sens[0] = S
     for k in range(states.shape[0] - 1):
-        _sens_step_row(states[k], inputs[k], dt, th, g_sign, S, x_next, phi, dphi, f, dk, xs, dxs, acc)
+        rk4_step_sensitivity(states[k], inputs[k], th, dt, g_sign, S, q, -1, 0, x_next, work)  # z = [Theta, x0]
         sens[k + 1] = S
 
 

@@ -37,7 +37,9 @@ the reference ``x_d`` as the model's input and the input held over the step (the
 The discrete Jacobian ``F = d x_{k+1} / d x_k`` is the exact derivative of the RK4 map: the
 variational equation ``S' = J(x) S + [0 | df/du | Phi^T]`` is integrated with the same four RK4
 stages as the mean, which differentiates the RK4 step itself (internal = external
-differentiation for Runge-Kutta methods), so a finite-difference check agrees to rounding.
+differentiation for Runge-Kutta methods), so a finite-difference check agrees to rounding. It is
+the kernel :func:`estimators.sensitivity.rk4_step_sensitivity` with ``z = [x_k, u, Theta]``,
+shared with the Cramer-Rao bound of :mod:`estimators.crb`.
 
 References
 ----------
@@ -50,7 +52,6 @@ References
 
 from __future__ import annotations
 
-import math
 from typing import Final, Literal
 
 import numba
@@ -58,11 +59,10 @@ import numpy as np
 import numpy.typing as npt
 
 from estimators.kalman import BatchEKF, check_covariance
-from f16_env.dynamics import _derivative_row
+from estimators.sensitivity import jacobian_and_forcing, rk4_step_sensitivity, sensitivity_work
 from f16_env.model import (
     ACTION_LIMITS_DEG,
     G_SIGN_DEFAULT,
-    GAMMA_WIDTH_RAD,
     K_SEED,
     N_INPUT,
     N_STATE,
@@ -88,103 +88,23 @@ MODELS: Final = ("true", "nominal", "joint")  # the process models of make_f16_e
 THETA_NOMINAL: Final = np.concatenate([THETA_TRUE[:16], np.zeros(6)])
 THETA_NOMINAL.setflags(write=False)
 
-_GAMMA_SCALE = 1.0 / (2.0 * GAMMA_WIDTH_RAD**2)  # 1/rad^2
 _NS = N_STATE + N_INPUT + N_THETA  # columns of the sensitivity [d/dx | d/du | d/dTheta]
-
-
-@numba.njit(cache=True, inline="always")
-def _jac_and_forcing(x, u, th, g_sign, J, E):
-    """J = d f/d x (4x4) and E = [0 | d f/d u | Phi^T] (4 x 28) at one point."""
-    beta, phi, p, r = x[0], x[1], x[2], x[3]
-    da, dr = u[0], u[1]
-    gamma = math.exp(-beta * beta * _GAMMA_SCALE)
-    dgamma = -2.0 * _GAMMA_SCALE * beta * gamma
-    cp, sp = math.cos(0.1 * p - 1.5), math.sin(0.1 * p - 1.5)
-    cr, sr = math.cos(0.1 * r), math.sin(0.1 * r)
-    cs = cp * sr
-    J[:, :] = 0.0
-    J[0, 0], J[0, 1], J[0, 2], J[0, 3] = th[0], th[1], th[2], th[3]
-    J[1, 2], J[1, 3] = th[4], th[5]
-    J[2, 0] = th[6] + (th[16] + g_sign * th[20] * da) * dgamma
-    J[2, 2] = th[7] - 0.1 * th[17] * sp * sr
-    J[2, 3] = th[8] + 0.1 * th[17] * cp * cr
-    J[3, 0] = th[9] + (th[18] + g_sign * th[21] * dr) * dgamma
-    J[3, 2] = th[10] - 0.1 * th[19] * sp * sr
-    J[3, 3] = th[11] + 0.1 * th[19] * cp * cr
-    E[:, :] = 0.0
-    # d f / d u (columns 4, 5)
-    E[2, 4] = th[12] + g_sign * th[20] * gamma
-    E[2, 5] = th[13]
-    E[3, 4] = th[14]
-    E[3, 5] = th[15] + g_sign * th[21] * gamma
-    # Phi(x, u)^T (columns 6..27): dx/dt = Phi^T Theta, Table II order
-    o = 6
-    E[0, o + 0], E[0, o + 1], E[0, o + 2], E[0, o + 3] = beta, phi, p, r
-    E[1, o + 4], E[1, o + 5] = p, r
-    E[2, o + 6], E[2, o + 7], E[2, o + 8] = beta, p, r
-    E[3, o + 9], E[3, o + 10], E[3, o + 11] = beta, p, r
-    E[2, o + 12], E[2, o + 13], E[3, o + 14], E[3, o + 15] = da, dr, da, dr
-    E[2, o + 16], E[2, o + 17], E[3, o + 18], E[3, o + 19] = gamma, cs, gamma, cs
-    E[2, o + 20], E[3, o + 21] = g_sign * gamma * da, g_sign * gamma * dr
 
 
 @numba.njit(cache=True)
 def _regressor_t(x, u, g_sign, out):
     J = np.empty((N_STATE, N_STATE))
-    E = np.empty((N_STATE, _NS))
     th = np.zeros(N_THETA)
     for i in range(x.shape[0]):
-        _jac_and_forcing(x[i], u[i], th, g_sign, J, E)
-        out[i] = E[:, 6:]
-
-
-@numba.njit(cache=True)
-def _rk4_sensitivity(x, u, th, dt, g_sign, ncol, x_out, S_out, k, Sk, xs, Ss, J, E):
-    """One RK4 step of x and of the first ``ncol`` columns of S = d x_{k+1} / d [x_k, u, Theta].
-
-    One row; ``k`` (4, 4), ``Sk`` (4, 4, 28), ``xs`` (4,), ``Ss`` (4, 28), ``J`` (4, 4) and
-    ``E`` (4, 28) are work arrays. Stage s: ``Sk_s = J(x_s) S_s + E(x_s)`` with
-    ``S_s = S_0 + c_s dt Sk_{s-1}``, ``S_0 = [I | 0 | 0]`` -- the derivative of the RK4 map.
-    """
-    coef = (0.5, 0.5, 1.0)
-    for j in range(N_STATE):
-        xs[j] = x[j]
-        for c in range(ncol):
-            Ss[j, c] = 1.0 if c == j else 0.0
-    for s in range(4):
-        _derivative_row(xs, u, th, g_sign, k[s])
-        _jac_and_forcing(xs, u, th, g_sign, J, E)
-        for a in range(N_STATE):
-            for c in range(ncol):
-                acc = E[a, c]
-                for b in range(N_STATE):
-                    acc += J[a, b] * Ss[b, c]
-                Sk[s, a, c] = acc
-        if s < 3:
-            h = coef[s] * dt
-            for j in range(N_STATE):
-                xs[j] = x[j] + h * k[s, j]
-                for c in range(ncol):
-                    Ss[j, c] = (1.0 if c == j else 0.0) + h * Sk[s, j, c]
-    for j in range(N_STATE):
-        x_out[j] = x[j] + dt / 6.0 * (k[0, j] + 2.0 * k[1, j] + 2.0 * k[2, j] + k[3, j])
-        for c in range(ncol):
-            S_out[j, c] = (1.0 if c == j else 0.0) + dt / 6.0 * (
-                Sk[0, j, c] + 2.0 * Sk[1, j, c] + 2.0 * Sk[2, j, c] + Sk[3, j, c]
-            )
+        jacobian_and_forcing(x[i], u[i], th, g_sign, -1, 0, J, out[i])
 
 
 @numba.njit(cache=True)
 def _propagate(x, v, theta, dt, g_sign, joint, closed_loop, K, limits, x_out, F_out):
     """Mean and Jacobian of the F-16 models for a batch (see F16ProcessModel.propagate)."""
     n = x.shape[0]
-    S = np.zeros((N_STATE, _NS))
-    k = np.empty((4, N_STATE))
-    Sk = np.empty((4, N_STATE, _NS))
-    xs = np.empty(N_STATE)
-    Ss = np.empty((N_STATE, _NS))
-    J = np.empty((N_STATE, N_STATE))
-    E = np.empty((N_STATE, _NS))
+    S = np.empty((N_STATE, _NS))
+    work = sensitivity_work(_NS)
     u = np.empty(N_INPUT)
     dudx = np.zeros((N_INPUT, N_STATE))
     x4 = np.empty(N_STATE)
@@ -205,7 +125,10 @@ def _propagate(x, v, theta, dt, g_sign, joint, closed_loop, K, limits, x_out, F_
         else:
             for a in range(N_INPUT):
                 u[a] = v[i, a]
-        _rk4_sensitivity(x[i, :N_STATE], u, th, dt, g_sign, ncol, x4, S, k, Sk, xs, Ss, J, E)
+        for a in range(N_STATE):
+            for c in range(ncol):
+                S[a, c] = 1.0 if c == a else 0.0  # d x_k / d [x_k, u, Theta]
+        rk4_step_sensitivity(x[i, :N_STATE], u, th, dt, g_sign, S, ncol, N_STATE, N_STATE + N_INPUT, x4, work)
         F = F_out[i]
         for a in range(N_STATE):
             for b in range(N_STATE):
