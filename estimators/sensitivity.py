@@ -53,7 +53,7 @@ _RK4_WEIGHTS = (1.0, 2.0, 2.0, 1.0)  # times dt / 6
 
 
 @numba.njit(cache=True, inline="always")
-def jacobian_and_forcing(x, u, th, g_sign, u_col, th_col, J, E):  # noqa: ANN001, ANN201 (numba kernel)
+def jacobian_and_forcing(x, u, th, g_sign, u_col, th_col, J, E):
     """``J = df/dx`` and the forcing ``E = d f / d z`` at fixed ``x`` (seed eq. (48), case E).
 
     Parameters
@@ -113,7 +113,7 @@ def jacobian_and_forcing(x, u, th, g_sign, u_col, th_col, J, E):  # noqa: ANN001
 
 
 @numba.njit(cache=True)
-def sensitivity_work(width):  # noqa: ANN001, ANN201 (numba kernel)
+def sensitivity_work(width):
     """Work arrays of :func:`rk4_step_sensitivity` for sensitivities of ``width`` columns.
 
     Parameters
@@ -139,7 +139,7 @@ def sensitivity_work(width):  # noqa: ANN001, ANN201 (numba kernel)
 
 
 @numba.njit(cache=True)
-def rk4_step_sensitivity(x, u, th, dt, g_sign, S, ncol, u_col, th_col, x_out, work):  # noqa: ANN001, ANN201
+def rk4_step_sensitivity(x, u, th, dt, g_sign, S, ncol, u_col, th_col, x_out, work):
     """One RK4 step of the F-16 model and of its sensitivity ``S = d x / d z``, one row.
 
     Parameters
