@@ -16,6 +16,7 @@ import time
 from typing import Callable, Sequence
 
 import gymnasium as gym
+import numba
 import numpy as np
 
 import f16_env  # noqa: F401
@@ -25,6 +26,31 @@ __all__ = ["configurations", "measure", "main"]
 
 def _wrapped(factory: Callable[[gym.Env], gym.Env]) -> Callable[[], gym.Env]:
     return lambda: factory(gym.make("F16Lateral-v0"))
+
+
+@numba.njit(cache=True)
+def _no_step(imem, fmem, z, u, x_d, tau, pe_f, pe_i, wmem, obs, out):  # same arguments, no work
+    return 0
+
+
+def _python_only_cloe(env: gym.Env) -> gym.Env:
+    """``CLOEWrapper(case="E")`` whose compiled step (estimator, PE window, observation) is a no-op.
+
+    What remains is the wrapper's Python and one compiled call's dispatch: the share of the
+    wrapped step's cost that no estimator can remove. The module-level kernel is swapped for the
+    duration of each step (which itself costs a little, so this over- rather than underestimates).
+    """
+    import estimators.cloe_wrapper as cloe_wrapper
+
+    class PythonOnly(cloe_wrapper.CLOEWrapper):
+        def step(self, action):  # type: ignore[no-untyped-def]
+            kernel, cloe_wrapper._wrapper_step = cloe_wrapper._wrapper_step, _no_step
+            try:
+                return super().step(action)
+            finally:
+                cloe_wrapper._wrapper_step = kernel
+
+    return PythonOnly(env, case="E")
 
 
 def configurations() -> dict[str, Callable[[], gym.Env]]:
@@ -37,6 +63,7 @@ def configurations() -> dict[str, Callable[[], gym.Env]]:
         from estimators import CLOEWrapper
 
         configs["CLOEWrapper(case E, default law)"] = _wrapped(lambda e: CLOEWrapper(e, case="E"))
+        configs["  the same, compiled estimator step skipped (the wrapper's Python alone)"] = _wrapped(_python_only_cloe)
         configs["CLOEWrapper(case E, gradient)"] = _wrapped(lambda e: CLOEWrapper(e, case="E", law="gradient"))
         configs["CLOEWrapper(case D)"] = _wrapped(lambda e: CLOEWrapper(e, case="D"))
         from estimators import CLOEEKFWrapper

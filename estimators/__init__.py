@@ -6,6 +6,8 @@ Contents
 - :mod:`estimators.excitation`, :mod:`estimators.pe_monitor` -- excitation signals and the PE level.
 - :mod:`estimators.state_param`, :mod:`estimators.laws`, :mod:`estimators.cloe`,
   :mod:`estimators.cases` -- the CLOE core (free of Gymnasium) and its presets.
+- :mod:`estimators.sensitivity` -- one RK4 step of the model with its exact sensitivities (the CRB
+  and the joint EKF).
 - :mod:`estimators.crb` -- the Cramer-Rao bound of the identification.
 - :mod:`estimators.kalman`, :mod:`estimators.ekf_models`, :mod:`estimators.smoother`,
   :mod:`estimators.lowpass` -- the Kalman-filter baselines.

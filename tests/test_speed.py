@@ -1,0 +1,20 @@
+"""The throughput benchmark builds and steps every configuration (the timings are not tested)."""
+
+import numpy as np
+
+from benchmarks import speed
+
+
+def test_every_configuration_steps_and_the_python_only_variant_matches_the_contract():
+    configs = speed.configurations()
+    assert "F16Lateral-v0 (raw)" in configs and any("skipped" in name for name in configs)
+    for name, factory in configs.items():
+        assert speed.measure(factory, 30) > 0, name
+    # the diagnostic variant keeps the wrapper's contract; only the estimate does not move
+    env = speed._python_only_cloe(speed.gym.make("F16Lateral-v0"))
+    env.reset(seed=0)
+    _, _, _, _, info = env.step(np.zeros(2))
+    assert set(info) >= {"x_hat", "theta_hat", "theta_std", "error", "pe_level", "tau"}
+    from estimators import cloe_wrapper
+
+    assert cloe_wrapper._wrapper_step is not speed._no_step  # restored after the step
