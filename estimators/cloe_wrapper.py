@@ -217,14 +217,11 @@ class CLOEWrapper(EstimatorWrapper):
         return _excited_action(action, self._tau, self._limits)
 
     def _update_estimator(self, info: dict) -> None:
-        self._advance(info)
-
-    def _estimator_info(self) -> dict[str, Any]:
-        return {}  # filled by _publish
+        self._advance(info)  # the base class's hook; this wrapper fuses it with the observation
 
     def _advance(self, info: dict) -> tuple[Any, str]:
         # One compiled call: the estimator's step, the PE window and the observation.
-        self._tau = tau = self._tau_table.at(int(round(info["time"] / self._tau_table.dt)))
+        self._tau = tau = self._tau_at(info)
         est, pe = self.estimator, self._pe
         est._icfg[4] = self.training
         obs, out = np.empty(self._n_obs, dtype=np.float32), np.empty(self._n_out)
