@@ -226,7 +226,9 @@ class CLOEEKFWrapper(EstimatorWrapper):
             self._sync_theta()
 
     def _estimator_info(self) -> dict[str, Any]:
-        out = self._cloe._estimator_info()
+        cloe_info: dict[str, Any] = {}
+        self._cloe._finish(cloe_info)  # CLOE's own outputs, at reset as after a step
+        out = {key: cloe_info[key] for key in ("theta_std", "error", "pe_level", "tau")}
         out["x_cov"] = self._filter.P[0].copy()
         out["innovation"] = self._filter.y[0].copy()
         return out

@@ -915,8 +915,7 @@ class CLOEEstimator:
         the prior precision (the CRB of the determined directions); the model state keeps the
         filter's estimate, with its covariance re-opened to R so that it re-converges under the
         refined model.
-        Costs about 5 s per row for 100 s of data (BENCHMARKS.md §3: the 100 s flight with its
-        refinement takes 5.6 s, median of 20, against 0.34 s without).
+        Costs 4-9 s per row for 100 s of data (BENCHMARKS.md §3: median 6.6 s over 20 flights).
 
         Parameters
         ----------
@@ -1038,7 +1037,12 @@ class CLOEEstimator:
         return {"theta_hat": self._theta.copy(), "covariance": self._P.copy(), "n_guard": self.n_guard.copy()}
 
     def load_learned_state(self, state: dict[str, npt.ArrayLike]) -> None:
-        """Restore a :meth:`learned_state` dictionary.
+        """Restore a :meth:`learned_state` dictionary: ``theta_hat``, its covariance, the guard counts.
+
+        With ``"rpem"`` the covariance's model-state block and its cross-covariance are not
+        restored: they describe the saved flight's state, not the parameters; the current
+        episode's state block is kept, uncorrelated with the loaded parameters (as after
+        :meth:`reset`).
 
         Raises
         ------
@@ -1051,8 +1055,15 @@ class CLOEEstimator:
             arr = np.asarray(state[key])
             if arr.shape != target.shape or not np.all(np.isfinite(arr)):
                 raise ValueError(f"`state[{key!r}]` must be finite with shape {target.shape}, got {arr.shape}")
-        for key, target in (("theta_hat", self._theta), ("covariance", self._P), ("n_guard", self.n_guard)):
-            target[:] = np.asarray(state[key])
+        self._theta[:] = np.asarray(state["theta_hat"])
+        self.n_guard[:] = np.asarray(state["n_guard"])
+        cov = np.asarray(state["covariance"])
+        off = self._q - self.n_params  # 4 for "rpem": the model state's block belongs to this episode
+        self._P[:, off:, off:] = cov[:, off:, off:]
+        if off:  # the parameters' covariance is learned; the state block stays, uncorrelated with them
+            self._P[:, :off, off:] = 0.0
+            self._P[:, off:, :off] = 0.0
+        self._std_cache = None
 
     @property
     def theta_std(self) -> Array:

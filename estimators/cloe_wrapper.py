@@ -59,7 +59,8 @@ class CLOEWrapper(EstimatorWrapper):
     covariance persist across episodes (the aircraft does not change between them) unless
     ``reset(options={"reset_estimator": True})`` or a seeded ``reset(seed=...)`` (which starts the
     experiment over: call :meth:`load` after a seeded reset). With ``training = False`` the estimate is
-    frozen (the model still runs). :meth:`save` / :meth:`load` keep what was learned.
+    frozen (the model still runs, and no end-of-episode refinement replaces it). :meth:`save` /
+    :meth:`load` keep what was learned.
 
     Parameters
     ----------
@@ -88,8 +89,8 @@ class CLOEWrapper(EstimatorWrapper):
         ``theta_hat`` by the batch output-error (maximum-likelihood) estimate of the flight
         (:meth:`estimators.cloe.CLOEEstimator.refine`, warm-started at the recursive estimate and
         kept only if its fit is consistent with the noise). This is the configuration that reaches
-        the Cramer-Rao bound (BENCHMARKS.md); it costs 2-6 s per 100 s episode, so it is off by
-        default. :meth:`refine` does the same on demand.
+        the Cramer-Rao bound (BENCHMARKS.md); it costs about 4-9 s per 100 s episode (median
+        6.6 s, BENCHMARKS.md §3), so it is off by default. :meth:`refine` does the same on demand.
     **gains
         Keyword arguments of :func:`estimators.cases.make_estimator` / ``CLOEEstimator``
         (``lam``, ``gamma``, ``p0``, ``forgetting``, ``injection``, ``theta0``, ``K``, ...).
@@ -263,7 +264,7 @@ class CLOEWrapper(EstimatorWrapper):
         if diverged and not terminated:
             terminated = True
             info["termination_reason"] = diverged
-        if (terminated or truncated) and self.refine_mode == "episode_end":
+        if (terminated or truncated) and self.refine_mode == "episode_end" and self.training:
             info["refine_cost"] = self.refine()
             obs = self._finish(info)[0]  # the refined theta_hat in the last observation and info
         return obs, reward, terminated, truncated, info

@@ -334,13 +334,15 @@ def _sum_of_sines(t, omega, phase0, channel, gain, out):
     """``out[k, channel_l] += gain_l sin(omega_l t_k + phase0_l)`` over the lines l.
 
     On an evenly spaced grid (a tabulated signal) each line is advanced by a rotation through
-    ``omega_l dt`` instead of a new sine, re-started from the exact values every 64 points (the
-    rotation's rounding then stays below 1e-13).
+    ``omega_l dt`` instead of a new sine, re-started from the exact values every 64 points: the
+    result is as accurate as the closed form's, whose rounding grows with ``omega t`` (about 1e-13
+    of the amplitude at t = 100 s).
     """
     n_lines = omega.shape[0]
     s, c = np.empty(n_lines), np.empty(n_lines)
     rot_s, rot_c = np.empty(n_lines), np.empty(n_lines)
-    dt = t[1] - t[0] if t.shape[0] > 1 else 0.0
+    # the grid's step from its ends: t[1] - t[0] at large t carries the rounding of t itself
+    dt = (t[t.shape[0] - 1] - t[0]) / (t.shape[0] - 1) if t.shape[0] > 1 else 0.0
     for l in range(n_lines):
         rot_s[l], rot_c[l] = math.sin(omega[l] * dt), math.cos(omega[l] * dt)
     for k in range(t.shape[0]):

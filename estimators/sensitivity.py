@@ -42,7 +42,7 @@ import math
 import numba
 import numpy as np
 
-from f16_env.dynamics import _derivative_row
+from f16_env.dynamics import _derivative_row, _jacobian_row
 from f16_env.model import GAMMA_WIDTH_RAD, N_INPUT, N_STATE, N_THETA
 
 __all__ = ["rk4_step_sensitivity", "jacobian_and_forcing", "sensitivity_work"]
@@ -80,19 +80,8 @@ def jacobian_and_forcing(x, u, th, g_sign, u_col, th_col, J, E):
     beta, phi, p, r = x[0], x[1], x[2], x[3]
     da, dr = u[0], u[1]
     gamma = math.exp(-beta * beta * _GAMMA_SCALE)
-    dgamma = -2.0 * _GAMMA_SCALE * beta * gamma
-    cp, sp = math.cos(0.1 * p - 1.5), math.sin(0.1 * p - 1.5)
-    cr, sr = math.cos(0.1 * r), math.sin(0.1 * r)
-    cs = cp * sr
-    J[:, :] = 0.0
-    J[0, 0], J[0, 1], J[0, 2], J[0, 3] = th[0], th[1], th[2], th[3]
-    J[1, 2], J[1, 3] = th[4], th[5]
-    J[2, 0] = th[6] + (th[16] + g_sign * th[20] * da) * dgamma
-    J[2, 2] = th[7] - 0.1 * th[17] * sp * sr
-    J[2, 3] = th[8] + 0.1 * th[17] * cp * cr
-    J[3, 0] = th[9] + (th[18] + g_sign * th[21] * dr) * dgamma
-    J[3, 2] = th[10] - 0.1 * th[19] * sp * sr
-    J[3, 3] = th[11] + 0.1 * th[19] * cp * cr
+    cs = math.cos(0.1 * p - 1.5) * math.sin(0.1 * r)
+    _jacobian_row(x, u, th, g_sign, J)  # the model's own Jacobian (f16_env.dynamics)
     E[:, :] = 0.0
     w = E.shape[1]
     o = u_col

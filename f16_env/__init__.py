@@ -6,8 +6,12 @@ Importing the package registers ``F16Lateral-v0`` (and its native vector version
 
 from gymnasium.envs.registration import register, registry
 
-from f16_env.env import MAX_EPISODE_STEPS, F16LateralEnv
-from f16_env.model import (
+from f16_env import _numba_cache
+
+_numba_cache.refresh()  # before any kernel is compiled or loaded from the cache
+
+from f16_env.env import MAX_EPISODE_STEPS, F16LateralEnv  # noqa: E402
+from f16_env.model import (  # noqa: E402
     A_MATRIX,
     B_MATRIX,
     G_SIGN_DEFAULT,

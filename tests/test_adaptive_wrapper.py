@@ -33,13 +33,15 @@ def test_checker_and_output_contract(observation: str) -> None:
     env = CLOEEKFWrapper(gym.make("F16Lateral-v0"), observation=observation)
     with pytest.warns(UserWarning, match="different from the unwrapped"):
         check_env(env, skip_render_check=True)
+    keys = ("state", "measurement", "reference", "applied_action", "time", "x_hat", "theta_hat", "theta_std",
+            "error", "pe_level", "tau", "x_cov", "innovation")  # fmt: skip
     obs, info = env.reset(seed=1)
+    assert all(key in info for key in keys), sorted(set(keys) - set(info))  # from reset as from step
     for _ in range(5):
         obs, reward, terminated, truncated, info = env.step(_lqr(info["x_hat"], info["reference"]))
     assert env.observation_space.contains(obs)
     assert isinstance(reward, float) and terminated is False and truncated is False
-    for key in ("state", "measurement", "reference", "applied_action", "time", "x_hat", "theta_hat", "theta_std",
-                "error", "pe_level", "tau", "x_cov", "innovation"):  # fmt: skip
+    for key in keys:
         assert key in info, key
     assert info["theta_hat"].shape == (22,) and info["x_cov"].shape == (4, 4)
     x_obs = obs["x_hat"] if isinstance(obs, dict) else obs[:4]

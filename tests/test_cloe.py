@@ -162,8 +162,16 @@ def test_adapt_false_freezes_theta_and_learned_state_round_trip():
         np.testing.assert_array_equal(est.covariance[:, -22:, -22:], P[:, -22:, -22:])
         state = est.learned_state()
         other = make_estimator("E", law=law)
+        other.reset(np.ones((1, 4)))
+        std_before, own = other.theta_std, other.covariance
         other.load_learned_state(state)
         np.testing.assert_array_equal(other.theta_hat, th)
+        np.testing.assert_array_equal(other.covariance[:, -22:, -22:], state["covariance"][:, -22:, -22:])
+        if law == "rpem":  # the episode's own state block stays, uncorrelated with the loaded parameters
+            np.testing.assert_array_equal(other.covariance[:, :4, :4], own[:, :4, :4])
+            assert not other.covariance[:, :4, 4:].any()
+        np.testing.assert_allclose(other.theta_std, est.theta_std, rtol=1e-9)  # no stale cached value
+        assert np.any(other.theta_std != std_before)
         with pytest.raises(ValueError, match="`state` must hold 'covariance'"):
             other.load_learned_state({"theta_hat": th})
 
@@ -212,11 +220,10 @@ def test_rpem_state_transition_is_the_derivative_of_the_model_input_step():
     y0, x_d = np.array([0.05, -0.2, 0.3, -0.1]), np.array([0.0, 0.4, 0.0, 0.0])
     est = make_estimator("A", law="rpem", theta0=THETA_TRUE, noise_cov=1e12, injection=0.0, injection_final=0.0)
     est.reset(y0[None], x_d=x_d[None])
-    state = est.learned_state()
-    cov = np.zeros_like(state["covariance"])
-    cov[0] = 1e-14 * np.eye(cov.shape[1])  # (almost) no parameter uncertainty
-    cov[0, :4, :4] = np.eye(4)  # P_yy = I: P_yy+ = M M^T (R huge, no process noise)
-    est.load_learned_state({**state, "covariance": cov})
+    # P_yy = I and (almost) no parameter uncertainty: P_yy+ = M M^T (R huge, no process noise);
+    # set on the covariance itself (load_learned_state keeps the episode's state block)
+    est._P[0] = 1e-14 * np.eye(est._P.shape[1])
+    est._P[0, :4, :4] = np.eye(4)
     est.step(y0[None], x_d=x_d[None])
 
     def step(y):

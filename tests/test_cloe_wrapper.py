@@ -190,3 +190,16 @@ def test_noise_free_env_gets_a_floor_with_a_warning():
     for _ in range(50):
         _, _, terminated, _, info = env.step(np.zeros(2))
     assert not terminated and np.all(np.isfinite(info["x_hat"]))
+
+
+def test_training_false_also_skips_the_episode_end_refinement():
+    env = CLOEWrapper(gym.make("F16Lateral-v0", max_episode_steps=200), case="E", refine="episode_end")
+    env.reset(seed=0)
+    env.training = False
+    theta0 = env.theta_hat.copy()
+    truncated, info = False, {}
+    while not truncated:
+        _, _, terminated, truncated, info = env.step(np.zeros(2))
+        assert not terminated
+    assert "refine_cost" not in info
+    np.testing.assert_array_equal(env.theta_hat, theta0)
