@@ -926,8 +926,9 @@ class CLOEEstimator:
             other, each warm-started by the previous (an unstable start cannot run away on a
             short window); every schedule starts from the recursive estimate. The cost has local
             minima, and a chi-square-consistent one can still be far from the ML estimate (a
-            likelihood ratio of e^250 on one seed of BENCHMARKS.md §3): all schedules run and the
-            lowest cost wins.
+            likelihood ratio of e^250 on one seed of BENCHMARKS.md §3b): all schedules run and the
+            lowest cost wins. If none of them gives a chi-square-consistent fit (the recursive
+            estimate's simulation can diverge), they run again from the prior mean ``theta0``.
         chi2_sigmas : float
             The refined estimate is kept only if its cost (a chi-square variable with
             ``4 n - 26`` degrees of freedom for a correct model) is within this many standard
@@ -962,22 +963,28 @@ class CLOEEstimator:
             u = self._rec_u[: n_z - 1, i]
             dof = N_STATE * n_z - 26  # chi-square degrees of freedom of a correct fit
             cost, theta, x0, cov = np.inf, self._theta[i].copy(), z[0].copy(), np.full((26, 26), np.nan)
-            for schedule in schedules:
-                th_s, x0_s, cov_s, cost_s = self._theta[i].copy(), z[0].copy(), cov, np.inf
-                for frac in schedule:  # growing windows
-                    n_w = max(2, int(round(frac * (n_z - 1)))) + 1
-                    th_s, x0_s, cov_s, cost_s = refine_output_error(
-                        z[:n_w], u[: n_w - 1], th_s, x0_s, dt=self.dt, noise_cov=self.noise_cov,
-                        g_sign=self.basis.g_sign, iters=iters, prior_precision=1.0 / prior_std**2,
-                        prior_mean=self.theta0,
-                    )  # fmt: skip
-                    if not np.isfinite(cost_s):
-                        break
-                if np.isfinite(cost_s) and n_w == n_z and cost_s < cost:
-                    cost, theta, x0, cov = cost_s, th_s, x0_s, cov_s
+            limit = dof + chi2_sigmas * np.sqrt(2.0 * dof)
+            # Start at the recursive estimate; if no fit from there is consistent (its simulation,
+            # without the filter's correction, can diverge), start again at the prior mean.
+            for start in (self._theta[i].copy(), self.theta0):
+                if cost <= limit:
+                    break
+                for schedule in schedules:
+                    th_s, x0_s, cov_s, cost_s = start.copy(), z[0].copy(), cov, np.inf
+                    for frac in schedule:  # growing windows
+                        n_w = max(2, int(round(frac * (n_z - 1)))) + 1
+                        th_s, x0_s, cov_s, cost_s = refine_output_error(
+                            z[:n_w], u[: n_w - 1], th_s, x0_s, dt=self.dt, noise_cov=self.noise_cov,
+                            g_sign=self.basis.g_sign, iters=iters, prior_precision=1.0 / prior_std**2,
+                            prior_mean=self.theta0,
+                        )  # fmt: skip
+                        if not np.isfinite(cost_s):
+                            break
+                    if np.isfinite(cost_s) and n_w == n_z and cost_s < cost:
+                        cost, theta, x0, cov = cost_s, th_s, x0_s, cov_s
             # keep only a fit consistent with white noise of covariance R
             xs = np.empty((n_z, N_STATE))
-            ok = bool(np.isfinite(cost) and np.all(np.isfinite(cov)) and cost <= dof + chi2_sigmas * np.sqrt(2.0 * dof))
+            ok = bool(np.isfinite(cost) and np.all(np.isfinite(cov)) and cost <= limit)
             ok = ok and _simulate_ok(x0, u, self.dt, theta, self.basis.g_sign, xs)
             costs[i] = cost
             if not ok:

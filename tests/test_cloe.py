@@ -242,3 +242,23 @@ def test_rpem_state_transition_is_the_derivative_of_the_model_input_step():
     jac = state_jacobian(y0[None], v0[None], THETA_TRUE, -1.0)[0]
     m_exp = sp.transition_coefficients((jac - dfdv @ K_SEED)[None], 0.01)[0][0]
     assert np.abs(m_exp @ m_exp.T - m_fd @ m_fd.T).max() > 1e-3
+
+
+def test_refine_restarts_from_the_prior_mean_when_the_recursive_model_diverges():
+    """If every fit started at the recursive estimate is rejected (its simulation diverges), the
+    search starts again at theta0 and still finds a chi-square-consistent fit."""
+    rng = np.random.default_rng(7)
+    xs, u = _flight(1500, rng, u_amp=5.0)
+    r = 0.01
+    zs = xs + np.sqrt(r) * rng.standard_normal(xs.shape)
+    est = make_estimator("E", noise_cov=r, record=True)
+    est.reset(zs[0][None], reset_theta=True)
+    for k in range(1500):
+        est.step(zs[k + 1][None], u=u[k][None])
+    unstable = est.theta_hat[0].copy()
+    unstable[7] = 400.0  # A_p_p: a roll mode growing at e^(400 t), the simulation overflows at once
+    est._theta[0] = unstable
+    cost = est.refine(schedules=((0.1, 0.2, 0.4, 0.7, 1.0),))
+    dof = 4 * 1501 - 26
+    assert abs(cost[0] - dof) < 5 * np.sqrt(2 * dof)
+    assert abs(est.theta_hat[0, 7] - THETA_TRUE[7]) < 3 * est.theta_std[0, 7]
