@@ -193,8 +193,8 @@ def test_theta_std_is_sqrt_diag_of_the_parameter_covariance():
         np.testing.assert_allclose(est.theta_std[0], np.sqrt(np.diag(P)[off:]), rtol=1e-14)
 
 
-def test_refine_reaches_the_output_error_estimate():
-    """Batch refinement of a recorded open-loop flight recovers Theta within its own 3 sigma."""
+def _recorded_open_loop_flight():
+    """The recursive estimator after 15 s of a recorded open-loop flight (R = 0.01 I)."""
     rng = np.random.default_rng(7)
     xs, u = _flight(1500, rng, u_amp=5.0)
     r = 0.01
@@ -203,6 +203,12 @@ def test_refine_reaches_the_output_error_estimate():
     est.reset(zs[0][None], reset_theta=True)
     for k in range(1500):
         est.step(zs[k + 1][None], u=u[k][None])
+    return est
+
+
+def test_refine_reaches_the_output_error_estimate():
+    """Batch refinement of a recorded open-loop flight recovers Theta within its own 3 sigma."""
+    est = _recorded_open_loop_flight()
     cost = est.refine()
     dof = 4 * 1501 - 26
     assert abs(cost[0] - dof) < 5 * np.sqrt(2 * dof)
@@ -247,14 +253,7 @@ def test_rpem_state_transition_is_the_derivative_of_the_model_input_step():
 def test_refine_restarts_from_the_prior_mean_when_the_recursive_model_diverges():
     """If every fit started at the recursive estimate is rejected (its simulation diverges), the
     search starts again at theta0 and still finds a chi-square-consistent fit."""
-    rng = np.random.default_rng(7)
-    xs, u = _flight(1500, rng, u_amp=5.0)
-    r = 0.01
-    zs = xs + np.sqrt(r) * rng.standard_normal(xs.shape)
-    est = make_estimator("E", noise_cov=r, record=True)
-    est.reset(zs[0][None], reset_theta=True)
-    for k in range(1500):
-        est.step(zs[k + 1][None], u=u[k][None])
+    est = _recorded_open_loop_flight()
     unstable = est.theta_hat[0].copy()
     unstable[7] = 400.0  # A_p_p: a roll mode growing at e^(400 t), the simulation overflows at once
     est._theta[0] = unstable
