@@ -205,6 +205,7 @@ class CLOEEKFWrapper(EstimatorWrapper):
 
     def _reset_estimator(self, info: dict, *, reset_parameters: bool) -> None:
         self._cloe._reset_estimator(info, reset_parameters=reset_parameters)
+        self._cloe._finish(info)  # CLOE's info entries, as its step puts them after each step
         self._filter.reset(x0=np.asarray(info["measurement"], dtype=np.float64), P0=self._R)
         self._sync_theta()
         self._diverged = False
@@ -226,12 +227,8 @@ class CLOEEKFWrapper(EstimatorWrapper):
             self._sync_theta()
 
     def _estimator_info(self) -> dict[str, Any]:
-        cloe_info: dict[str, Any] = {}
-        self._cloe._finish(cloe_info)  # CLOE's own outputs, at reset as after a step
-        out = {key: cloe_info[key] for key in ("theta_std", "error", "pe_level", "tau")}
-        out["x_cov"] = self._filter.P[0].copy()
-        out["innovation"] = self._filter.y[0].copy()
-        return out
+        # CLOE's entries (theta_std, error, pe_level, tau) are in info already: its reset and step put them
+        return {"x_cov": self._filter.P[0].copy(), "innovation": self._filter.y[0].copy()}
 
     # -- persistence ---------------------------------------------------------------------------
     def save(self, path: str | os.PathLike) -> None:

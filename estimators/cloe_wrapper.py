@@ -15,7 +15,7 @@ from estimators.cases import DEFAULT_LAW, get_case, make_estimator
 from estimators.cloe import _B_E, _B_P, _B_TAUM, _B_THETA, _B_XD, _B_Y, _B_PHI, _I_N, _I_P, _I_Q, _block, _cloe_step_packed
 from estimators.excitation import Excitation, get_excitation
 from estimators.pe_monitor import PEMonitor, _window_update_packed
-from estimators.wrapper_base import EstimatorWrapper, _divergence_reason, env_noise_covariance
+from estimators.wrapper_base import EstimatorWrapper, _divergence_reason, _pack_observation, env_noise_covariance
 from f16_env.references import TabulatedSignal
 
 __all__ = ["CLOEWrapper", "default_excitation"]
@@ -253,17 +253,11 @@ class CLOEWrapper(EstimatorWrapper):
         info["error"] = out[s_err]
         info["pe_level"] = out.item(i_pe)
         info["tau"] = out[s_tau]
-        if self.observation_mode == "flat":
-            return obs, _divergence_reason(status) if status else ""
-        return {"x_hat": obs[:4], "reference": obs[4:8], "theta_hat": obs[8:]}, _divergence_reason(status) if status else ""
+        return self._split_observation(obs), _divergence_reason(status)
 
     def step(self, action: Any) -> tuple[Any, float, bool, bool, dict]:
         """Step the env and the estimator; with ``refine="episode_end"`` refine at the episode's end."""
-        _, reward, terminated, truncated, info = self.env.step(self._env_action(action))
-        obs, diverged = self._advance(info)
-        if diverged and not terminated:
-            terminated = True
-            info["termination_reason"] = diverged
+        obs, reward, terminated, truncated, info = super().step(action)
         if (terminated or truncated) and self.refine_mode == "episode_end" and self.training:
             info["refine_cost"] = self.refine()
             obs = self._finish(info)[0]  # the refined theta_hat in the last observation and info
@@ -350,14 +344,7 @@ def _observe(imem, fmem, pe_f, pe_i, tau, wmem, obs, out):
     out[8 + 2 * p] = pe_f[1 + w_n]  # the window sum of row 0
     for j in range(tau.shape[0]):
         out[9 + 2 * p + j] = tau[j]
-    for i in range(n_obs):
-        if i < 4:
-            v = out[i]
-        elif i < 8:
-            v = xd[i - 4]
-        else:
-            v = out[i - 4]
-        obs[i] = min(wmem[i], max(-wmem[i], v))
+    _pack_observation(out[:4], xd[:4], out[4 : 4 + p], wmem[:n_obs], obs)  # finite by now
     return 1 if bad_x else (2 if bad_theta else 0)
 
 

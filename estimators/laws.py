@@ -134,21 +134,31 @@ def _gradient_row(h, e, gamma, dt, nu, out):
 
 
 @numba.njit(cache=True)
-def _cholesky_solve(a, b):
-    """Solve ``a x = b`` in place of ``b`` for a small SPD ``a`` (n x n) and ``b`` (n x m)."""
+def _cholesky_lower(a, low):
+    """``low`` (n x n, zero above the diagonal on entry) = the Cholesky factor L of a small SPD
+    ``a`` (``a = L L^T``); False if a pivot is not positive (or NaN)."""
     n = a.shape[0]
-    low = np.zeros((n, n))
     for i in range(n):
         for j in range(i + 1):
             acc = a[i, j]
             for k in range(j):
                 acc -= low[i, k] * low[j, k]
             if i == j:
-                if acc <= 0.0:
+                if not acc > 0.0:
                     return False
                 low[i, i] = np.sqrt(acc)
             else:
                 low[i, j] = acc / low[j, j]
+    return True
+
+
+@numba.njit(cache=True)
+def _cholesky_solve(a, b):
+    """Solve ``a x = b`` in place of ``b`` for a small SPD ``a`` (n x n) and ``b`` (n x m)."""
+    n = a.shape[0]
+    low = np.zeros((n, n))
+    if not _cholesky_lower(a, low):
+        return False
     for col in range(b.shape[1]):
         for i in range(n):
             acc = b[i, col]
@@ -169,17 +179,8 @@ def _spd_inverse(a, out):
     n = a.shape[0]
     work = np.zeros((2, n, n))
     low, inv_low = work[0], work[1]  # L and L^-1, lower triangular
-    for i in range(n):
-        for j in range(i + 1):
-            acc = a[i, j]
-            for k in range(j):
-                acc -= low[i, k] * low[j, k]
-            if i == j:
-                if not acc > 0.0:
-                    return False
-                low[i, i] = np.sqrt(acc)
-            else:
-                low[i, j] = acc / low[j, j]
+    if not _cholesky_lower(a, low):
+        return False
     for i in range(n):
         inv_low[i, i] = 1.0 / low[i, i]
         for j in range(i):
