@@ -103,7 +103,7 @@ def _regressor_t(x, u, g_sign, out):
 def _propagate(x, v, theta, dt, g_sign, joint, closed_loop, K, limits, x_out, F_out):
     """Mean and Jacobian of the F-16 models for a batch (see F16ProcessModel.propagate)."""
     n = x.shape[0]
-    S = np.empty((N_STATE, _NS))
+    S = np.zeros((N_STATE, _NS))  # zeros: the chain rule below reads the d/du columns
     work = sensitivity_work(_NS)
     u = np.empty(N_INPUT)
     dudx = np.zeros((N_INPUT, N_STATE))
@@ -133,8 +133,9 @@ def _propagate(x, v, theta, dt, g_sign, joint, closed_loop, K, limits, x_out, F_
         for a in range(N_STATE):
             for b in range(N_STATE):
                 acc = S[a, b]
-                for c in range(N_INPUT):
-                    acc += S[a, N_STATE + c] * dudx[c, b]  # chain rule through u = sat(-K(x - x_d))
+                if closed_loop:  # open loop leaves the d/du columns unset (never NaN * 0)
+                    for c in range(N_INPUT):
+                        acc += S[a, N_STATE + c] * dudx[c, b]  # chain rule through u = sat(-K(x - x_d))
                 F[a, b] = acc
             x_out[i, a] = x4[a]
         if joint:

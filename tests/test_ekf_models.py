@@ -76,6 +76,30 @@ def test_jacobian_matches_finite_differences(model: str, use_input: bool) -> Non
         np.testing.assert_array_equal(F[:, 4:, :4], 0.0)
 
 
+@pytest.mark.parametrize(("model", "use_input"), COMBOS)
+def test_jacobian_never_reads_uninitialised_memory(model: str, use_input: bool, monkeypatch: pytest.MonkeyPatch) -> None:
+    # The CI flake of test_filters_on_a_short_flight: the open-loop kernel multiplied the unset
+    # d/du columns of its work array by zero, so garbage NaN there made F NaN. Run the kernel's
+    # Python body with every np.empty filled with NaN: the result must not change.
+    import types
+
+    from estimators import ekf_models
+
+    rng = np.random.default_rng(5)
+    pm = F16ProcessModel(model=model, use_input=use_input)
+    x, v = _point(model, use_input, rng)
+    x_ref, F_ref = pm.propagate(x, v, DT)
+    nan_np = types.SimpleNamespace(**{k: getattr(np, k) for k in dir(np) if not k.startswith("__")})
+    nan_np.empty = lambda shape, dtype=float: np.full(shape, np.nan, dtype=dtype)
+    monkeypatch.setattr(ekf_models, "np", nan_np)
+    x_out, F_out = np.full_like(x_ref, np.nan), np.full_like(F_ref, np.nan)
+    ekf_models._propagate.py_func(
+        x, v, pm.theta, DT, pm.g_sign, pm._joint, pm._closed_loop, pm.K, pm.action_limits, x_out, F_out
+    )
+    np.testing.assert_allclose(x_out, x_ref, rtol=1e-13, atol=1e-15)
+    np.testing.assert_allclose(F_out, F_ref, rtol=1e-12, atol=1e-15)
+
+
 def test_regressor_reproduces_the_model_and_the_case_e_basis() -> None:
     rng = np.random.default_rng(3)
     x = rng.normal(size=(6, 4))
