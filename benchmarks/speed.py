@@ -4,9 +4,12 @@ Usage::
 
     python -m benchmarks.speed [--steps 20000] [--repeats 5]
 
-Every configuration is timed ``repeats`` times, interleaved (so drifts of the machine hit all of
-them alike); the table reports the median steps/s and its ratio to the raw ``F16Lateral-v0``
-measured in the same run. ``Pendulum-v1`` through ``gym.make`` is the reference point of issue #2.
+Every configuration is timed ``repeats`` times, interleaved, and each of its runs right after a
+run of the raw ``F16Lateral-v0``: the ratio of that pair is measured under the same machine load
+(on a shared 2-core machine the load drifts by tens of per cent over seconds). The table reports
+the median steps/s, and the median and range of the paired ratios. ``Pendulum-v1`` through
+``gym.make`` is the reference point of issue #2. ``--only TEXT`` times the configurations whose
+name contains TEXT (and the raw env).
 """
 
 from __future__ import annotations
@@ -114,23 +117,34 @@ def main(argv: Sequence[str] | None = None) -> int:
     Parameters
     ----------
     argv : sequence of str, optional
-        ``--steps N --repeats R``.
+        ``--steps N --repeats R [--only TEXT]``.
     """
     parser = argparse.ArgumentParser(prog="python -m benchmarks.speed", description=__doc__.splitlines()[0])
     parser.add_argument("--steps", type=int, default=20_000)
     parser.add_argument("--repeats", type=int, default=5)
+    parser.add_argument("--only", default="", help="time only the configurations whose name contains this")
     args = parser.parse_args(argv)
-    configs = configurations()
-    rates: dict[str, list[float]] = {name: [] for name in configs}
+    raw_name = "F16Lateral-v0 (raw)"
+    configs = {k: v for k, v in configurations().items() if args.only in k or k == raw_name}
+    raw_factory = configs.pop(raw_name)
+    rates: dict[str, list[float]] = {raw_name: [], **{name: [] for name in configs}}
+    ratios: dict[str, list[float]] = {name: [] for name in configs}
     for _ in range(args.repeats):
         for name, factory in configs.items():
-            rates[name].append(measure(factory, args.steps))
-    raw = float(np.median(rates["F16Lateral-v0 (raw)"]))
-    print(f"| configuration | median steps/s ({args.repeats} runs of {args.steps}) | us/step | ratio to raw F16Lateral-v0 |")
-    print("|---|---:|---:|---:|")
+            raw_rate = measure(raw_factory, args.steps)  # the pair's reference, just before
+            rate = measure(factory, args.steps)
+            rates[raw_name].append(raw_rate)
+            rates[name].append(rate)
+            ratios[name].append(rate / raw_rate)
+    print(
+        f"| configuration | median steps/s ({args.repeats} runs of {args.steps}) | us/step "
+        "| ratio to raw F16Lateral-v0 (median of the paired runs) | range of the paired ratios |"
+    )
+    print("|---|---:|---:|---:|---:|")
     for name, values in rates.items():
         med = float(np.median(values))
-        print(f"| {name} | {med:,.0f} | {1e6 / med:.1f} | {med / raw:.2f} |")
+        pair = ratios.get(name, [1.0])
+        print(f"| {name} | {med:,.0f} | {1e6 / med:.1f} | {np.median(pair):.2f} | {min(pair):.2f}-{max(pair):.2f} |")
     return 0
 
 

@@ -46,6 +46,7 @@ import numba
 import numpy as np
 import numpy.typing as npt
 
+from estimators._views import span, view
 from estimators.laws import (
     LAW_NAMES,
     refine_output_error,
@@ -111,7 +112,7 @@ def _memory_blocks(n: int, p: int, q: int, r: int) -> tuple[tuple[str, tuple[int
 
 @numba.njit(cache=True, inline="always")
 def _block(imem, fmem, b):
-    return fmem[imem[_I_OFFSETS + b] : imem[_I_OFFSETS + b + 1]]
+    return span(fmem, imem[_I_OFFSETS + b], imem[_I_OFFSETS + b + 1])  # never returned to Python
 
 
 @numba.njit(cache=True, inline="always")
@@ -344,17 +345,22 @@ def _rpem_step(
     input_mode, adapt = icfg[0], icfg[4]
     dt = cfg[_DT]
     m_in = u.shape[1] if input_mode == 0 else (K.shape[0] if input_mode == 1 else 4)
-    # scratch: few allocations, sliced (a 1-D slice or an integer index is free, an array is not)
-    vec = np.empty(2 * m_in + p + 9 * 4)
+    # scratch: one allocation, sliced (a 1-D slice or an integer index is free, an array is not)
+    n_vec, n_dphi = 2 * m_in + p + 9 * 4, (p if bcode != 0 else 0) * 16
+    work = np.empty(n_vec + 7 * 16 + 4 * p + n_dphi + 3 * 4 * q)
+    vec = work[:n_vec]
     inp, inp2, th_new = vec[:m_in], vec[m_in : 2 * m_in], vec[2 * m_in : 2 * m_in + p]
     o = 2 * m_in + p
     y_pred, y_new, ytmp, x_tau, q_vec = vec[o : o + 4], vec[o + 4 : o + 8], vec[o + 8 : o + 12], vec[o + 12 : o + 16], vec[o + 16 : o + 20]
     k1, k2, k3, k4 = vec[o + 20 : o + 24], vec[o + 24 : o + 28], vec[o + 28 : o + 32], vec[o + 32 : o + 36]
-    mats = np.empty((3, 4, 4))
-    jac, mm, gg = mats[0], mats[1], mats[2]
-    phi2 = np.empty((p, 4))
-    dphi = np.empty((p if bcode != 0 else 0, 4, 4))
-    pa_old = np.empty((q, q))
+    o = n_vec + 7 * 16
+    mats = view(work[n_vec:o], (7, 4, 4))
+    jac, mm, gg, small = mats[0], mats[1], mats[2], mats[3:]
+    phi2 = view(work[o : o + 4 * p], (p, 4))
+    o += 4 * p
+    dphi = view(work[o : o + n_dphi], (n_dphi // 16, 4, 4))
+    o += n_dphi
+    rows = view(work[o:], (3, 4, q))
     for i in range(n):
         yi, thi, Pi, phi = y[i], theta[i], P[i], phi_out[i]
         _basis_input(input_mode, yi, u[i], xd[i], taum[i], taui[i], K, inp)
@@ -396,47 +402,18 @@ def _rpem_step(
         for j in range(4):
             x_tau[j] = z_next[i, j] + taum_next[i, j]  # (8)
             e_out[i, j] = x_tau[j] - y_pred[j]  # (10)
-        for r in range(q):
-            for c in range(q):
-                pa_old[r, c] = Pi[r, c]
         q_sched = (cfg[_INJ1] + (cfg[_INJ0] - cfg[_INJ1]) * math.exp(-t[i] / cfg[_INJ_T])) * dt
         for j in range(4):
             q_vec[j] = q_sched * cfg[_QSHAPE + j]
-        ok = _joint_gn_row(y_pred, thi, mm, gg, phi, Pi, weight, x_tau, q_vec, lam_f[i], y_new, th_new)
-        _project_row(th_new, lo, hi)
-        if adapt == 0:  # frozen: Theta_hat and its covariance stay, no cross-covariance
-            for k in range(p):
-                th_new[k] = thi[k]
-                for r in range(p):
-                    Pi[4 + k, 4 + r] = pa_old[4 + k, 4 + r]
-                for j in range(4):
-                    Pi[j, 4 + k] = 0.0
-                    Pi[4 + k, j] = 0.0
-        fine = ok
-        total = 0.0  # one sum: a NaN or an infinity anywhere in P makes it non-finite
-        for r in range(q):
-            if not (Pi[r, r] > 0.0):
-                fine = False
-            for c in range(q):
-                total += Pi[r, c]
-        if not math.isfinite(total):
-            fine = False
-        for k in range(p):
-            if not math.isfinite(th_new[k]):
-                fine = False
-        for j in range(4):
-            if not math.isfinite(y_new[j]) or abs(y_new[j]) > cfg[_Y_MAX]:
-                fine = False
-        if fine:
+        # P is written only if the step is acceptable (finite, |y| <= y_max, variances > 0)
+        if _joint_gn_row(y_pred, thi, mm, gg, phi, Pi, weight, x_tau, q_vec, lam_f[i], cfg[_Y_MAX], adapt, y_new, th_new, rows, small):
+            _project_row(th_new, lo, hi)
             for k in range(p):
                 thi[k] = th_new[k]
             for j in range(4):
                 yi[j] = y_new[j]
         else:  # keep the last finite estimate; re-start the model at the measurement
             n_guard[i] += 1
-            for r in range(q):
-                for c in range(q):
-                    Pi[r, c] = pa_old[r, c]
             for j in range(4):
                 Pi[j, j] += cfg[_P_RESET]
                 if math.isfinite(x_tau[j]):
@@ -460,9 +437,9 @@ def _cloe_step_packed(imem, fmem, z_next, u, xd_next, tau_next):
     kept for the next step) may be the estimator's own blocks (unchanged).
     """
     n, p, q, r = imem[_I_N], imem[_I_P], imem[_I_Q], imem[_I_R]
-    taum, taui, taum_next = _block(imem, fmem, _B_TAUM).reshape((n, 4)), _block(imem, fmem, _B_TAUI).reshape((n, 2)), _block(imem, fmem, _B_TAUM_NEXT).reshape((n, 4))
-    taui_k = _block(imem, fmem, _B_TAUI_K).reshape((n, 2))
-    xd = _block(imem, fmem, _B_XD).reshape((n, 4))
+    taum, taui, taum_next = view(_block(imem, fmem, _B_TAUM), (n, 4)), view(_block(imem, fmem, _B_TAUI), (n, 2)), view(_block(imem, fmem, _B_TAUM_NEXT), (n, 4))
+    taui_k = view(_block(imem, fmem, _B_TAUI_K), (n, 2))
+    xd = view(_block(imem, fmem, _B_XD), (n, 4))
     if imem[_I_TAU_IN] == 1:
         taui_k[:] = taui  # tau at t_k, for the model input of this step
         taui[:] = tau_next
@@ -470,13 +447,13 @@ def _cloe_step_packed(imem, fmem, z_next, u, xd_next, tau_next):
     else:
         taum_next[:] = tau_next
         taui_use = taui
-    bcode, g_sign, icfg, cfg = imem[_I_BCODE], _block(imem, fmem, _B_GSIGN)[0], imem[:_I_BCODE], _block(imem, fmem, _B_CFG)
-    weight, lo, hi = _block(imem, fmem, _B_R).reshape((4, 4)), _block(imem, fmem, _B_LO), _block(imem, fmem, _B_HI)
-    K, reset_times = _block(imem, fmem, _B_K).reshape((2, 4)), _block(imem, fmem, _B_RESET)
-    y, theta = _block(imem, fmem, _B_Y).reshape((n, 4)), _block(imem, fmem, _B_THETA).reshape((n, p))
-    P, t, lam_f = _block(imem, fmem, _B_P).reshape((n, q, q)), _block(imem, fmem, _B_T), _block(imem, fmem, _B_LAMF)
-    n_guard, e_out = imem[imem.shape[0] - n :], _block(imem, fmem, _B_E).reshape((n, 4))
-    phi = _block(imem, fmem, _B_PHI).reshape((n, p, 4))
+    bcode, g_sign, icfg, cfg = imem[_I_BCODE], _block(imem, fmem, _B_GSIGN)[0], span(imem, 0, _I_BCODE), _block(imem, fmem, _B_CFG)
+    weight, lo, hi = view(_block(imem, fmem, _B_R), (4, 4)), _block(imem, fmem, _B_LO), _block(imem, fmem, _B_HI)
+    K, reset_times = view(_block(imem, fmem, _B_K), (2, 4)), _block(imem, fmem, _B_RESET)
+    y, theta = view(_block(imem, fmem, _B_Y), (n, 4)), view(_block(imem, fmem, _B_THETA), (n, p))
+    P, t, lam_f = view(_block(imem, fmem, _B_P), (n, q, q)), _block(imem, fmem, _B_T), _block(imem, fmem, _B_LAMF)
+    n_guard, e_out = span(imem, imem.shape[0] - n, imem.shape[0]), view(_block(imem, fmem, _B_E), (n, 4))
+    phi = view(_block(imem, fmem, _B_PHI), (n, p, 4))
     if icfg[2] == 2:
         _rpem_step(
             bcode, g_sign, icfg, cfg, weight, lo, hi, K, reset_times, y, theta, P, t, lam_f, n_guard, e_out, phi,
@@ -485,9 +462,9 @@ def _cloe_step_packed(imem, fmem, z_next, u, xd_next, tau_next):
     else:
         _filter_law_step(
             bcode, g_sign, icfg, cfg, _block(imem, fmem, _B_GAMMA), weight,
-            _block(imem, fmem, _B_WINV).reshape((4, 4)), lo, hi, K, reset_times, y, theta,
-            _block(imem, fmem, _B_H).reshape((n, p, 4)), P, _block(imem, fmem, _B_FREE).reshape((n, 4)),
-            _block(imem, fmem, _B_L).reshape((n, 4)), t, lam_f, n_guard, e_out, phi,
+            view(_block(imem, fmem, _B_WINV), (4, 4)), lo, hi, K, reset_times, y, theta,
+            view(_block(imem, fmem, _B_H), (n, p, 4)), P, view(_block(imem, fmem, _B_FREE), (n, 4)),
+            view(_block(imem, fmem, _B_L), (n, 4)), t, lam_f, n_guard, e_out, phi,
             z_next, u, xd, taum, taui_use, taum_next,
         )  # fmt: skip
     taum[:] = taum_next

@@ -11,6 +11,7 @@ import numba
 import numpy as np
 from numba.core.errors import TypingError as NumbaTypingError
 
+from estimators._views import span, view
 from estimators.cases import DEFAULT_LAW, get_case, make_estimator
 from estimators.cloe import _B_E, _B_P, _B_TAUM, _B_THETA, _B_XD, _B_Y, _B_PHI, _I_N, _I_P, _I_Q, _block, _cloe_step_packed
 from estimators.excitation import Excitation, get_excitation
@@ -218,11 +219,15 @@ class CLOEWrapper(EstimatorWrapper):
         return _excited_action(action, self._tau, self._limits)
 
     def _update_estimator(self, info: dict) -> None:
-        self._advance(info)  # the base class's hook; this wrapper fuses it with the observation
+        self._estimate(info)  # the base class's hook; this wrapper fuses it with the observation
 
-    def _advance(self, info: dict) -> tuple[Any, str]:
-        # One compiled call: the estimator's step, the PE window and the observation.
-        self._tau = tau = self._tau_at(info)
+    def _estimate(self, info: dict) -> tuple[Any, int]:
+        """Absorb one env step and build the observation; returns it and the divergence status."""
+        # One compiled call: the estimator's step, the PE window and the observation. The table
+        # lookup of TabulatedSignal.at is inlined: this runs at every env step.
+        table = self._tau_table
+        k = int(round(info["time"] / table.dt)) - table._start
+        self._tau = tau = table._values[k] if 0 <= k < len(table._values) else self._tau_at(info)
         est, pe = self.estimator, self._pe
         est._icfg[4] = self.training
         obs, out = np.empty(self._n_obs, dtype=np.float32), np.empty(self._n_out)
@@ -234,16 +239,16 @@ class CLOEWrapper(EstimatorWrapper):
             status = _wrapper_step(est._imem, est._fmem, z, u, x_d, tau, pe._fmem, pe._imem, self._wmem, obs, out)
         if est.record:
             est._append(np.asarray(z, dtype=np.float64)[None], np.asarray(u, dtype=np.float64)[None])
-        return self._publish(info, obs, out, status)
+        return self._publish(info, obs, out), status
 
     def _finish(self, info: dict) -> tuple[Any, str]:
         est, pe = self.estimator, self._pe
         obs, out = np.empty(self._n_obs, dtype=np.float32), np.empty(self._n_out)
         status = _observe(est._imem, est._fmem, pe._fmem, pe._imem, self._tau, self._wmem, obs, out)
-        return self._publish(info, obs, out, status)
+        return self._publish(info, obs, out), _divergence_reason(status)
 
-    def _publish(self, info: dict, obs: np.ndarray, out: np.ndarray, status: int) -> tuple[Any, str]:
-        """Put the estimator's outputs (slices of ``out``, fresh every step) into ``info``."""
+    def _publish(self, info: dict, obs: np.ndarray, out: np.ndarray) -> Any:
+        """Put the estimator's outputs (slices of ``out``, fresh every step) into ``info``; the observation."""
         s_x, s_theta, s_std, s_err, i_pe, s_tau = self._out_slices
         if not self._std_in_kernel:
             out[s_std] = self.estimator.theta_std[0]
@@ -253,11 +258,20 @@ class CLOEWrapper(EstimatorWrapper):
         info["error"] = out[s_err]
         info["pe_level"] = out.item(i_pe)
         info["tau"] = out[s_tau]
-        return self._split_observation(obs), _divergence_reason(status)
+        return obs if self.observation_mode == "flat" else self._split_observation(obs)
 
     def step(self, action: Any) -> tuple[Any, float, bool, bool, dict]:
         """Step the env and the estimator; with ``refine="episode_end"`` refine at the episode's end."""
-        obs, reward, terminated, truncated, info = super().step(action)
+        # The base class's step with its hooks inlined (the hot path of every wrapped env step).
+        if self._tau_on_input and type(action) is np.ndarray and action.shape == (2,):
+            action = _excited_action(action, self._tau, self._limits)
+        else:
+            action = self._env_action(action)
+        _, reward, terminated, truncated, info = self.env.step(action)
+        obs, status = self._estimate(info)
+        if status and not terminated:
+            terminated = True
+            info["termination_reason"] = _divergence_reason(status)
         if (terminated or truncated) and self.refine_mode == "episode_end" and self.training:
             info["refine_cost"] = self.refine()
             obs = self._finish(info)[0]  # the refined theta_hat in the last observation and info
@@ -322,8 +336,13 @@ def _observe(imem, fmem, pe_f, pe_i, tau, wmem, obs, out):
         out[j] = y[j] - taum[j]  # (25)
     for k in range(p):
         out[4 + k] = theta[k]
-    bad_x = not np.all(np.isfinite(out[:4]))
-    bad_theta = not np.all(np.isfinite(out[4 : 4 + p]))
+    bad_x = bad_theta = False  # loops, not np.isfinite: no temporary arrays
+    for j in range(4):
+        if not math.isfinite(out[j]):
+            bad_x = True
+    for k in range(p):
+        if not math.isfinite(out[4 + k]):
+            bad_theta = True
     for j in range(4):  # keep the last finite estimate
         if bad_x:
             out[j] = wmem[n_obs + j]
@@ -344,7 +363,7 @@ def _observe(imem, fmem, pe_f, pe_i, tau, wmem, obs, out):
     out[8 + 2 * p] = pe_f[1 + w_n]  # the window sum of row 0
     for j in range(tau.shape[0]):
         out[9 + 2 * p + j] = tau[j]
-    _pack_observation(out[:4], xd[:4], out[4 : 4 + p], wmem[:n_obs], obs)  # finite by now
+    _pack_observation(span(out, 0, 4), span(xd, 0, 4), span(out, 4, 4 + p), span(wmem, 0, n_obs), obs)  # finite by now
     return 1 if bad_x else (2 if bad_theta else 0)
 
 
@@ -352,9 +371,9 @@ def _observe(imem, fmem, pe_f, pe_i, tau, wmem, obs, out):
 def _wrapper_step(imem, fmem, z_next, u, xd_next, tau_next, pe_f, pe_i, wmem, obs, out):
     """``CLOEEstimator.step`` + ``PEMonitor.update`` + :func:`_observe` for a batch of one."""
     m = tau_next.shape[0]
-    _cloe_step_packed(imem, fmem, z_next.reshape((1, 4)), u.reshape((1, 2)), xd_next.reshape((1, 4)), tau_next.reshape((1, m)))
+    _cloe_step_packed(imem, fmem, view(z_next, (1, 4)), view(u, (1, 2)), view(xd_next, (1, 4)), view(tau_next, (1, m)))
     p = imem[_I_P]
-    _window_update_packed(_block(imem, fmem, _B_PHI).reshape((1, p, 4)), pe_f, pe_i)  # (49); a non-finite regressor is skipped
+    _window_update_packed(view(_block(imem, fmem, _B_PHI), (1, p, 4)), pe_f, pe_i)  # (49); a non-finite regressor is skipped
     return _observe(imem, fmem, pe_f, pe_i, tau_next, wmem, obs, out)
 
 

@@ -41,6 +41,7 @@ References
 
 from __future__ import annotations
 
+import math
 from typing import Final
 
 import numba
@@ -170,31 +171,6 @@ def _cholesky_solve(a, b):
             for k in range(i + 1, n):
                 acc -= low[k, i] * b[k, col]
             b[i, col] = acc / low[i, i]
-    return True
-
-
-@numba.njit(cache=True)
-def _spd_inverse(a, out):
-    """``out = a^-1`` for a small SPD ``a`` by its Cholesky factor; False if ``a`` is not PD."""
-    n = a.shape[0]
-    work = np.zeros((2, n, n))
-    low, inv_low = work[0], work[1]  # L and L^-1, lower triangular
-    if not _cholesky_lower(a, low):
-        return False
-    for i in range(n):
-        inv_low[i, i] = 1.0 / low[i, i]
-        for j in range(i):
-            acc = 0.0
-            for k in range(j, i):
-                acc -= low[i, k] * inv_low[k, j]
-            inv_low[i, j] = acc * inv_low[i, i]
-    for i in range(n):
-        for j in range(i, n):
-            acc = 0.0
-            for k in range(j, n):
-                acc += inv_low[k, i] * inv_low[k, j]
-            out[i, j] = acc  # a^-1 = L^-T L^-1
-            out[j, i] = acc
     return True
 
 
@@ -406,7 +382,7 @@ def bound_covariance(P: npt.ArrayLike, *, trace_max: float, floor: float = 0.0) 
 
 
 @numba.njit(cache=True)
-def _joint_gn_row(y_pred, theta, mm, gg, phi, P, weight, x_tau, q_y, forgetting, y_out, th_out):  # q_y: (4,)
+def _joint_gn_row(y_pred, theta, mm, gg, phi, P, weight, x_tau, q_y, forgetting, y_max, adapt, y_out, th_out, rows, small):
     """Recursive Gauss-Newton over the model state and the parameters jointly (the ``"rpem"`` law).
 
     The augmented vector is ``[y (4), Theta (p)]`` with the step's linearisation
@@ -417,14 +393,24 @@ def _joint_gn_row(y_pred, theta, mm, gg, phi, P, weight, x_tau, q_y, forgetting,
     with the measurement ``x_tau = y + omega``, ``omega ~ N(0, weight)``. Its cross block
     ``P_y,Theta`` is the sensitivity ``dy/dTheta`` times the parameter covariance: the seed's
     filter h with the model's Jacobian in place of ``-lambda I``, and the state correction
-    ``K_y e`` is an output injection whose gain comes from the Riccati recursion. Returns False if
-    ``S`` is not positive definite.
+    ``K_y e`` is an output injection whose gain comes from the Riccati recursion.
+
+    The update is written with the Cholesky factor ``S = L L^T`` of the innovation covariance:
+    ``W = L^-1 P^-[:4, :]``, ``[y, Theta] += W^T L^-1 e`` and ``P = P^- - W^T W`` -- the same
+    Kalman step, and ``W^T W`` is symmetric to the last bit (the same products summed in the same
+    order), so no symmetrising pass is needed. ``P`` is written once, at the end, and only if the
+    step is acceptable: ``S`` positive definite, the gain and the estimates finite, ``|y| <=
+    y_max``, every new variance positive and finite; otherwise it returns False and ``P`` is left
+    as it was (no backup copy needed). With ``adapt == 0`` (frozen) ``Theta`` and its covariance
+    stay and the cross-covariance is zero. ``rows`` (3, 4, 4 + p) and ``small`` (4, 4, 4) are
+    scratch.
     """
     p = theta.shape[0]
     q = p + 4
-    # rows of F P = M P[:4, :] + G (Phi^T P[4:, :]), accumulated along rows of P (contiguous)
-    rows = np.zeros((3, 4, q))  # scratch: b, a1, kt
-    b, a1, kt = rows[0], rows[1], rows[2]  # b = Phi^T P[4:, :]
+    b, top, w = rows[0], rows[1], rows[2]  # top: the rows P^-[:4, :] of the prediction
+    b[:, :] = 0.0
+    top[:, :] = 0.0
+    # b = Phi^T P[4:, :], then the rows of F P = M P[:4, :] + G b (along rows of P: contiguous)
     for k in range(p):
         for col in range(4):
             v = phi[k, col]
@@ -435,65 +421,81 @@ def _joint_gn_row(y_pred, theta, mm, gg, phi, P, weight, x_tau, q_y, forgetting,
         for r in range(4):
             v = mm[j, r]
             for c in range(q):
-                a1[j, c] += v * P[r, c]
+                top[j, c] += v * P[r, c]
         for col in range(4):
             v = gg[j, col]
             for c in range(q):
-                a1[j, c] += v * b[col, c]
-    # the state block (F P F^T)_yy = a1[:, :4] M^T + (a1[:, 4:] Phi) G^T
-    small = np.zeros((4, 4, 4))  # scratch: cc, pyy, s, s_inv
-    cc, pyy, s, s_inv = small[0], small[1], small[2], small[3]
+                top[j, c] += v * b[col, c]
+    # the state block (F P F^T)_yy = top[:, :4] M^T + (top[:, 4:] Phi) G^T
+    cc, pyy, low, s = small[0], small[1], small[2], small[3]
+    cc[:, :] = 0.0
+    low[:, :] = 0.0
     for k in range(p):
         for col in range(4):
             v = phi[k, col]
             if v != 0.0:
                 for j in range(4):
-                    cc[j, col] += a1[j, 4 + k] * v
+                    cc[j, col] += top[j, 4 + k] * v
     for j in range(4):
         for c in range(4):
             acc = 0.0
             for r in range(4):
-                acc += a1[j, r] * mm[c, r] + cc[j, r] * gg[c, r]
+                acc += top[j, r] * mm[c, r] + cc[j, r] * gg[c, r]
             pyy[j, c] = acc
-    inv_f = 1.0 / forgetting
     for j in range(4):
         for c in range(4):
-            v = 0.5 * (pyy[j, c] + pyy[c, j])
-            P[j, c] = v + (q_y[j] if j == c else 0.0)
-        for k in range(p):
-            P[j, 4 + k] = a1[j, 4 + k]
-            P[4 + k, j] = a1[j, 4 + k]
-    for k in range(p):
-        for c in range(p):
-            P[4 + k, 4 + c] *= inv_f
-    # measurement update: S^-1 once (4 x 4), then K^T = S^-1 P[:4, :] row-wise (contiguous)
+            top[j, c] = 0.5 * (pyy[j, c] + pyy[c, j]) + (q_y[j] if j == c else 0.0)
+    # measurement update in square-root form: S = P^-_yy + R = L L^T, W = L^-1 P^-[:4, :]
     for j in range(4):
         for c in range(4):
-            s[j, c] = P[j, c] + weight[j, c]
-    if not _spd_inverse(s, s_inv):
+            s[j, c] = top[j, c] + weight[j, c]
+    if not _cholesky_lower(s, low):
         return False
-    # kt = S^-1 P[:4, :] (zero from the allocation)
+    e = s[0]  # s is free now: the whitened innovation L^-1 e
     for j in range(4):
-        for i in range(4):
-            v = s_inv[j, i]
-            for c in range(q):
-                kt[j, c] += v * P[i, c]
-    e0, e1, e2, e3 = x_tau[0] - y_pred[0], x_tau[1] - y_pred[1], x_tau[2] - y_pred[2], x_tau[3] - y_pred[3]
+        acc = x_tau[j] - y_pred[j]
+        for i in range(j):
+            acc -= low[j, i] * e[i]
+        e[j] = acc / low[j, j]
+        inv = 1.0 / low[j, j]
+        for c in range(q):
+            acc = top[j, c]
+            for i in range(j):
+                acc -= low[j, i] * w[i, c]
+            w[j, c] = acc * inv
+    e0, e1, e2, e3 = e[0], e[1], e[2], e[3]
+    inv_f = 1.0 / forgetting
+    n_new = q if adapt != 0 else 4  # rows whose variance changes
     for c in range(q):
-        acc = kt[0, c] * e0 + kt[1, c] * e1 + kt[2, c] * e2 + kt[3, c] * e3  # (K e)_c by symmetry of P
+        acc = w[0, c] * e0 + w[1, c] * e1 + w[2, c] * e2 + w[3, c] * e3  # (K e)_c = (W^T L^-1 e)_c
         if c < 4:
             y_out[c] = y_pred[c] + acc
+            if not abs(y_out[c]) <= y_max:  # also False for NaN
+                return False
         else:
-            th_out[c - 4] = theta[c - 4] + acc
-    for j in range(4):
-        for c in range(q):
-            a1[j, c] = P[j, c]  # a1 re-used: the top rows P[:4, :] before the update
+            th_out[c - 4] = theta[c - 4] + acc if adapt != 0 else theta[c - 4]
+            if not math.isfinite(th_out[c - 4]):
+                return False
+        if c < n_new:  # the new variance, before anything is written
+            v = (top[c, c] if c < 4 else P[c, c] * inv_f) - (w[0, c] * w[0, c] + w[1, c] * w[1, c] + w[2, c] * w[2, c] + w[3, c] * w[3, c])
+            if not (v > 0.0 and v < math.inf):
+                return False
+    # accepted: write P = P^- - W^T W (the prediction's rows and the forgetting folded in)
     for r in range(q):
-        t0, t1, t2, t3 = a1[0, r], a1[1, r], a1[2, r], a1[3, r]
-        for c in range(r, q):
-            P[r, c] -= t0 * kt[0, c] + t1 * kt[1, c] + t2 * kt[2, c] + t3 * kt[3, c]
-        for c in range(r):
-            P[r, c] = P[c, r]  # exactly symmetric (the upper triangle is final above row r)
+        t0, t1, t2, t3 = w[0, r], w[1, r], w[2, r], w[3, r]
+        if r < 4:
+            for c in range(4):
+                P[r, c] = top[r, c] - (t0 * w[0, c] + t1 * w[1, c] + t2 * w[2, c] + t3 * w[3, c])
+            for c in range(4, q):
+                P[r, c] = top[r, c] - (t0 * w[0, c] + t1 * w[1, c] + t2 * w[2, c] + t3 * w[3, c]) if adapt != 0 else 0.0
+        elif adapt != 0:
+            for c in range(4):
+                P[r, c] = top[c, r] - (t0 * w[0, c] + t1 * w[1, c] + t2 * w[2, c] + t3 * w[3, c])
+            for c in range(4, q):
+                P[r, c] = P[r, c] * inv_f - (t0 * w[0, c] + t1 * w[1, c] + t2 * w[2, c] + t3 * w[3, c])
+        else:  # frozen: the parameters' covariance stays, no cross-covariance
+            for c in range(4):
+                P[r, c] = 0.0
     return True
 
 

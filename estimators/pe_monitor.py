@@ -40,6 +40,8 @@ import numba
 import numpy as np
 import numpy.typing as npt
 
+from estimators._views import span, view
+
 __all__ = [
     "weighted_pe_integrand",
     "PEMonitor",
@@ -134,11 +136,12 @@ def _window_update_packed(pi, fmem, imem):
     """
     ptr, n_window, n_batch = imem[0], imem[1], imem[2]
     w_n = n_window * n_batch
-    samples = fmem[1 : 1 + w_n].reshape((n_window, n_batch))
-    sums = fmem[1 + w_n : 1 + w_n + n_batch]
-    mins = fmem[1 + w_n + n_batch : 1 + w_n + 2 * n_batch]
-    maxs = fmem[1 + w_n + 2 * n_batch : 1 + w_n + 3 * n_batch]
-    if not _window_update(pi, samples, ptr, sums, imem[3:], mins, maxs, fmem[0]):
+    # views without an owner (estimators._views): this runs at every wrapped env step
+    samples = view(span(fmem, 1, 1 + w_n), (n_window, n_batch))
+    sums = span(fmem, 1 + w_n, 1 + w_n + n_batch)
+    mins = span(fmem, 1 + w_n + n_batch, 1 + w_n + 2 * n_batch)
+    maxs = span(fmem, 1 + w_n + 2 * n_batch, 1 + w_n + 3 * n_batch)
+    if not _window_update(pi, samples, ptr, sums, span(imem, 3, imem.shape[0]), mins, maxs, fmem[0]):
         return False
     imem[0] = (ptr + 1) % n_window
     return True

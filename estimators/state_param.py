@@ -280,8 +280,7 @@ def _rk4_transition_row(jac, dt, m_out, g_out):
     ``G = dt (I + A/2 + A^2/6 + A^3/24)`` (the degree-4 Taylor polynomials of ``expm(J dt)`` and
     its integral), by Horner: ``X = I + A/2 (I + A/3 (I + A/4))``, ``G = dt X``, ``M = I + A X``.
     """
-    a = np.empty((2, 4, 4))
-    x, tmp = a[0], a[1]
+    x, tmp = g_out, m_out  # X is built in g_out, J X in m_out: no scratch
     for i in range(4):
         for j in range(4):
             x[i, j] = (1.0 if i == j else 0.0) + jac[i, j] * dt / 4.0
@@ -301,7 +300,9 @@ def _rk4_transition_row(jac, dt, m_out, g_out):
             for q in range(4):
                 acc += jac[i, q] * x[q, j]
             m_out[i, j] = (1.0 if i == j else 0.0) + acc * dt
-            g_out[i, j] = dt * x[i, j]
+    for i in range(4):
+        for j in range(4):
+            g_out[i, j] *= dt
 
 
 def transition_coefficients(jac: npt.ArrayLike, dt: float) -> tuple[Array, Array]:

@@ -73,8 +73,10 @@ def test_guards():
     assert P[0, 0, 0] == 0.5
 
 
-def test_joint_gauss_newton_is_a_kalman_update():
-    """The 'rpem' law's update equals a textbook augmented-state Kalman step."""
+@pytest.mark.parametrize("forgetting", [1.0, 0.995])
+def test_joint_gauss_newton_is_a_kalman_update(forgetting: float):
+    """The 'rpem' law's update equals a textbook augmented-state Kalman step (forgetting on the
+    parameter block of the prediction), and its covariance is symmetric to the last bit."""
     rng = np.random.default_rng(2)
     p = 3
     q = p + 4
@@ -89,6 +91,7 @@ def test_joint_gauss_newton_is_a_kalman_update():
     F = np.block([[mm, nn], [np.zeros((p, 4)), np.eye(p)]])
     Pm = F @ P @ F.T
     Pm[:4, :4] += qy * np.eye(4)
+    Pm[4:, 4:] /= forgetting
     H = np.hstack([np.eye(4), np.zeros((4, p))])
     S = H @ Pm @ H.T + w
     K = Pm @ H.T @ np.linalg.inv(S)
@@ -96,6 +99,24 @@ def test_joint_gauss_newton_is_a_kalman_update():
     P_post = Pm - K @ H @ Pm
     P_k = P.copy()
     y_out, th_out = np.empty(4), np.empty(p)
-    assert laws._joint_gn_row(y_pred, theta, mm, gg, phi, P_k, w, x_tau, np.full(4, qy), 1.0, y_out, th_out)
+    rows, small = np.full((3, 4, q), np.nan), np.full((4, 4, 4), np.nan)  # scratch is written before read
+    args = (y_pred, theta, mm, gg, phi, P_k, w, x_tau, np.full(4, qy), forgetting)
+    assert laws._joint_gn_row(*args, np.inf, 1, y_out, th_out, rows, small)
     np.testing.assert_allclose(np.r_[y_out, th_out], x_post, atol=1e-12)
     np.testing.assert_allclose(P_k, P_post, atol=1e-12)
+    np.testing.assert_array_equal(P_k, P_k.T)
+    # frozen (adapt = 0): the same state update, Theta and its covariance kept, no cross-covariance
+    P_f = P.copy()
+    assert laws._joint_gn_row(y_pred, theta, mm, gg, phi, P_f, w, x_tau, np.full(4, qy), forgetting, np.inf, 0, y_out, th_out, rows, small)
+    np.testing.assert_allclose(y_out, x_post[:4], atol=1e-12)
+    np.testing.assert_array_equal(th_out, theta)
+    np.testing.assert_allclose(P_f[:4, :4], P_post[:4, :4], atol=1e-12)
+    np.testing.assert_array_equal(P_f[4:, 4:], P[4:, 4:])
+    np.testing.assert_array_equal(P_f[:4, 4:], 0.0)
+    np.testing.assert_array_equal(P_f[4:, :4], 0.0)
+    # a rejected step (|y| over the bound, a non-finite measurement) leaves P as it was
+    for bound, meas in ((1e-9, x_tau), (np.inf, np.full(4, np.nan))):
+        P_r = P.copy()
+        ok = laws._joint_gn_row(y_pred, theta, mm, gg, phi, P_r, w, meas, np.full(4, qy), forgetting, bound, 1, y_out, th_out, rows, small)
+        assert not ok
+        np.testing.assert_array_equal(P_r, P)
