@@ -258,7 +258,9 @@ class CLOEWrapper(EstimatorWrapper):
         info["error"] = out[s_err]
         info["pe_level"] = out.item(i_pe)
         info["tau"] = out[s_tau]
-        return obs if self.observation_mode == "flat" else self._split_observation(obs)
+        if self.observation_mode == "flat":
+            return obs
+        return {"x_hat": obs[:4], "reference": obs[4:8], "theta_hat": obs[8:]}  # _split_observation, inlined
 
     def step(self, action: Any) -> tuple[Any, float, bool, bool, dict]:
         """Step the env and the estimator; with ``refine="episode_end"`` refine at the episode's end."""
