@@ -40,7 +40,7 @@ import gymnasium as gym
 import numpy as np
 import numpy.typing as npt
 
-from benchmarks.harness import Episode, attenuation_of, run_episode
+from benchmarks.harness import Episode, attenuation_of, run_episode, time_to_converge
 from estimators import CLOEWrapper
 from estimators.crb import CRBResult, cramer_rao_bound
 from f16_env.model import THETA_TRUE
@@ -235,8 +235,13 @@ def measure(
         :func:`score_estimate`'s entries (NaN, ``tight_ok=False`` for a terminated flight, whose
         CRB is not computed), plus ``seed``, ``n_steps``, ``terminated``, ``reason``,
         ``attenuation``, ``n_guard``, ``refine_cost`` and ``chi2_z`` (NaN without a refinement),
-        ``theta_hat``, ``theta_std``, ``crb_std`` (arrays (22,)), ``wall_s`` (the flight, s) and
-        ``crb_s`` (the CRB, s).
+        ``theta_hat``, ``theta_std``, ``crb_std`` (arrays (22,)), ``wall_s`` (the flight, s),
+        ``crb_s`` (the CRB, s) and ``t_converge_s``: the time to converge (DESIGN.md's metric) of
+        the parameters this flight determines, the first time after which every parameter with a
+        CRB under 2 % stays within 6 % of the truth (the issue's criterion for them), s; NaN if
+        one never does or there is none. With ``refine`` the last estimate is the refined one, so a
+        run whose recursive estimate never converges but whose refinement does converges at the
+        end.
     """
     holder: dict[str, Any] = {}
 
@@ -266,6 +271,11 @@ def measure(
         crb_std = crb_of_episode(ep, noise_cov=noise_cov).std[: THETA_TRUE.shape[0]]
         out.update(score_estimate(theta_hat, theta_std, crb_std), crb_std=crb_std)
     out["crb_s"] = time.perf_counter() - t0
+    out["t_converge_s"] = float("nan")
+    tight = np.isfinite(out["crb_std"]) & (100.0 * out["crb_std"] / np.abs(THETA_TRUE) < TIGHT_CRB_PCT)
+    if tight.any():  # the latest of the per-parameter times: every one stays within 6 % from then on
+        times = [time_to_converge(ep.time, ep.theta_hat[:, [k]], THETA_TRUE[[k]], TIGHT_ERR_PCT) for k in np.flatnonzero(tight)]
+        out["t_converge_s"] = float(np.max(times))  # NaN if any never converges
     return out
 
 
@@ -321,13 +331,13 @@ def format_table(rows: list[dict[str, Any]], *, refine: bool = False) -> str:
         The table, lines joined by newlines.
     """
     n = len(rows)
-    head = ["seed", "in3CRB", "tight ok (n)", "in3std", "std/CRB", "med err %", "max err %", "med CRB %",
-            "att", "guard", "end"] + (["chi2 z"] if refine else [])  # fmt: skip
+    head = ["seed", "in3CRB", "tight ok (n)", "tight converged, s", "in3std", "std/CRB", "med err %", "max err %",
+            "med CRB %", "att", "guard", "end"] + (["chi2 z"] if refine else [])  # fmt: skip
     lines = ["| " + " | ".join(head) + " |", "|" + "---|" * len(head)]
     for r in rows:
         end = f"terminated at {r['n_steps']}: {r['reason']}" if r["terminated"] else f"{r['n_steps']} steps"
         cells = [str(r["seed"]), _f(r["frac_3crb"], ".2f"), f"{'yes' if r['tight_ok'] else 'no'} ({r['n_tight']})",
-                 _f(r["frac_3std"], ".2f"), _f(r["std_over_crb"], ".2f"), _f(r["median_err_pct"], ".1f"),
+                 _f(r["t_converge_s"], ".1f"), _f(r["frac_3std"], ".2f"), _f(r["std_over_crb"], ".2f"), _f(r["median_err_pct"], ".1f"),
                  _f(r["max_err_pct"], ".0f"), _f(r["median_crb_pct"], ".1f"), _f(r["attenuation"], ".3f"),
                  str(r["n_guard"]), end] + ([_f(r["chi2_z"], ".1f")] if refine else [])  # fmt: skip
         lines.append("| " + " | ".join(cells) + " |")
@@ -335,6 +345,7 @@ def format_table(rows: list[dict[str, Any]], *, refine: bool = False) -> str:
     summary = [
         "median / count", f"{_f(_median(rows, 'frac_3crb'), '.2f')}; >=0.9: {count(lambda r: r['frac_3crb'] >= TARGET_FRACTION)}",
         f"{count(lambda r: r['tight_ok'])}",
+        f"{_f(_median(rows, 't_converge_s'), '.1f')}; never: {count(lambda r: not np.isfinite(r['t_converge_s']))}",
         f"{_f(_median(rows, 'frac_3std'), '.2f')}; >=0.9: {count(lambda r: r['frac_3std'] >= TARGET_FRACTION)}",
         f"{_f(_median(rows, 'std_over_crb'), '.2f')}; <=3: {count(lambda r: r['std_over_crb'] <= STD_OVER_CRB_MAX)}",
         _f(_median(rows, "median_err_pct"), ".1f"), _f(_median(rows, "max_err_pct"), ".0f"),

@@ -87,6 +87,10 @@ def test_frozen_truth_scores_perfectly_and_beats_zero_start():
         assert np.all(np.isfinite(r["theta_std"])) and np.all(r["theta_std"] > 0)
         assert np.all(r["crb_std"] > 0)
         assert np.isnan(r["chi2_z"]) and np.isnan(r["refine_cost"])
+    # time to converge of the flight-determined parameters: none on 5 s; the truth at once on 20 s
+    assert truth["n_tight"] == 0 and np.isnan(truth["t_converge_s"])
+    longer = bi.measure(0, seconds=20.0, training=False, theta0=THETA_TRUE)
+    assert longer["n_tight"] >= 1 and longer["t_converge_s"] == 0.0
 
 
 def test_configurations_share_the_recursive_flight():
@@ -99,6 +103,7 @@ def test_configurations_share_the_recursive_flight():
     for r in (a, b):
         assert 0.0 <= r["frac_3crb"] <= 1.0 and 0.0 <= r["frac_3std"] <= 1.0
         assert 0.0 < r["std_over_crb"] < np.inf and 0.0 <= r["attenuation"] < 1.0
+        assert np.isnan(r["t_converge_s"]) or 0.0 <= r["t_converge_s"] <= 20.0
     with pytest.raises(ValueError, match="`key` must be one of"):
         bi.run_configuration("c", [0])
 
@@ -111,7 +116,7 @@ def test_main_quick_tables_and_verdicts(capsys):
         section = out.split(f"## ({key})")[1].split("\n## ")[0]
         rows = [line.split("|")[1:-1] for line in section.splitlines() if re.match(r"^\| \d+ \|", line)]
         assert [int(r[0]) for r in rows] == [0, 1]
-        frac = np.array([[float(r[1]), float(r[3])] for r in rows])
+        frac = np.array([[float(r[1]), float(r[4])] for r in rows])
         assert np.all((frac >= 0) & (frac <= 1))
         assert section.count("**median / count**") == 1
         verdicts = re.findall(rf"^- \({key}\) (.*?): \*\*(met|partly met|not met)\*\* on (\d+)/2 seeds", out, re.M)
