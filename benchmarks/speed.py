@@ -127,6 +127,8 @@ def main(argv: Sequence[str] | None = None) -> int:
     raw_name = "F16Lateral-v0 (raw)"
     configs = {k: v for k, v in configurations().items() if args.only in k or k == raw_name}
     raw_factory = configs.pop(raw_name)
+    if not configs:
+        parser.error(f"--only {args.only!r} matches no configuration besides the raw env")
     rates: dict[str, list[float]] = {raw_name: [], **{name: [] for name in configs}}
     ratios: dict[str, list[float]] = {name: [] for name in configs}
     for _ in range(args.repeats):

@@ -4,10 +4,12 @@ The estimators keep their state in one flat buffer and take n-d views of its blo
 step. numba's ``ndarray.reshape`` checks the size and calls a helper for each view (~30 ns, about
 as long as a small matrix update), and every view takes and drops a reference to the buffer
 (atomic operations); a wrapped env step takes some 25 views. :func:`view` builds the C-contiguous
-view directly and without an owner, like ``numba.carray`` does: the caller guarantees
-``prod(shape) == a.size`` (the block layouts are fixed at construction) and that the view does
-not outlive the call that made it (it never leaves the compiled code: returned to Python it would
-not keep the buffer alive). ``tests/test_views.py`` checks the result against ``reshape``.
+view directly and without an owner, like ``numba.carray`` does. The caller guarantees
+``prod(shape) == a.size`` (the block layouts are fixed at construction) and that the source
+outlives the view: take views only of a kernel's arguments (the Python caller holds them for the
+call), never of a local temporary or allocation -- numba frees a local after its last use, and
+an owner-less view does not count as one -- and never return one to Python.
+``tests/test_views.py`` checks the result against ``reshape``.
 """
 
 from __future__ import annotations

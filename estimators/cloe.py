@@ -353,14 +353,16 @@ def _rpem_step(
     o = 2 * m_in + p
     y_pred, y_new, ytmp, x_tau, q_vec = vec[o : o + 4], vec[o + 4 : o + 8], vec[o + 8 : o + 12], vec[o + 12 : o + 16], vec[o + 16 : o + 20]
     k1, k2, k3, k4 = vec[o + 20 : o + 24], vec[o + 24 : o + 28], vec[o + 28 : o + 32], vec[o + 32 : o + 36]
+    # owned views (reshape, not estimators._views.view): they keep ``work`` alive, which numba
+    # would otherwise free after its last use while owner-less views still point into it
     o = n_vec + 7 * 16
-    mats = view(work[n_vec:o], (7, 4, 4))
+    mats = work[n_vec:o].reshape((7, 4, 4))
     jac, mm, gg, small = mats[0], mats[1], mats[2], mats[3:]
-    phi2 = view(work[o : o + 4 * p], (p, 4))
+    phi2 = work[o : o + 4 * p].reshape((p, 4))
     o += 4 * p
-    dphi = view(work[o : o + n_dphi], (n_dphi // 16, 4, 4))
+    dphi = work[o : o + n_dphi].reshape((n_dphi // 16, 4, 4))
     o += n_dphi
-    rows = view(work[o:], (3, 4, q))
+    rows = work[o:].reshape((3, 4, q))
     for i in range(n):
         yi, thi, Pi, phi = y[i], theta[i], P[i], phi_out[i]
         _basis_input(input_mode, yi, u[i], xd[i], taum[i], taui[i], K, inp)
@@ -407,7 +409,8 @@ def _rpem_step(
             q_vec[j] = q_sched * cfg[_QSHAPE + j]
         # P is written only if the step is acceptable (finite, |y| <= y_max, variances > 0)
         if _joint_gn_row(y_pred, thi, mm, gg, phi, Pi, weight, x_tau, q_vec, lam_f[i], cfg[_Y_MAX], adapt, y_new, th_new, rows, small):
-            _project_row(th_new, lo, hi)
+            if adapt != 0:  # frozen: Theta_hat stays as it is, even outside the projection's box
+                _project_row(th_new, lo, hi)
             for k in range(p):
                 thi[k] = th_new[k]
             for j in range(4):

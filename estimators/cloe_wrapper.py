@@ -13,7 +13,7 @@ from numba.core.errors import TypingError as NumbaTypingError
 
 from estimators._views import span, view
 from estimators.cases import DEFAULT_LAW, get_case, make_estimator
-from estimators.cloe import _B_E, _B_P, _B_TAUM, _B_THETA, _B_XD, _B_Y, _B_PHI, _I_N, _I_P, _I_Q, _block, _cloe_step_packed
+from estimators.cloe import _B_E, _B_P, _B_TAUM, _B_THETA, _B_XD, _B_Y, _B_PHI, _I_N, _I_P, _I_Q, _I_TAU_IN, _block, _cloe_step_packed
 from estimators.excitation import Excitation, get_excitation
 from estimators.pe_monitor import PEMonitor, _window_update_packed
 from estimators.wrapper_base import EstimatorWrapper, _divergence_reason, _pack_observation, env_noise_covariance
@@ -373,6 +373,9 @@ def _observe(imem, fmem, pe_f, pe_i, tau, wmem, obs, out):
 def _wrapper_step(imem, fmem, z_next, u, xd_next, tau_next, pe_f, pe_i, wmem, obs, out):
     """``CLOEEstimator.step`` + ``PEMonitor.update`` + :func:`_observe` for a batch of one."""
     m = tau_next.shape[0]
+    # the views below are unchecked: a wrong size must raise here, not read past an array
+    if z_next.shape[0] != 4 or u.shape[0] != 2 or xd_next.shape[0] != 4 or m != (2 if imem[_I_TAU_IN] == 1 else 4):
+        raise ValueError("info['measurement'], info['applied_action'] and info['reference'] must have 4, 2 and 4 entries")
     _cloe_step_packed(imem, fmem, view(z_next, (1, 4)), view(u, (1, 2)), view(xd_next, (1, 4)), view(tau_next, (1, m)))
     p = imem[_I_P]
     _window_update_packed(view(_block(imem, fmem, _B_PHI), (1, p, 4)), pe_f, pe_i)  # (49); a non-finite regressor is skipped

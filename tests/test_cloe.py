@@ -261,3 +261,17 @@ def test_refine_restarts_from_the_prior_mean_when_the_recursive_model_diverges()
     dof = 4 * 1501 - 26
     assert abs(cost[0] - dof) < 5 * np.sqrt(2 * dof)
     assert abs(est.theta_hat[0, 7] - THETA_TRUE[7]) < 3 * est.theta_std[0, 7]
+
+
+@pytest.mark.parametrize("law", ["rpem", "rls", "gradient"])
+def test_frozen_step_keeps_theta_even_outside_the_projection_box(law):
+    # adapt=False must not move Theta_hat: not even the projection (found by review: the
+    # square-root rpem update projected the frozen estimate)
+    est = make_estimator("E", law=law, theta_bound=1.0)
+    z0 = np.array([0.01, 0.02, 0.0, 0.0])
+    est.reset(z0[None], x_d=np.zeros((1, 4)), tau=np.zeros((1, 2)), reset_theta=True)
+    est.reset_theta(est.theta0 + 5.0)  # outside the box theta0 +- 1
+    before = est.theta_hat[0].copy()
+    for _ in range(3):
+        est.step(z0[None], u=np.zeros((1, 2)), x_d=np.zeros((1, 4)), tau=np.zeros((1, 2)), adapt=False)
+    np.testing.assert_array_equal(est.theta_hat[0], before)

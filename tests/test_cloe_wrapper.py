@@ -203,3 +203,17 @@ def test_training_false_also_skips_the_episode_end_refinement():
         assert not terminated
     assert "refine_cost" not in info
     np.testing.assert_array_equal(env.theta_hat, theta0)
+
+
+def test_a_wrongly_sized_measurement_in_info_raises():
+    # the compiled step views info's arrays without a size check of its own: it must raise
+    class Truncate(gym.Wrapper):
+        def step(self, action):
+            obs, reward, terminated, truncated, info = self.env.step(action)
+            info["measurement"] = np.zeros(5)
+            return obs, reward, terminated, truncated, info
+
+    env = CLOEWrapper(Truncate(gym.make("F16Lateral-v0")), case="E")
+    env.reset(seed=0)
+    with pytest.raises(ValueError, match="info\\['measurement'\\]"):
+        env.step(np.zeros(2, dtype=np.float32))

@@ -18,3 +18,10 @@ def test_every_configuration_steps_and_the_python_only_variant_matches_the_contr
     from estimators import cloe_wrapper
 
     assert cloe_wrapper._wrapper_step is not speed._no_step  # restored after the step
+
+
+def test_only_that_matches_nothing_is_an_error():
+    import pytest
+
+    with pytest.raises(SystemExit):
+        speed.main(["--steps", "10", "--repeats", "1", "--only", "no such configuration"])
