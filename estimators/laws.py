@@ -381,7 +381,10 @@ def bound_covariance(P: npt.ArrayLike, *, trace_max: float, floor: float = 0.0) 
     return P
 
 
-@numba.njit(cache=True)
+# fastmath "contract" only (fused multiply-adds): no reassociation, so the result does not depend on
+# the vector width and W^T W stays symmetric to the bit (FMA is commutative in its factors); NaN/inf
+# checks keep their meaning. It makes the result CPU-dependent only between FMA and non-FMA CPUs.
+@numba.njit(cache=True, fastmath={"contract"})
 def _joint_gn_row(y_pred, theta, mm, gg, phi, P, weight, x_tau, q_y, forgetting, y_max, adapt, y_out, th_out, rows, small):
     """Recursive Gauss-Newton over the model state and the parameters jointly (the ``"rpem"`` law).
 
