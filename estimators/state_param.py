@@ -280,26 +280,21 @@ def _rk4_transition_row(jac, dt, m_out, g_out):
     ``G = dt (I + A/2 + A^2/6 + A^3/24)`` (the degree-4 Taylor polynomials of ``expm(J dt)`` and
     its integral), by Horner: ``X = I + A/2 (I + A/3 (I + A/4))``, ``G = dt X``, ``M = I + A X``.
     """
-    x, tmp = g_out, m_out  # X is built in g_out, J X in m_out: no scratch
+    x, jx = g_out, m_out  # X is built in g_out, J X in m_out: no scratch
     for i in range(4):
         for j in range(4):
             x[i, j] = (1.0 if i == j else 0.0) + jac[i, j] * dt / 4.0
-    for div in (3.0, 2.0):
+    for div in (3.0, 2.0, 1.0):  # X <- I + J X dt / div; the last pass leaves M = I + J X dt
         for i in range(4):
             for j in range(4):
                 acc = 0.0
                 for q in range(4):
                     acc += jac[i, q] * x[q, j]
-                tmp[i, j] = acc
+                jx[i, j] = acc
+        last = x if div != 1.0 else m_out
         for i in range(4):
             for j in range(4):
-                x[i, j] = (1.0 if i == j else 0.0) + tmp[i, j] * dt / div
-    for i in range(4):
-        for j in range(4):
-            acc = 0.0
-            for q in range(4):
-                acc += jac[i, q] * x[q, j]
-            m_out[i, j] = (1.0 if i == j else 0.0) + acc * dt
+                last[i, j] = (1.0 if i == j else 0.0) + jx[i, j] * dt / div
     for i in range(4):
         for j in range(4):
             g_out[i, j] *= dt
