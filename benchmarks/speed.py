@@ -32,7 +32,7 @@ def _wrapped(factory: Callable[[gym.Env], gym.Env]) -> Callable[[], gym.Env]:
 
 
 @numba.njit(cache=True)
-def _no_step(imem, fmem, z, u, x_d, tau, pe_f, pe_i, wmem, obs, out):  # same arguments, no work
+def _no_step(imem, fmem, z, u, x_d, time, tau_table, training, pe_f, pe_i, wmem, obs, out):  # same arguments, no work
     return 0
 
 

@@ -9,7 +9,9 @@ view directly and without an owner, like ``numba.carray`` does. The caller guara
 outlives the view: take views only of a kernel's arguments (the Python caller holds them for the
 call), never of a local temporary or allocation -- numba frees a local after its last use, and
 an owner-less view does not count as one -- and never return one to Python.
-``tests/test_views.py`` checks the result against ``reshape``.
+:func:`unowned` is the array itself without its owner: a kernel calls it on its arguments once, so
+that passing them on to the functions it calls (each a reference taken and dropped, atomically)
+costs nothing. ``tests/test_views.py`` checks the results against ``reshape`` and slicing.
 """
 
 from __future__ import annotations
@@ -19,7 +21,7 @@ from numba.core.imputils import impl_ret_untracked
 from numba.extending import intrinsic
 from numba.np.arrayobj import make_array, populate_array
 
-__all__ = ["view", "span"]
+__all__ = ["view", "span", "unowned"]
 
 
 @intrinsic
@@ -66,3 +68,21 @@ def span(typingctx, a, start, stop):  # type: ignore[no-untyped-def]
         return impl_ret_untracked(context, builder, signature.return_type, out._getvalue())
 
     return result(a, start, stop), codegen
+
+
+@intrinsic
+def unowned(typingctx, a):  # type: ignore[no-untyped-def]
+    """``a`` (C-contiguous, any ndim) without an owner (see :func:`view`): for a kernel's own arguments."""
+    if not isinstance(a, types.Array) or a.layout != "C":
+        return None
+    result = types.Array(a.dtype, a.ndim, "C")
+
+    def codegen(context, builder, signature, args):  # type: ignore[no-untyped-def]
+        source = make_array(signature.args[0])(context, builder, args[0])
+        shape = cgutils.unpack_tuple(builder, source.shape, a.ndim)
+        strides = cgutils.unpack_tuple(builder, source.strides, a.ndim)
+        out = make_array(signature.return_type)(context, builder)
+        populate_array(out, data=source.data, shape=shape, strides=strides, itemsize=source.itemsize, meminfo=None)
+        return impl_ret_untracked(context, builder, signature.return_type, out._getvalue())
+
+    return result(a), codegen

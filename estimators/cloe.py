@@ -46,7 +46,7 @@ import numba
 import numpy as np
 import numpy.typing as npt
 
-from estimators._views import span, view
+from estimators._views import span, unowned, view
 from estimators.laws import (
     LAW_NAMES,
     refine_output_error,
@@ -87,25 +87,38 @@ _I_BCODE, _I_TAU_IN, _I_N, _I_P, _I_Q, _I_R, _I_M, _I_OFFSETS = 5, 6, 7, 8, 9, 1
 _BLOCK_NAMES: Final = (
     "cfg", "g_sign", "gamma", "noise_cov", "winv", "lo", "hi", "K", "reset_times",
     "y", "theta", "h", "P", "free", "l", "t", "lam_f", "e", "phi",
-    "xd", "taum", "taui", "taum_next", "u0", "taui_k",
+    "xd", "taum", "taui", "taum_next", "u0", "taui_k", "scratch",
 )  # fmt: skip
 (_B_CFG, _B_GSIGN, _B_GAMMA, _B_R, _B_WINV, _B_LO, _B_HI, _B_K, _B_RESET, _B_Y, _B_THETA, _B_H, _B_P, _B_FREE,
  _B_L, _B_T, _B_LAMF, _B_E, _B_PHI, _B_XD, _B_TAUM, _B_TAUI, _B_TAUM_NEXT, _B_U0,
- _B_TAUI_K) = range(len(_BLOCK_NAMES))  # fmt: skip
+ _B_TAUI_K, _B_SCRATCH) = range(len(_BLOCK_NAMES))  # fmt: skip
 
 
 def _input_width(input_source: str) -> int:
     return {"applied": 2, "model": 2, "reference": 4, "none": 4}[input_source]
 
 
-def _memory_blocks(n: int, p: int, q: int, r: int) -> tuple[tuple[str, tuple[int, ...]], ...]:
-    """(name, shape) of each float block of the estimator's memory, in the order of ``_BLOCK_NAMES``."""
+def _scratch_size(p: int, q: int, m_in: int, bcode: int) -> int:
+    """Length of the kernels' scratch block: the larger of :func:`_rpem_step`'s and :func:`_filter_law_step`'s."""
+    rpem = 2 * m_in + p + 9 * 4 + 7 * 16 + 4 * p + (16 * p if bcode != 0 else 0) + 3 * 4 * q
+    filter_law = m_in + 4 * p + 2 * p + 4 * 4 + 4 * p + 16 + p * p + 2 * 4
+    return max(rpem, filter_law)
+
+
+def _memory_blocks(n: int, p: int, q: int, r: int, scratch: int) -> tuple[tuple[str, tuple[int, ...]], ...]:
+    """(name, shape) of each float block of the estimator's memory, in the order of ``_BLOCK_NAMES``.
+
+    ``scratch`` is the kernels' work space (no state: rewritten by every row of every step). It
+    lives in the memory rather than being allocated per step so that its views are owner-less
+    (:mod:`estimators._views`): slices of a local allocation carry a reference count, and
+    numba's atomic increments and decrements of it took a fifth of the step.
+    """
     shapes = {
         "cfg": (_QSHAPE + 4,), "g_sign": (1,), "gamma": (p,), "noise_cov": (4, 4), "winv": (4, 4), "lo": (p,),
         "hi": (p,), "K": (2, 4), "reset_times": (r,), "y": (n, 4), "theta": (n, p), "h": (n, p, 4),
         "P": (n, q, q), "free": (n, 4), "l": (n, 4), "t": (n,), "lam_f": (n,), "e": (n, 4),
         "phi": (n, p, 4), "xd": (n, 4), "taum": (n, 4), "taui": (n, 2), "taum_next": (n, 4),
-        "u0": (n, 2), "taui_k": (n, 2),
+        "u0": (n, 2), "taui_k": (n, 2), "scratch": (scratch,),
     }  # fmt: skip
     return tuple((name, shapes[name]) for name in _BLOCK_NAMES)
 
@@ -172,26 +185,25 @@ def _rhs(phi, theta, out):
 def _filter_law_step(
     bcode, g_sign, icfg, cfg, gamma, weight, winv, lo, hi, K, reset_times,
     y, theta, h, P, free, lfilt, t, lam_f, n_guard, e_out, phi_out,
-    z_next, u, xd, taum, taui, taum_next,
+    z_next, u, xd, taum, taui, taum_next, work,
 ):  # fmt: skip
-    """One step of every row with the filter regressor h of eq. (14): the gradient and rls laws."""
+    """One step of every row with the filter regressor h of eq. (14): the gradient and rls laws.
+
+    ``work`` is the scratch block (:func:`_scratch_size`), carved into owner-less views.
+    """
     n, p = theta.shape
     input_mode, law, track_info, adapt = icfg[0], icfg[2], icfg[3], icfg[4]
     dt, lam = cfg[_DT], cfg[_LAM]
     m_in = u.shape[1] if input_mode == 0 else (K.shape[0] if input_mode == 1 else 4)
-    inp = np.empty(m_in)
-    h_new = np.empty((p, 4))
-    th_new = np.empty(p)
-    dth = np.empty(p)
-    y_pred = np.empty(4)
-    y_new = np.empty(4)
-    x_tau = np.empty(4)
-    e = np.empty(4)
-    ph = np.empty((p, 4))
-    ss = np.empty((4, 4))
-    p_old = np.empty((p, p))
-    l_new = np.empty(4)
-    free_new = np.empty(4)
+    inp, o = span(work, 0, m_in), m_in
+    h_new, o = view(span(work, o, o + 4 * p), (p, 4)), o + 4 * p
+    th_new, dth, o = span(work, o, o + p), span(work, o + p, o + 2 * p), o + 2 * p
+    y_pred, y_new, x_tau, e = span(work, o, o + 4), span(work, o + 4, o + 8), span(work, o + 8, o + 12), span(work, o + 12, o + 16)
+    o += 16
+    ph, o = view(span(work, o, o + 4 * p), (p, 4)), o + 4 * p
+    ss, o = view(span(work, o, o + 16), (4, 4)), o + 16
+    p_old, o = view(span(work, o, o + p * p), (p, p)), o + p * p
+    l_new, free_new = span(work, o, o + 4), span(work, o + 4, o + 8)
     a, b, c = _filter_coefficients(lam, dt)
     for i in range(n):
         yi, thi, hi_, Pi = y[i], theta[i], h[i], P[i]
@@ -333,36 +345,33 @@ def _model_jacobian(bcode, y, inp, theta, g_sign, dphi, jac):
 def _rpem_step(
     bcode, g_sign, icfg, cfg, weight, lo, hi, K, reset_times,
     y, theta, P, t, lam_f, n_guard, e_out, phi_out,
-    z_next, u, xd, taum, taui, taum_next,
+    z_next, u, xd, taum, taui, taum_next, work,
 ):  # fmt: skip
     """One step of every row with the sensitivity regressor: the ``"rpem"`` law.
 
     RK4 of (6) with the basis input held, the transition ``M, G`` of the sensitivity
-    ``dS/dt = J S + Phi^T``, then the joint Gauss-Newton step over ``(y, Theta)``.
+    ``dS/dt = J S + Phi^T``, then the joint Gauss-Newton step over ``(y, Theta)``. ``work`` is
+    the scratch block (:func:`_scratch_size`), carved into owner-less views.
     """
     n, p = theta.shape
     q = p + 4
     input_mode, adapt = icfg[0], icfg[4]
     dt = cfg[_DT]
     m_in = u.shape[1] if input_mode == 0 else (K.shape[0] if input_mode == 1 else 4)
-    # scratch: one allocation, sliced (a 1-D slice or an integer index is free, an array is not)
     n_vec, n_dphi = 2 * m_in + p + 9 * 4, (p if bcode != 0 else 0) * 16
-    work = np.empty(n_vec + 7 * 16 + 4 * p + n_dphi + 3 * 4 * q)
-    vec = work[:n_vec]
+    vec = span(work, 0, n_vec)
     inp, inp2, th_new = vec[:m_in], vec[m_in : 2 * m_in], vec[2 * m_in : 2 * m_in + p]
     o = 2 * m_in + p
     y_pred, y_new, ytmp, x_tau, q_vec = vec[o : o + 4], vec[o + 4 : o + 8], vec[o + 8 : o + 12], vec[o + 12 : o + 16], vec[o + 16 : o + 20]
     k1, k2, k3, k4 = vec[o + 20 : o + 24], vec[o + 24 : o + 28], vec[o + 28 : o + 32], vec[o + 32 : o + 36]
-    # owned views (reshape, not estimators._views.view): they keep ``work`` alive, which numba
-    # would otherwise free after its last use while owner-less views still point into it
     o = n_vec + 7 * 16
-    mats = work[n_vec:o].reshape((7, 4, 4))
+    mats = view(span(work, n_vec, o), (7, 4, 4))
     jac, mm, gg, small = mats[0], mats[1], mats[2], mats[3:]
-    phi2 = work[o : o + 4 * p].reshape((p, 4))
+    phi2 = view(span(work, o, o + 4 * p), (p, 4))
     o += 4 * p
-    dphi = work[o : o + n_dphi].reshape((n_dphi // 16, 4, 4))
+    dphi = view(span(work, o, o + n_dphi), (n_dphi // 16, 4, 4))
     o += n_dphi
-    rows = work[o:].reshape((3, 4, q))
+    rows = view(span(work, o, o + 12 * q), (3, 4, q))
     for i in range(n):
         yi, thi, Pi, phi = y[i], theta[i], P[i], phi_out[i]
         _basis_input(input_mode, yi, u[i], xd[i], taum[i], taui[i], K, inp)
@@ -439,6 +448,7 @@ def _cloe_step_packed(imem, fmem, z_next, u, xd_next, tau_next):
     ``tau_next`` (the excitation at ``t_{k+1}``) and ``xd_next`` (the reference at ``t_{k+1}``,
     kept for the next step) may be the estimator's own blocks (unchanged).
     """
+    imem, fmem = unowned(imem), unowned(fmem)  # every block view below is owner-less too
     n, p, q, r = imem[_I_N], imem[_I_P], imem[_I_Q], imem[_I_R]
     taum, taui, taum_next = view(_block(imem, fmem, _B_TAUM), (n, 4)), view(_block(imem, fmem, _B_TAUI), (n, 2)), view(_block(imem, fmem, _B_TAUM_NEXT), (n, 4))
     taui_k = view(_block(imem, fmem, _B_TAUI_K), (n, 2))
@@ -456,11 +466,11 @@ def _cloe_step_packed(imem, fmem, z_next, u, xd_next, tau_next):
     y, theta = view(_block(imem, fmem, _B_Y), (n, 4)), view(_block(imem, fmem, _B_THETA), (n, p))
     P, t, lam_f = view(_block(imem, fmem, _B_P), (n, q, q)), _block(imem, fmem, _B_T), _block(imem, fmem, _B_LAMF)
     n_guard, e_out = span(imem, imem.shape[0] - n, imem.shape[0]), view(_block(imem, fmem, _B_E), (n, 4))
-    phi = view(_block(imem, fmem, _B_PHI), (n, p, 4))
+    phi, scratch = view(_block(imem, fmem, _B_PHI), (n, p, 4)), _block(imem, fmem, _B_SCRATCH)
     if icfg[2] == 2:
         _rpem_step(
             bcode, g_sign, icfg, cfg, weight, lo, hi, K, reset_times, y, theta, P, t, lam_f, n_guard, e_out, phi,
-            z_next, u, xd, taum, taui_use, taum_next,
+            z_next, u, xd, taum, taui_use, taum_next, scratch,
         )  # fmt: skip
     else:
         _filter_law_step(
@@ -468,7 +478,7 @@ def _cloe_step_packed(imem, fmem, z_next, u, xd_next, tau_next):
             view(_block(imem, fmem, _B_WINV), (4, 4)), lo, hi, K, reset_times, y, theta,
             view(_block(imem, fmem, _B_H), (n, p, 4)), P, view(_block(imem, fmem, _B_FREE), (n, 4)),
             view(_block(imem, fmem, _B_L), (n, 4)), t, lam_f, n_guard, e_out, phi,
-            z_next, u, xd, taum, taui_use, taum_next,
+            z_next, u, xd, taum, taui_use, taum_next, scratch,
         )  # fmt: skip
     taum[:] = taum_next
     xd[:] = xd_next
@@ -690,7 +700,8 @@ class CLOEEstimator:
         self._q = p + 4 if law == "rpem" else p  # size of the covariance
         # One float and one int buffer hold every array of the kernel (as views): a compiled call
         # costs ~0.1 us per array argument, and the kernel had 30.
-        blocks = _memory_blocks(n, p, self._q, self.reset_times.shape[0])
+        scratch = _scratch_size(p, self._q, _input_width(input_source), self._bcode)
+        blocks = _memory_blocks(n, p, self._q, self.reset_times.shape[0], scratch)
         offsets = np.cumsum([0] + [math.prod(shape) for _, shape in blocks])
         self._fmem = np.zeros(int(offsets[-1]))
         self._imem = np.zeros(_I_OFFSETS + len(blocks) + 1 + n, dtype=np.int64)

@@ -11,9 +11,9 @@ import numba
 import numpy as np
 from numba.core.errors import TypingError as NumbaTypingError
 
-from estimators._views import span, view
+from estimators._views import span, unowned, view
 from estimators.cases import DEFAULT_LAW, get_case, make_estimator
-from estimators.cloe import _B_E, _B_P, _B_TAUM, _B_THETA, _B_XD, _B_Y, _B_PHI, _I_N, _I_P, _I_Q, _I_TAU_IN, _block, _cloe_step_packed
+from estimators.cloe import _B_E, _B_P, _B_PHI, _B_TAUI, _B_TAUM, _B_THETA, _B_XD, _B_Y, _I_P, _I_Q, _I_TAU_IN, _block, _cloe_step_packed
 from estimators.excitation import Excitation, get_excitation
 from estimators.pe_monitor import PEMonitor, _window_update_packed
 from estimators.wrapper_base import EstimatorWrapper, _divergence_reason, _pack_observation, env_noise_covariance
@@ -144,9 +144,9 @@ class CLOEWrapper(EstimatorWrapper):
         self._limits = np.asarray(base.action_limits, dtype=float)
         self._pe = PEMonitor(1, estimator.n_params, window=pe_window, dt=base.dt, n_out=4, store_regressor=False)
         self._tau_table = TabulatedSignal(self._excitation, base.dt)
-        self._tau = np.zeros(preset.tau_dim)
         p = estimator.n_params
-        self._wmem = np.concatenate([self._high, np.zeros(4 + p)])  # box, last finite x_hat / theta_hat
+        # the compiled step's own memory (layout at _wrapper_step)
+        self._wmem = np.concatenate([np.zeros(2), self._limits, [0.0, base.dt], self._high, np.zeros(4 + p)])
         self._n_out = 9 + 2 * p + preset.tau_dim
         self._n_obs = 8 + p
         self._out_slices = (slice(0, 4), slice(4, 4 + p), slice(4 + p, 4 + 2 * p), slice(4 + 2 * p, 8 + 2 * p), 8 + 2 * p, slice(9 + 2 * p, None))
@@ -194,16 +194,22 @@ class CLOEWrapper(EstimatorWrapper):
     def _reset_estimator(self, info: dict, *, reset_parameters: bool) -> None:
         self._excitation.reset(self.env.unwrapped.np_random)
         self._tau_table.clear()
-        self._tau = self._tau_at(info)
-        self.estimator.reset(
-            info["measurement"][None], x_d=info["reference"][None], tau=self._tau[None], reset_theta=reset_parameters
-        )
+        tau = self._tau_at(info)
+        self.estimator.reset(info["measurement"][None], x_d=info["reference"][None], tau=tau[None], reset_theta=reset_parameters)
+        if self._tau_on_input:
+            self._wmem[:2] = tau / self._limits  # added to the next action (_excited_action)
         self._pe.reset()
 
     def _tau_at(self, info: dict) -> np.ndarray:
-        # The excitation is tabulated on the env's grid: a closed-form multi-sine per step costs
-        # more than the rest of the wrapper.
-        return self._tau_table.at(int(round(info["time"] / self._tau_table.dt)))
+        """The excitation at ``info["time"]``; tabulates the next chunk when needed.
+
+        The excitation is tabulated on the env's grid (a closed-form multi-sine per step costs
+        more than the rest of the wrapper); the compiled step reads the table itself.
+        """
+        table = self._tau_table
+        tau = table.at(int(round(info["time"] / table.dt)))
+        self._wmem[4] = table._start
+        return tau
 
     def _env_action(self, action: Any) -> Any:
         if not self._tau_on_input:
@@ -216,27 +222,27 @@ class CLOEWrapper(EstimatorWrapper):
                 return action  # let the env raise its own clear error
             if action.shape != (2,):
                 return action
-        return _excited_action(action, self._tau, self._limits)
+        return _excited_action(action, self._wmem)
 
     def _update_estimator(self, info: dict) -> None:
         self._estimate(info)  # the base class's hook; this wrapper fuses it with the observation
 
     def _estimate(self, info: dict) -> tuple[Any, int]:
         """Absorb one env step and build the observation; returns it and the divergence status."""
-        # One compiled call: the estimator's step, the PE window and the observation. The table
-        # lookup of TabulatedSignal.at is inlined: this runs at every env step.
-        table = self._tau_table
-        k = int(round(info["time"] / table.dt)) - table._start
-        self._tau = tau = table._values[k] if 0 <= k < len(table._values) else self._tau_at(info)
+        # One compiled call: the excitation's table lookup, the estimator's step, the PE window
+        # and the observation (this runs at every env step).
         est, pe = self.estimator, self._pe
-        est._icfg[4] = self.training
         obs, out = np.empty(self._n_obs, dtype=np.float32), np.empty(self._n_out)
-        z, u, x_d = info["measurement"], info["applied_action"], info["reference"]
+        z, u, x_d, time = info["measurement"], info["applied_action"], info["reference"], info["time"]
+        args = (self._tau_table._values, self.training, pe._fmem, pe._imem, self._wmem, obs, out)
         try:
-            status = _wrapper_step(est._imem, est._fmem, z, u, x_d, tau, pe._fmem, pe._imem, self._wmem, obs, out)
+            status = _wrapper_step(est._imem, est._fmem, z, u, x_d, time, *args)
         except (TypeError, NumbaTypingError):  # not the env's own float64 arrays
             z, u, x_d = (np.ascontiguousarray(v, dtype=np.float64) for v in (z, u, x_d))
-            status = _wrapper_step(est._imem, est._fmem, z, u, x_d, tau, pe._fmem, pe._imem, self._wmem, obs, out)
+            status = _wrapper_step(est._imem, est._fmem, z, u, x_d, float(time), *args)
+        if status < 0:  # the table ends before this step: tabulate the next chunk (nothing has changed)
+            self._tau_at(info)
+            status = _wrapper_step(est._imem, est._fmem, z, u, x_d, float(time), self._tau_table._values, *args[1:])
         if est.record:
             est._append(np.asarray(z, dtype=np.float64)[None], np.asarray(u, dtype=np.float64)[None])
         return self._publish(info, obs, out), status
@@ -244,7 +250,7 @@ class CLOEWrapper(EstimatorWrapper):
     def _finish(self, info: dict) -> tuple[Any, str]:
         est, pe = self.estimator, self._pe
         obs, out = np.empty(self._n_obs, dtype=np.float32), np.empty(self._n_out)
-        status = _observe(est._imem, est._fmem, pe._fmem, pe._imem, self._tau, self._wmem, obs, out)
+        status = _observe(est._imem, est._fmem, pe._fmem, pe._imem, self._wmem, obs, out)
         return self._publish(info, obs, out), _divergence_reason(status)
 
     def _publish(self, info: dict, obs: np.ndarray, out: np.ndarray) -> Any:
@@ -266,7 +272,7 @@ class CLOEWrapper(EstimatorWrapper):
         """Step the env and the estimator; with ``refine="episode_end"`` refine at the episode's end."""
         # The base class's step with its hooks inlined (the hot path of every wrapped env step).
         if self._tau_on_input and type(action) is np.ndarray and action.shape == (2,):
-            action = _excited_action(action, self._tau, self._limits)
+            action = _excited_action(action, self._wmem)
         else:
             action = self._env_action(action)
         _, reward, terminated, truncated, info = self.env.step(action)
@@ -320,20 +326,27 @@ class CLOEWrapper(EstimatorWrapper):
 # ---- the wrapper's step in one compiled call (batch of one) ----------------------------------
 # ``out`` (float64, a fresh array per step, its slices become the info entries):
 # [x_hat (4), theta_hat (p), theta_std (p), error (4), pe_level (1), tau (m)].
-# ``wmem``: [high of the observation box (8 + p), last finite x_hat (4), last finite theta_hat (p)].
+# ``wmem``: [tau of the next action in action units (2), action limits (2, deg), first step and
+# dt of the excitation table (2), high of the observation box (8 + p), last finite x_hat (4),
+# last finite theta_hat (p)].
+_W_BOX: Final = 6
 
 
 @numba.njit(cache=True)
-def _observe(imem, fmem, pe_f, pe_i, tau, wmem, obs, out):
+def _observe(imem, fmem, pe_f, pe_i, wmem, obs, out):
     """Fill ``obs`` (float32, clipped to the box) and ``out`` from the estimator's memory.
 
     Returns 0, or 1 (2) when ``x_hat`` (``theta_hat``) was not finite: the last finite one is
     returned instead.
     """
+    imem, fmem, pe_f, pe_i, wmem = unowned(imem), unowned(fmem), unowned(pe_f), unowned(pe_i), unowned(wmem)
+    obs, out = unowned(obs), unowned(out)  # owner-less (estimators._views): passed on for free
     p, q = imem[_I_P], imem[_I_Q]
     y, taum = _block(imem, fmem, _B_Y), _block(imem, fmem, _B_TAUM)
     theta, err, xd = _block(imem, fmem, _B_THETA), _block(imem, fmem, _B_E), _block(imem, fmem, _B_XD)
+    tau = _block(imem, fmem, _B_TAUI) if imem[_I_TAU_IN] == 1 else taum  # the excitation of this step
     n_obs = 8 + p
+    last = _W_BOX + n_obs  # last finite x_hat, then theta_hat
     for j in range(4):
         out[j] = y[j] - taum[j]  # (25)
     for k in range(p):
@@ -347,12 +360,12 @@ def _observe(imem, fmem, pe_f, pe_i, tau, wmem, obs, out):
             bad_theta = True
     for j in range(4):  # keep the last finite estimate
         if bad_x:
-            out[j] = wmem[n_obs + j]
-        wmem[n_obs + j] = out[j]
+            out[j] = wmem[last + j]
+        wmem[last + j] = out[j]
     for k in range(p):
         if bad_theta:
-            out[4 + k] = wmem[n_obs + 4 + k]
-        wmem[n_obs + 4 + k] = out[4 + k]
+            out[4 + k] = wmem[last + 4 + k]
+        wmem[last + 4 + k] = out[4 + k]
     if imem[2] >= 1:  # least-squares laws: theta_std = sqrt(diag(P_Theta)), capped as CLOEEstimator.theta_std
         P = _block(imem, fmem, _B_P)
         off = q - p
@@ -365,26 +378,41 @@ def _observe(imem, fmem, pe_f, pe_i, tau, wmem, obs, out):
     out[8 + 2 * p] = pe_f[1 + w_n]  # the window sum of row 0
     for j in range(tau.shape[0]):
         out[9 + 2 * p + j] = tau[j]
-    _pack_observation(span(out, 0, 4), span(xd, 0, 4), span(out, 4, 4 + p), span(wmem, 0, n_obs), obs)  # finite by now
+    _pack_observation(span(out, 0, 4), span(xd, 0, 4), span(out, 4, 4 + p), span(wmem, _W_BOX, last), obs)  # finite by now
     return 1 if bad_x else (2 if bad_theta else 0)
 
 
 @numba.njit(cache=True)
-def _wrapper_step(imem, fmem, z_next, u, xd_next, tau_next, pe_f, pe_i, wmem, obs, out):
-    """``CLOEEstimator.step`` + ``PEMonitor.update`` + :func:`_observe` for a batch of one."""
-    m = tau_next.shape[0]
+def _wrapper_step(imem, fmem, z_next, u, xd_next, time, tau_table, training, pe_f, pe_i, wmem, obs, out):
+    """The excitation at ``time`` + ``CLOEEstimator.step`` + ``PEMonitor.update`` + :func:`_observe`.
+
+    Returns :func:`_observe`'s status, or -1 (before anything changed) when ``tau_table`` (the
+    excitation from step ``wmem[4]`` on, every ``wmem[5]`` s) does not reach ``time``.
+    """
+    imem, fmem, pe_f, pe_i, wmem = unowned(imem), unowned(fmem), unowned(pe_f), unowned(pe_i), unowned(wmem)
+    obs, out = unowned(obs), unowned(out)  # owner-less (estimators._views): passed on for free
+    k = int(math.floor(time / wmem[5] + 0.5)) - int(wmem[4])  # the step index, as round(time / dt)
+    if not 0 <= k < tau_table.shape[0]:
+        return -1
+    m = tau_table.shape[1]
+    tau_in = imem[_I_TAU_IN] == 1
     # the views below are unchecked: a wrong size must raise here, not read past an array
-    if z_next.shape[0] != 4 or u.shape[0] != 2 or xd_next.shape[0] != 4 or m != (2 if imem[_I_TAU_IN] == 1 else 4):
+    if z_next.shape[0] != 4 or u.shape[0] != 2 or xd_next.shape[0] != 4 or m != (2 if tau_in else 4):
         raise ValueError("info['measurement'], info['applied_action'] and info['reference'] must have 4, 2 and 4 entries")
+    tau_next = span(view(tau_table, (tau_table.shape[0] * m,)), k * m, k * m + m)
+    imem[4] = 1 if training else 0  # adapt (icfg)
     _cloe_step_packed(imem, fmem, view(z_next, (1, 4)), view(u, (1, 2)), view(xd_next, (1, 4)), view(tau_next, (1, m)))
+    if tau_in:  # eq. (48): tau is added to the next action, in action units
+        for j in range(2):
+            wmem[j] = tau_next[j] / wmem[2 + j]
     p = imem[_I_P]
     _window_update_packed(view(_block(imem, fmem, _B_PHI), (1, p, 4)), pe_f, pe_i)  # (49); a non-finite regressor is skipped
-    return _observe(imem, fmem, pe_f, pe_i, tau_next, wmem, obs, out)
+    return _observe(imem, fmem, pe_f, pe_i, wmem, obs, out)
 
 
 @numba.njit(cache=True)
-def _excited_action(action, tau, limits):
-    """eq. (48): the agent's action clipped to [-1, 1] plus ``tau`` (deg) in action units; NaN passes."""
+def _excited_action(action, wmem):
+    """eq. (48): the agent's action clipped to [-1, 1] plus tau (``wmem[:2]``, in action units); NaN passes."""
     out = np.empty(2)
     for j in range(2):
         v = action[j]
@@ -392,5 +420,5 @@ def _excited_action(action, tau, limits):
             v = 1.0
         elif v < -1.0:
             v = -1.0
-        out[j] = v + tau[j] / limits[j]
+        out[j] = v + wmem[j]
     return out

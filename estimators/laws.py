@@ -384,6 +384,9 @@ def bound_covariance(P: npt.ArrayLike, *, trace_max: float, floor: float = 0.0) 
 # fastmath "contract" only (fused multiply-adds): no reassociation, so the result does not depend on
 # the vector width and W^T W stays symmetric to the bit (FMA is commutative in its factors); NaN/inf
 # checks keep their meaning. It makes the result CPU-dependent only between FMA and non-FMA CPUs.
+# Inner loops run from 0 (``range(p)`` with ``4 + c``, not ``range(4, q)``): numba cannot prove an
+# index from ``range(start, stop)`` non-negative, and the wrap-around of negative indices it then
+# emits stops LLVM's vectoriser (measured: this step 1.5x faster, bit-identical output).
 @numba.njit(cache=True, fastmath={"contract"})
 def _joint_gn_row(y_pred, theta, mm, gg, phi, P, weight, x_tau, q_y, forgetting, y_max, adapt, y_out, th_out, rows, small):
     """Recursive Gauss-Newton over the model state and the parameters jointly (the ``"rpem"`` law).
@@ -489,13 +492,13 @@ def _joint_gn_row(y_pred, theta, mm, gg, phi, P, weight, x_tau, q_y, forgetting,
         if r < 4:
             for c in range(4):
                 P[r, c] = top[r, c] - (t0 * w[0, c] + t1 * w[1, c] + t2 * w[2, c] + t3 * w[3, c])
-            for c in range(4, q):
-                P[r, c] = top[r, c] - (t0 * w[0, c] + t1 * w[1, c] + t2 * w[2, c] + t3 * w[3, c]) if adapt != 0 else 0.0
+            for c in range(p):  # from 0 with an offset: a loop from 4 is not vectorised (see below)
+                P[r, 4 + c] = top[r, 4 + c] - (t0 * w[0, 4 + c] + t1 * w[1, 4 + c] + t2 * w[2, 4 + c] + t3 * w[3, 4 + c]) if adapt != 0 else 0.0
         elif adapt != 0:
             for c in range(4):
                 P[r, c] = top[c, r] - (t0 * w[0, c] + t1 * w[1, c] + t2 * w[2, c] + t3 * w[3, c])
-            for c in range(4, q):
-                P[r, c] = P[r, c] * inv_f - (t0 * w[0, c] + t1 * w[1, c] + t2 * w[2, c] + t3 * w[3, c])
+            for c in range(p):
+                P[r, 4 + c] = P[r, 4 + c] * inv_f - (t0 * w[0, 4 + c] + t1 * w[1, 4 + c] + t2 * w[2, 4 + c] + t3 * w[3, 4 + c])
         else:  # frozen: the parameters' covariance stays, no cross-covariance
             for c in range(4):
                 P[r, c] = 0.0

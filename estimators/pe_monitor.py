@@ -40,7 +40,7 @@ import numba
 import numpy as np
 import numpy.typing as npt
 
-from estimators._views import span, view
+from estimators._views import span, unowned, view
 
 __all__ = [
     "weighted_pe_integrand",
@@ -134,6 +134,7 @@ def _window_update_packed(pi, fmem, imem):
     bool
         False (nothing changed) if ``pi`` is not finite.
     """
+    fmem, imem = unowned(fmem), unowned(imem)
     ptr, n_window, n_batch = imem[0], imem[1], imem[2]
     w_n = n_window * n_batch
     # views without an owner (estimators._views): this runs at every wrapped env step

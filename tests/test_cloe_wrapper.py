@@ -49,6 +49,23 @@ def test_case_e_adds_tau_to_the_action():
     assert np.abs(info["applied_action"]).max() > 0.1  # the excitation is really there
 
 
+def test_tau_follows_the_excitation_across_the_table_chunks():
+    # the compiled step reads tau from a table of 1000 steps; past its end the wrapper refills it
+    env = make(case="E")
+    obs, _ = env.reset(seed=1)
+    chunk, policy = env._tau_table.chunk, LQRPolicy()
+    limits = env.unwrapped.action_limits
+    previous = env.excitation(0.0)
+    for _ in range(chunk + 2):
+        action = policy.predict(obs)[0]
+        obs, _, terminated, truncated, info = env.step(action)
+        assert not (terminated or truncated)
+        np.testing.assert_allclose(info["tau"], env.excitation(info["time"]), atol=1e-12)
+        np.testing.assert_allclose(info["applied_action"], np.clip(action + previous / limits, -1, 1) * limits, atol=1e-9)
+        previous = info["tau"]
+    assert env._tau_table._start == chunk  # the second chunk was tabulated
+
+
 def test_theta_hat_persists_across_reset_unless_asked():
     env = make(case="E")
     _, info = fly(env, 200, seed=0)

@@ -1,4 +1,4 @@
-"""Tests of estimators._views.view: the unchecked reshape equals ndarray.reshape and shares memory."""
+"""Tests of estimators._views: ``view``/``span`` equal reshape/slicing, ``unowned`` is the array; all share memory."""
 
 from __future__ import annotations
 
@@ -6,7 +6,7 @@ import numba
 import numpy as np
 import pytest
 
-from estimators._views import view
+from estimators._views import span, unowned, view
 
 
 @numba.njit(cache=True)
@@ -34,6 +34,37 @@ def test_view_refuses_a_non_contiguous_array() -> None:
     @numba.njit
     def strided(buf):
         return view(buf[::2], (2, 2))
+
+    with pytest.raises(numba.core.errors.TypingError):
+        strided(np.arange(8.0))
+
+
+@numba.njit(cache=True)
+def _unowned_of(mat, vec):
+    m, v = unowned(mat), unowned(vec)
+    m[1, 2] = -1.0  # writes through
+    s = span(v, 1, 3)
+    s[0] = -2.0
+    return m.copy(), m.strides[0], m.strides[1], v.copy(), s.copy()
+
+
+def test_unowned_is_the_array_and_shares_memory() -> None:
+    mat, vec = np.arange(12.0).reshape(3, 4), np.arange(5.0)
+    ref_mat, ref_vec = mat.copy(), vec.copy()
+    m, s0, s1, v, s = _unowned_of(mat, vec)
+    ref_mat[1, 2], ref_vec[1] = -1.0, -2.0
+    np.testing.assert_array_equal(mat, ref_mat)
+    np.testing.assert_array_equal(vec, ref_vec)
+    np.testing.assert_array_equal(m, ref_mat)
+    np.testing.assert_array_equal(v, ref_vec)
+    np.testing.assert_array_equal(s, ref_vec[1:3])
+    assert (s0, s1) == (32, 8)
+
+
+def test_unowned_refuses_a_non_contiguous_array() -> None:
+    @numba.njit
+    def strided(buf):
+        return unowned(buf[::2])
 
     with pytest.raises(numba.core.errors.TypingError):
         strided(np.arange(8.0))
