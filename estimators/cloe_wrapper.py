@@ -147,6 +147,7 @@ class CLOEWrapper(EstimatorWrapper):
         p = estimator.n_params
         # the compiled step's own memory (layout at _wrapper_step)
         self._wmem = np.concatenate([np.zeros(2), self._limits, [0.0, base.dt], self._high, np.zeros(4 + p)])
+        self._tau_units = self._wmem[:2]  # tau of the next action in action units, written by _wrapper_step
         self._n_out = 9 + 2 * p + preset.tau_dim
         self._n_obs = 8 + p
         self._out_slices = (slice(0, 4), slice(4, 4 + p), slice(4 + p, 4 + 2 * p), slice(4 + 2 * p, 8 + 2 * p), 8 + 2 * p, slice(9 + 2 * p, None))
@@ -215,14 +216,11 @@ class CLOEWrapper(EstimatorWrapper):
         if not self._tau_on_input:
             return action
         # eq. (48): tau is added to the control input, in deg, after the agent's action is clipped.
-        if type(action) is not np.ndarray or action.shape != (2,):
-            try:
-                action = np.asarray(action, dtype=np.float64)
-            except (TypeError, ValueError):
-                return action  # let the env raise its own clear error
-            if action.shape != (2,):
-                return action
-        return _excited_action(action, self._wmem)
+        try:
+            values = np.asarray(action, dtype=np.float64)
+        except (TypeError, ValueError):
+            return action  # let the env raise its own clear error
+        return _excited_action(values, self._wmem) if values.shape == (2,) else action
 
     def _update_estimator(self, info: dict) -> None:
         self._estimate(info)  # the base class's hook; this wrapper fuses it with the observation
@@ -272,7 +270,15 @@ class CLOEWrapper(EstimatorWrapper):
         """Step the env and the estimator; with ``refine="episode_end"`` refine at the episode's end."""
         # The base class's step with its hooks inlined (the hot path of every wrapped env step).
         if self._tau_on_input and type(action) is np.ndarray and action.shape == (2,):
-            action = _excited_action(action, self._wmem)
+            try:  # _excited_action in Python floats: cheaper than a compiled call for two numbers
+                a0, a1 = action.tolist()
+                if -math.inf < a0 < math.inf and -math.inf < a1 < math.inf:  # else the env raises on it
+                    t0, t1 = self._tau_units.tolist()
+                    a0 = 1.0 if a0 > 1.0 else (-1.0 if a0 < -1.0 else a0)
+                    a1 = 1.0 if a1 > 1.0 else (-1.0 if a1 < -1.0 else a1)
+                    action = np.array((a0 + t0, a1 + t1))
+            except TypeError:  # not numbers
+                action = self._env_action(action)
         else:
             action = self._env_action(action)
         _, reward, terminated, truncated, info = self.env.step(action)
@@ -412,7 +418,13 @@ def _wrapper_step(imem, fmem, z_next, u, xd_next, time, tau_table, training, pe_
 
 @numba.njit(cache=True)
 def _excited_action(action, wmem):
-    """eq. (48): the agent's action clipped to [-1, 1] plus tau (``wmem[:2]``, in action units); NaN passes."""
+    """eq. (48): the agent's action clipped to [-1, 1] plus tau (``wmem[:2]``, in action units).
+
+    A non-finite action is passed on as it is, for the env to raise on it.
+    """
+    for j in range(2):
+        if not math.isfinite(action[j]):
+            return action.astype(np.float64)
     out = np.empty(2)
     for j in range(2):
         v = action[j]

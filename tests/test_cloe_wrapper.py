@@ -49,6 +49,23 @@ def test_case_e_adds_tau_to_the_action():
     assert np.abs(info["applied_action"]).max() > 0.1  # the excitation is really there
 
 
+@pytest.mark.parametrize(
+    "action",
+    [np.array([np.nan, 0.0]), np.array([0.0, np.inf]), np.array([-np.inf, 0.0], dtype=np.float32), [np.nan, 0.0],
+     np.zeros(3), np.array(["a", "b"], dtype=object)],
+)
+def test_a_bad_action_raises_and_loses_nothing(action):
+    env = make(case="E")
+    env.reset(seed=0)
+    before = env.theta_hat.copy(), env.x_hat.copy()
+    with pytest.raises(ValueError, match="`action`"):
+        env.step(action)
+    np.testing.assert_array_equal(env.theta_hat, before[0])
+    np.testing.assert_array_equal(env.x_hat, before[1])
+    _, _, terminated, _, info = env.step(np.zeros(2))  # the episode goes on
+    assert not terminated and np.all(np.isfinite(info["x_hat"]))
+
+
 def test_tau_follows_the_excitation_across_the_table_chunks():
     # the compiled step reads tau from a table of 1000 steps; past its end the wrapper refills it
     env = make(case="E")
