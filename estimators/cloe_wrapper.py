@@ -269,15 +269,15 @@ class CLOEWrapper(EstimatorWrapper):
     def step(self, action: Any) -> tuple[Any, float, bool, bool, dict]:
         """Step the env and the estimator; with ``refine="episode_end"`` refine at the episode's end."""
         # The base class's step with its hooks inlined (the hot path of every wrapped env step).
-        if self._tau_on_input and type(action) is np.ndarray and action.shape == (2,):
+        if self._tau_on_input and type(action) is np.ndarray:
             try:  # _excited_action in Python floats: cheaper than a compiled call for two numbers
-                a0, a1 = action.tolist()
+                a0, a1 = action.tolist()  # ValueError unless two entries
                 if -math.inf < a0 < math.inf and -math.inf < a1 < math.inf:  # else the env raises on it
                     t0, t1 = self._tau_units.tolist()
                     a0 = 1.0 if a0 > 1.0 else (-1.0 if a0 < -1.0 else a0)
                     a1 = 1.0 if a1 > 1.0 else (-1.0 if a1 < -1.0 else a1)
                     action = np.array((a0 + t0, a1 + t1))
-            except TypeError:  # not numbers
+            except (TypeError, ValueError):  # not two numbers
                 action = self._env_action(action)
         else:
             action = self._env_action(action)

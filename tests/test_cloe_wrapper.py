@@ -52,7 +52,7 @@ def test_case_e_adds_tau_to_the_action():
 @pytest.mark.parametrize(
     "action",
     [np.array([np.nan, 0.0]), np.array([0.0, np.inf]), np.array([-np.inf, 0.0], dtype=np.float32), [np.nan, 0.0],
-     np.zeros(3), np.array(["a", "b"], dtype=object)],
+     np.zeros(3), np.zeros((1, 2)), np.zeros((2, 2)), np.float64(0.5), np.array(["a", "b"], dtype=object)],
 )
 def test_a_bad_action_raises_and_loses_nothing(action):
     env = make(case="E")
