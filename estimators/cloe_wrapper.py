@@ -241,6 +241,8 @@ class CLOEWrapper(EstimatorWrapper):
         if status < 0:  # the table ends before this step: tabulate the next chunk (nothing has changed)
             self._tau_at(info)
             status = _wrapper_step(est._imem, est._fmem, z, u, x_d, float(time), self._tau_table._values, *args[1:])
+            if status < 0:  # the kernel's rounding of time / dt disagreed with _tau_at's
+                raise RuntimeError(f"the excitation table does not reach t = {time} s (info['time'])")
         if est.record:
             est._append(np.asarray(z, dtype=np.float64)[None], np.asarray(u, dtype=np.float64)[None])
         return self._publish(info, obs, out), status
@@ -405,7 +407,7 @@ def _wrapper_step(imem, fmem, z_next, u, xd_next, time, tau_table, training, pe_
     # the views below are unchecked: a wrong size must raise here, not read past an array
     if z_next.shape[0] != 4 or u.shape[0] != 2 or xd_next.shape[0] != 4 or m != (2 if tau_in else 4):
         raise ValueError("info['measurement'], info['applied_action'] and info['reference'] must have 4, 2 and 4 entries")
-    tau_next = span(view(tau_table, (tau_table.shape[0] * m,)), k * m, k * m + m)
+    tau_next = span(view(tau_table, (tau_table.shape[0] * m,)), k * m, k * m + m)  # never written: the table is read-only
     imem[4] = 1 if training else 0  # adapt (icfg)
     _cloe_step_packed(imem, fmem, view(z_next, (1, 4)), view(u, (1, 2)), view(xd_next, (1, 4)), view(tau_next, (1, m)))
     if tau_in:  # eq. (48): tau is added to the next action, in action units
