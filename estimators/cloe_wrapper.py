@@ -198,7 +198,7 @@ class CLOEWrapper(EstimatorWrapper):
         tau = self._tau_at(info)
         self.estimator.reset(info["measurement"][None], x_d=info["reference"][None], tau=tau[None], reset_theta=reset_parameters)
         if self._tau_on_input:
-            self._wmem[:2] = tau / self._limits  # added to the next action (_excited_action)
+            self._wmem[:2] = tau / self._limits  # added to the next action (_env_action)
         self._pe.reset()
 
     def _tau_at(self, info: dict) -> np.ndarray:
@@ -213,14 +213,25 @@ class CLOEWrapper(EstimatorWrapper):
         return tau
 
     def _env_action(self, action: Any) -> Any:
+        """eq. (48): the agent's action clipped to [-1, 1] plus tau (in action units, ``_tau_units``).
+
+        Anything but two finite numbers is passed on as it is, for the env to raise its own clear
+        error. In Python floats: cheaper than a compiled call (which boxes a new array) for two
+        numbers.
+        """
         if not self._tau_on_input:
             return action
-        # eq. (48): tau is added to the control input, in deg, after the agent's action is clipped.
         try:
-            values = np.asarray(action, dtype=np.float64)
+            values = action if type(action) is np.ndarray and action.dtype.kind == "f" else np.asarray(action, dtype=np.float64)
+            a0, a1 = values.tolist()  # ValueError unless two entries
+            if not (-math.inf < a0 < math.inf and -math.inf < a1 < math.inf):
+                return action
         except (TypeError, ValueError):
-            return action  # let the env raise its own clear error
-        return _excited_action(values, self._wmem) if values.shape == (2,) else action
+            return action
+        t0, t1 = self._tau_units.tolist()
+        a0 = 1.0 if a0 > 1.0 else (-1.0 if a0 < -1.0 else a0)
+        a1 = 1.0 if a1 > 1.0 else (-1.0 if a1 < -1.0 else a1)
+        return np.array((a0 + t0, a1 + t1))
 
     def _update_estimator(self, info: dict) -> None:
         self._estimate(info)  # the base class's hook; this wrapper fuses it with the observation
@@ -271,19 +282,7 @@ class CLOEWrapper(EstimatorWrapper):
     def step(self, action: Any) -> tuple[Any, float, bool, bool, dict]:
         """Step the env and the estimator; with ``refine="episode_end"`` refine at the episode's end."""
         # The base class's step with its hooks inlined (the hot path of every wrapped env step).
-        if self._tau_on_input and type(action) is np.ndarray:
-            try:  # _excited_action in Python floats: cheaper than a compiled call for two numbers
-                a0, a1 = action.tolist()  # ValueError unless two entries
-                if -math.inf < a0 < math.inf and -math.inf < a1 < math.inf:  # else the env raises on it
-                    t0, t1 = self._tau_units.tolist()
-                    a0 = 1.0 if a0 > 1.0 else (-1.0 if a0 < -1.0 else a0)
-                    a1 = 1.0 if a1 > 1.0 else (-1.0 if a1 < -1.0 else a1)
-                    action = np.array((a0 + t0, a1 + t1))
-            except (TypeError, ValueError):  # not two numbers
-                action = self._env_action(action)
-        else:
-            action = self._env_action(action)
-        _, reward, terminated, truncated, info = self.env.step(action)
+        _, reward, terminated, truncated, info = self.env.step(self._env_action(action))
         obs, status = self._estimate(info)
         if status and not terminated:
             terminated = True
@@ -416,23 +415,3 @@ def _wrapper_step(imem, fmem, z_next, u, xd_next, time, tau_table, training, pe_
     p = imem[_I_P]
     _window_update_packed(view(_block(imem, fmem, _B_PHI), (1, p, 4)), pe_f, pe_i)  # (49); a non-finite regressor is skipped
     return _observe(imem, fmem, pe_f, pe_i, wmem, obs, out)
-
-
-@numba.njit(cache=True)
-def _excited_action(action, wmem):
-    """eq. (48): the agent's action clipped to [-1, 1] plus tau (``wmem[:2]``, in action units).
-
-    A non-finite action is passed on as it is, for the env to raise on it.
-    """
-    for j in range(2):
-        if not math.isfinite(action[j]):
-            return action.astype(np.float64)
-    out = np.empty(2)
-    for j in range(2):
-        v = action[j]
-        if v > 1.0:
-            v = 1.0
-        elif v < -1.0:
-            v = -1.0
-        out[j] = v + wmem[j]
-    return out
