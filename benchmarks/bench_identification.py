@@ -25,9 +25,15 @@ refinement at the episode's end; the final ``info`` carries it). The recursive f
 the same as (a)'s; only the last step's estimate differs, and only when the refined fit passes
 the wrapper's chi-square check (``chi2 z``: ``(cost - dof) / sqrt(2 dof)``, ``dof = 4 n - 26``).
 
+For (b) a diagnostic that only a simulation allows: the same fit (same data, prior and
+Levenberg-Marquardt) started at the true parameters. ``gap`` is the refinement's cost minus that
+fit's: about 0 (or negative) when the refinement reached the truth's basin, so that a miss of the
+criterion is statistical, and > 0 when it stopped in another local minimum of the output-error
+cost (a search failure: ``exp(gap / 2)`` is the likelihood ratio).
+
 Usage::
 
-    python -m benchmarks.bench_identification [--seeds 20] [--seconds 100] [--quick]
+    python -m benchmarks.bench_identification [--seeds 20] [--seconds 100] [--noise 0.1] [--quick]
 """
 
 from __future__ import annotations
@@ -42,7 +48,9 @@ import numpy.typing as npt
 
 from benchmarks.harness import Episode, attenuation_of, run_episode, time_to_converge
 from estimators import CLOEWrapper
+from estimators.cloe import REFINE_PRIOR_STD
 from estimators.crb import CRBResult, cramer_rao_bound
+from estimators.laws import refine_output_error
 from f16_env.model import THETA_TRUE
 
 __all__ = [
@@ -236,7 +244,9 @@ def measure(
         CRB is not computed), plus ``seed``, ``n_steps``, ``terminated``, ``reason``,
         ``attenuation``, ``n_guard``, ``refine_cost`` and ``chi2_z`` (NaN without a refinement),
         ``theta_hat``, ``theta_std``, ``crb_std`` (arrays (22,)), ``wall_s`` (the flight, s),
-        ``crb_s`` (the CRB, s) and ``t_converge_s``: the time to converge (DESIGN.md's metric) of
+        ``crb_s`` (the CRB, s), ``truth_fit_cost``, ``truth_fit_frac_3crb`` and ``cost_gap``
+        (the refinement's fit started at the truth, and ``refine_cost`` minus its cost; NaN
+        without a refinement or for a terminated flight) and ``t_converge_s``: the time to converge (DESIGN.md's metric) of
         the parameters this flight determines, the first time after which every parameter with a
         CRB under 2 % stays within 6 % of the truth (the issue's criterion for them), s; NaN if
         one never does or there is none. With ``refine`` the last estimate is the refined one, so a
@@ -258,6 +268,7 @@ def measure(
         "attenuation": attenuation_of(ep.x_hat, ep.measurement, ep.state),
         "n_guard": int(holder["cloe"].estimator.n_guard[0]), "theta_hat": theta_hat, "theta_std": theta_std,
         "wall_s": ep.seconds_wall, "refine_cost": float("nan"), "chi2_z": float("nan"),
+        "truth_fit_cost": float("nan"), "truth_fit_frac_3crb": float("nan"), "cost_gap": float("nan"),
     }  # fmt: skip
     cost = holder["outer"].last_info.get("refine_cost")
     if cost is not None:
@@ -270,6 +281,8 @@ def measure(
     else:
         crb_std = crb_of_episode(ep, noise_cov=noise_cov).std[: THETA_TRUE.shape[0]]
         out.update(score_estimate(theta_hat, theta_std, crb_std), crb_std=crb_std)
+        if np.isfinite(out["refine_cost"]):
+            out.update(_truth_fit(holder["cloe"].estimator, out["refine_cost"], crb_std))
     out["crb_s"] = time.perf_counter() - t0
     out["t_converge_s"] = float("nan")
     tight = np.isfinite(out["crb_std"]) & (100.0 * out["crb_std"] / np.abs(THETA_TRUE) < TIGHT_CRB_PCT)
@@ -279,7 +292,20 @@ def measure(
     return out
 
 
-def run_configuration(key: str, seeds: Sequence[int], *, seconds: float = 100.0) -> list[dict[str, Any]]:
+def _truth_fit(est: Any, refine_cost: float, crb_std: np.ndarray) -> dict[str, float]:
+    """The refinement's fit of the recorded episode started at the true parameters (see the module docstring)."""
+    z, u = est.recorded()
+    theta, _, _, cost = refine_output_error(
+        z[:, 0], u[:, 0], THETA_TRUE.copy(), z[0, 0].copy(), dt=est.dt, noise_cov=est.noise_cov,
+        g_sign=est.basis.g_sign, iters=40, prior_precision=1.0 / REFINE_PRIOR_STD**2, prior_mean=est.theta0,
+    )  # fmt: skip
+    frac = float(np.mean(np.abs(theta - THETA_TRUE) <= CRB_SIGMAS * crb_std))
+    return {"truth_fit_cost": float(cost), "truth_fit_frac_3crb": frac, "cost_gap": float(refine_cost - cost)}
+
+
+def run_configuration(
+    key: str, seeds: Sequence[int], *, seconds: float = 100.0, noise_cov: float = NOISE_COV
+) -> list[dict[str, Any]]:
     """:func:`measure` every seed under one of :data:`CONFIGURATIONS`.
 
     Parameters
@@ -290,6 +316,8 @@ def run_configuration(key: str, seeds: Sequence[int], *, seconds: float = 100.0)
         Seeds, one episode each.
     seconds : float
         Episode length, s.
+    noise_cov : float
+        R = ``noise_cov`` I.
 
     Returns
     -------
@@ -303,7 +331,7 @@ def run_configuration(key: str, seeds: Sequence[int], *, seconds: float = 100.0)
     """
     if key not in CONFIGURATIONS:
         raise ValueError(f"`key` must be one of {list(CONFIGURATIONS)}, got {key!r}")
-    return [measure(s, seconds=seconds, **CONFIGURATIONS[key][1]) for s in seeds]
+    return [measure(s, seconds=seconds, noise_cov=noise_cov, **CONFIGURATIONS[key][1]) for s in seeds]
 
 
 def _f(v: float, spec: str) -> str:
@@ -323,7 +351,7 @@ def format_table(rows: list[dict[str, Any]], *, refine: bool = False) -> str:
     rows : list of dict
         :func:`measure` results.
     refine : bool
-        Add the refinement's ``chi2 z`` column (configuration b).
+        Add the refinement's ``chi2 z`` and ``gap`` (to the truth-started fit) columns (configuration b).
 
     Returns
     -------
@@ -332,14 +360,14 @@ def format_table(rows: list[dict[str, Any]], *, refine: bool = False) -> str:
     """
     n = len(rows)
     head = ["seed", "in3CRB", "tight ok (n)", "tight converged, s", "in3std", "std/CRB", "med err %", "max err %",
-            "med CRB %", "att", "guard", "end"] + (["chi2 z"] if refine else [])  # fmt: skip
+            "med CRB %", "att", "guard", "end"] + (["chi2 z", "gap to truth fit"] if refine else [])  # fmt: skip
     lines = ["| " + " | ".join(head) + " |", "|" + "---|" * len(head)]
     for r in rows:
         end = f"terminated at {r['n_steps']}: {r['reason']}" if r["terminated"] else f"{r['n_steps']} steps"
         cells = [str(r["seed"]), _f(r["frac_3crb"], ".2f"), f"{'yes' if r['tight_ok'] else 'no'} ({r['n_tight']})",
                  _f(r["t_converge_s"], ".1f"), _f(r["frac_3std"], ".2f"), _f(r["std_over_crb"], ".2f"), _f(r["median_err_pct"], ".1f"),
                  _f(r["max_err_pct"], ".0f"), _f(r["median_crb_pct"], ".1f"), _f(r["attenuation"], ".3f"),
-                 str(r["n_guard"]), end] + ([_f(r["chi2_z"], ".1f")] if refine else [])  # fmt: skip
+                 str(r["n_guard"]), end] + ([_f(r["chi2_z"], ".1f"), _f(r["cost_gap"], ".1f")] if refine else [])  # fmt: skip
         lines.append("| " + " | ".join(cells) + " |")
     count = lambda pred: f"{sum(bool(pred(r)) for r in rows)}/{n}"  # noqa: E731
     summary = [
@@ -352,7 +380,8 @@ def format_table(rows: list[dict[str, Any]], *, refine: bool = False) -> str:
         _f(_median(rows, "median_crb_pct"), ".1f"),
         f"{_f(_median(rows, 'attenuation'), '.3f')}; <=0.08: {count(lambda r: r['attenuation'] <= ATTENUATION_TARGET)}",
         f"sum {sum(r['n_guard'] for r in rows)}", f"terminated {count(lambda r: r['terminated'])}",
-    ] + ([f"{_f(_median(rows, 'chi2_z'), '.1f')}; <=3: {count(lambda r: r['chi2_z'] <= 3.0)}"] if refine else [])  # fmt: skip
+    ] + ([f"{_f(_median(rows, 'chi2_z'), '.1f')}; <=3: {count(lambda r: r['chi2_z'] <= 3.0)}",
+          f"{_f(_median(rows, 'cost_gap'), '.1f')}; >1: {count(lambda r: r['cost_gap'] > 1.0)}"] if refine else [])  # fmt: skip
     lines.append("| " + " | ".join(f"**{c}**" for c in summary) + " |")
     return "\n".join(lines)
 
@@ -399,6 +428,13 @@ def verdict_lines(rows: list[dict[str, Any]], label: str) -> list[str]:
     bounded = sum(not r["terminated"] and bool(np.all(np.isfinite(r["theta_hat"]))) for r in rows)
     out.append(f"- ({label}) bounded (finite theta_hat, not terminated): {bounded}/{n} seeds; "
                f"guard activations {sum(r['n_guard'] for r in rows)} in all")  # fmt: skip
+    gaps = [r for r in rows if np.isfinite(r["cost_gap"])]
+    if gaps:  # the refinement's search, judged by the fit started at the truth
+        stuck = [r for r in gaps if r["cost_gap"] > 1.0]
+        out.append(f"- ({label}) diagnostic: the refined fit's cost above the truth-started fit's by more than 1 "
+                   f"(another local minimum) on {len(stuck)}/{len(gaps)} seeds"
+                   + (f" ({', '.join(str(r['seed']) for r in stuck)}; the truth-started fits there: within 3 CRB-sigma "
+                      f"{', '.join(_f(r['truth_fit_frac_3crb'], '.2f') for r in stuck)})" if stuck else ""))  # fmt: skip
     return out
 
 
@@ -408,25 +444,26 @@ def main(argv: list[str] | None = None) -> None:
     Parameters
     ----------
     argv : list of str, optional
-        ``[--seeds N] [--seconds S] [--quick]`` (default ``sys.argv[1:]``); ``--quick`` is
-        2 seeds of 20 s.
+        ``[--seeds N] [--seconds S] [--noise R] [--quick]`` (default ``sys.argv[1:]``);
+        ``--quick`` is 2 seeds of 20 s.
     """
     ap = argparse.ArgumentParser(description=(__doc__ or "").split("\n")[0])
     ap.add_argument("--seeds", type=int, default=20, help="number of seeds (0 .. N-1), default 20")
     ap.add_argument("--seconds", type=float, default=100.0, help="episode length in s, default 100")
+    ap.add_argument("--noise", type=float, default=NOISE_COV, help=f"R = NOISE I of the env, default {NOISE_COV}")
     ap.add_argument("--quick", action="store_true", help="2 seeds of 20 s")
     args = ap.parse_args(argv)
     n_seeds, seconds = (2, 20.0) if args.quick else (args.seeds, args.seconds)
-    if n_seeds < 1 or not seconds > 0:
-        ap.error(f"--seeds must be >= 1 and --seconds > 0, got {n_seeds} and {seconds}")
+    if n_seeds < 1 or not seconds > 0 or not args.noise > 0:
+        ap.error(f"--seeds must be >= 1, --seconds and --noise > 0, got {n_seeds}, {seconds} and {args.noise}")
     seeds = list(range(n_seeds))
     print(f"# Identification, case E, {seconds:g} s, through CLOEWrapper ({n_seeds} seeds: 0..{n_seeds - 1})")
-    print(f"F16Lateral-v0, 100 Hz, R = {NOISE_COV} I, square reference, LQR (K_SEED) on info['x_hat'], "
+    print(f"F16Lateral-v0, 100 Hz, R = {args.noise:g} I, square reference, LQR (K_SEED) on info['x_hat'], "
           "Theta_hat_0 = 0; CRB of the same flight (true states, applied inputs, initial state estimated).")  # fmt: skip
     results = {}
     for key, (label, _) in CONFIGURATIONS.items():
         t0 = time.perf_counter()
-        rows = run_configuration(key, seeds, seconds=seconds)
+        rows = run_configuration(key, seeds, seconds=seconds, noise_cov=args.noise)
         results[key] = rows
         wall = time.perf_counter() - t0
         print(f"\n## ({key}) {label}\n")

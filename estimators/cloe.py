@@ -69,11 +69,12 @@ from f16_env.config import noise_covariance
 from f16_env.dynamics import _derivative_row, _jacobian_row
 from f16_env.model import K_SEED, N_STATE
 
-__all__ = ["CLOEEstimator", "INPUT_SOURCES", "TAU_SITES"]
+__all__ = ["CLOEEstimator", "INPUT_SOURCES", "REFINE_PRIOR_STD", "TAU_SITES"]
 
 Array = npt.NDArray[np.float64]
 
 INPUT_SOURCES: Final = ("applied", "model", "reference", "none")
+REFINE_PRIOR_STD: Final = 30.0  # std of refine()'s weak prior N(theta0, std^2 I), parameter units
 TAU_SITES: Final = ("measurement", "input")
 _LAW_CODE: Final = {"gradient": (0, 0), "normalized_gradient": (0, 0), "rls": (0, 1), "rpem": (1, 2)}
 
@@ -882,6 +883,26 @@ class CLOEEstimator:
             self._rec_u[self._rec_n - 1] = u
         self._rec_n += 1
 
+    def recorded(self) -> tuple[Array, Array]:
+        """The episode recorded since the last :meth:`reset` (``record=True``), as copies.
+
+        Returns
+        -------
+        z : array of shape (T + 1, n_batch, 4)
+            The measurements ``z_0 .. z_T``.
+        u : array of shape (T, n_batch, 2)
+            The input applied over each step, deg.
+
+        Raises
+        ------
+        ValueError
+            If the estimator was built without ``record=True``.
+        """
+        if not self.record:
+            raise ValueError("`recorded` needs an estimator built with record=True")
+        n = self._rec_n
+        return self._rec_z[:n].copy(), self._rec_u[: max(n - 1, 0)].copy()
+
     def refine(
         self,
         *,
@@ -893,7 +914,7 @@ class CLOEEstimator:
             (0.02, 0.05, 0.1, 0.2, 0.4, 0.7, 1.0),
         ),
         chi2_sigmas: float = 3.0,
-        prior_std: float = 30.0,
+        prior_std: float = REFINE_PRIOR_STD,
     ) -> Array:
         """Replace ``theta_hat`` by the output-error (ML) estimate of the recorded episode.
 

@@ -100,6 +100,10 @@ def test_configurations_share_the_recursive_flight():
     assert a["attenuation"] == b["attenuation"] and a["n_guard"] == b["n_guard"]
     np.testing.assert_array_equal(a["crb_std"], b["crb_std"])  # same true flight, same CRB
     assert np.isnan(a["chi2_z"]) and np.isfinite(b["chi2_z"]) and b["refine_cost"] > 0
+    # the diagnostic fit started at the truth: only with a refinement; its gap is the cost difference
+    assert np.isnan(a["cost_gap"]) and np.isnan(a["truth_fit_cost"])
+    assert b["cost_gap"] == pytest.approx(b["refine_cost"] - b["truth_fit_cost"])
+    assert 0.0 < b["truth_fit_cost"] < np.inf and 0.0 <= b["truth_fit_frac_3crb"] <= 1.0
     for r in (a, b):
         assert 0.0 <= r["frac_3crb"] <= 1.0 and 0.0 <= r["frac_3std"] <= 1.0
         assert 0.0 < r["std_over_crb"] < np.inf and 0.0 <= r["attenuation"] < 1.0
@@ -125,3 +129,11 @@ def test_main_quick_tables_and_verdicts(capsys):
         assert int(verdicts[0][2]) == int(np.sum(frac[:, 0] >= 0.9))
         assert int(verdicts[2][2]) == int(np.sum(frac[:, 1] >= 0.9))
     assert "recursive flights of (a) and (b) are identical" in out
+    assert out.count("| chi2 z | gap to truth fit |") == 1  # table (b) only
+    assert re.search(r"^- \(b\) diagnostic: the refined fit's cost above the truth-started fit's .* on \d+/2 seeds", out, re.M)
+    assert "(a) diagnostic" not in out
+
+
+def test_main_rejects_a_bad_noise_level():
+    with pytest.raises(SystemExit):
+        bi.main(["--quick", "--noise", "0"])

@@ -206,6 +206,24 @@ def _recorded_open_loop_flight():
     return est
 
 
+def test_recorded_returns_the_episode_since_reset():
+    rng = np.random.default_rng(3)
+    zs, u = rng.normal(size=(6, 4)), rng.normal(size=(5, 2))
+    est = make_estimator("E", record=True)
+    est.reset(zs[0][None])
+    for k in range(5):
+        est.step(zs[k + 1][None], u=u[k][None])
+    z_rec, u_rec = est.recorded()
+    np.testing.assert_array_equal(z_rec[:, 0], zs)
+    np.testing.assert_array_equal(u_rec[:, 0], u)
+    z_rec[:] = 0.0  # a copy
+    np.testing.assert_array_equal(est.recorded()[0][:, 0], zs)
+    est.reset(zs[2][None])  # a reset starts the record over
+    assert est.recorded()[0].shape == (1, 1, 4) and est.recorded()[1].shape == (0, 1, 2)
+    with pytest.raises(ValueError, match="record=True"):
+        make_estimator("E").recorded()
+
+
 def test_refine_reaches_the_output_error_estimate():
     """Batch refinement of a recorded open-loop flight recovers Theta within its own 3 sigma."""
     est = _recorded_open_loop_flight()
