@@ -74,6 +74,7 @@ __all__ = ["CLOEEstimator", "INPUT_SOURCES", "REFINE_PRIOR_STD", "TAU_SITES"]
 Array = npt.NDArray[np.float64]
 
 INPUT_SOURCES: Final = ("applied", "model", "reference", "none")
+_SNAPSHOT_STEPS: Final = 500  # steps between the recorded theta_hat snapshots (refine's fallback starts)
 REFINE_PRIOR_STD: Final = 30.0  # std of refine()'s weak prior N(theta0, std^2 I), parameter units
 TAU_SITES: Final = ("measurement", "input")
 _LAW_CODE: Final = {"gradient": (0, 0), "normalized_gradient": (0, 0), "rls": (0, 1), "rpem": (1, 2)}
@@ -734,6 +735,7 @@ class CLOEEstimator:
         self._rec_z = np.zeros((1024 if self.record else 0, n, N_STATE))
         self._rec_u = np.zeros((1024 if self.record else 0, n, 2))
         self._rec_n = 0  # number of recorded measurements (inputs: one fewer)
+        self._rec_theta: list[tuple[int, Array]] = []  # (measurements so far, theta_hat) every _SNAPSHOT_STEPS
         self._std_cache: Array | None = None
         self._std_time = np.zeros(n)
         off = self._q - p  # 4 for "rpem" (the state block first), else 0
@@ -818,6 +820,7 @@ class CLOEEstimator:
         self._t[:] = 0.0
         if self.record:
             self._rec_n = 0
+            self._rec_theta = []
             self._append(z0, None)
         self._std_cache = None
         self._e[:] = 0.0
@@ -882,6 +885,8 @@ class CLOEEstimator:
         if u is not None:
             self._rec_u[self._rec_n - 1] = u
         self._rec_n += 1
+        if self._rec_n % _SNAPSHOT_STEPS == 0:  # the recursive estimate along the flight: refine()'s fallback starts
+            self._rec_theta.append((self._rec_n, self._theta.copy()))
 
     def recorded(self) -> tuple[Array, Array]:
         """The episode recorded since the last :meth:`reset` (``record=True``), as copies.
@@ -902,6 +907,15 @@ class CLOEEstimator:
             raise ValueError("`recorded` needs an estimator built with record=True")
         n = self._rec_n
         return self._rec_z[:n].copy(), self._rec_u[: max(n - 1, 0)].copy()
+
+    def _earlier_estimates(self, row: int, n_z: int) -> list[Array]:
+        """``theta_hat`` of ``row`` as recorded nearest to 1/2 and 1/4 of ``n_z`` measurements (none if not yet)."""
+        out = []
+        for frac in (0.5, 0.25):
+            snaps = [th for n, th in self._rec_theta if n <= frac * n_z]
+            if snaps and not any(np.array_equal(snaps[-1][row], o) for o in out):
+                out.append(snaps[-1][row].copy())
+        return out
 
     def refine(
         self,
@@ -940,7 +954,9 @@ class CLOEEstimator:
             minima, and a chi-square-consistent one can still be far from the ML estimate (a
             likelihood ratio of e^250 on one seed of BENCHMARKS.md §3b): all schedules run and the
             lowest cost wins. If none of them gives a chi-square-consistent fit (the recursive
-            estimate's simulation can diverge), they run again from the prior mean ``theta0``.
+            estimate's simulation can diverge), they run again from the recursive estimate at
+            half and at a quarter of the episode (earlier points of the filter's own path, before
+            it drifted into that basin), then from the prior mean ``theta0``, until one does.
         chi2_sigmas : float
             The refined estimate is kept only if its cost (a chi-square variable with
             ``4 n - 26`` degrees of freedom for a correct model) is within this many standard
@@ -977,8 +993,9 @@ class CLOEEstimator:
             cost, theta, x0, cov = np.inf, self._theta[i].copy(), z[0].copy(), np.full((26, 26), np.nan)
             limit = dof + chi2_sigmas * np.sqrt(2.0 * dof)
             # Start at the recursive estimate; if no fit from there is consistent (its simulation,
-            # without the filter's correction, can diverge), start again at the prior mean.
-            for start in (self._theta[i].copy(), self.theta0):
+            # without the filter's correction, can diverge), start again at the recursive
+            # estimate earlier in the flight, then at the prior mean.
+            for start in (self._theta[i].copy(), *self._earlier_estimates(i, n_z), self.theta0):
                 if cost <= limit:
                     break
                 for schedule in schedules:

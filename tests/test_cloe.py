@@ -5,6 +5,7 @@ import pytest
 
 from estimators.bases import get_basis
 from estimators.cases import CASES, get_case, make_estimator
+from estimators import cloe
 from estimators.cloe import CLOEEstimator
 from estimators import state_param as sp
 from f16_env.dynamics import rk4_step, state_derivative, state_jacobian
@@ -269,16 +270,50 @@ def test_rpem_state_transition_is_the_derivative_of_the_model_input_step():
 
 
 def test_refine_restarts_from_the_prior_mean_when_the_recursive_model_diverges():
-    """If every fit started at the recursive estimate is rejected (its simulation diverges), the
-    search starts again at theta0 and still finds a chi-square-consistent fit."""
+    """If every fit started at the recursive estimate is rejected (its simulation diverges) and
+    there is no earlier estimate, the search starts again at theta0 and still finds a
+    chi-square-consistent fit."""
     est = _recorded_open_loop_flight()
     unstable = est.theta_hat[0].copy()
     unstable[7] = 400.0  # A_p_p: a roll mode growing at e^(400 t), the simulation overflows at once
     est._theta[0] = unstable
+    est._rec_theta = []  # no snapshots (see the next test)
     cost = est.refine(schedules=((0.1, 0.2, 0.4, 0.7, 1.0),))
     dof = 4 * 1501 - 26
     assert abs(cost[0] - dof) < 5 * np.sqrt(2 * dof)
     assert abs(est.theta_hat[0, 7] - THETA_TRUE[7]) < 3 * est.theta_std[0, 7]
+
+
+def test_refine_falls_back_on_the_recursive_estimate_earlier_in_the_flight():
+    """The snapshots of theta_hat every 500 recorded steps are refine()'s next starts, before theta0."""
+    est = _recorded_open_loop_flight()  # 1501 measurements: snapshots at 500, 1000 and 1500
+    assert [n for n, _ in est._rec_theta] == [500, 1000, 1500]
+    starts = est._earlier_estimates(0, est._rec_n)  # at <= 1/2 and <= 1/4 of the flight: 500 both -> one start
+    assert len(starts) == 1
+    np.testing.assert_array_equal(starts[0], est._rec_theta[0][1][0])
+    # every fit from the final estimate diverges; the earlier estimate gives a consistent one
+    unstable = est.theta_hat[0].copy()
+    unstable[7] = 400.0
+    est._theta[0] = unstable
+    seen = []
+    original = cloe.refine_output_error
+
+    def spy(z, u, theta, x0, **kwargs):
+        seen.append(np.array(theta, copy=True))
+        return original(z, u, theta, x0, **kwargs)
+
+    cloe.refine_output_error = spy
+    try:
+        cost = est.refine(schedules=((0.1, 0.2, 0.4, 0.7, 1.0),))
+    finally:
+        cloe.refine_output_error = original
+    dof = 4 * 1501 - 26
+    assert abs(cost[0] - dof) < 5 * np.sqrt(2 * dof)
+    first_of_each_start = [th for th in seen if any(np.array_equal(th, s) for s in (unstable, starts[0], est.theta0))]
+    assert np.array_equal(first_of_each_start[1], starts[0])  # the snapshot came second, the prior mean never
+    assert not any(np.array_equal(th, est.theta0) for th in seen)
+    est.reset(np.zeros((1, 4)))
+    assert est._rec_theta == [] and est._earlier_estimates(0, 1) == []
 
 
 @pytest.mark.parametrize("law", ["rpem", "rls", "gradient"])
