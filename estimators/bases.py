@@ -56,7 +56,7 @@ from f16_env.model import (
     check_g_sign,
 )
 
-__all__ = ["Basis", "get_basis", "CASE_BASIS", "BASIS_NAMES"]
+__all__ = ["Basis", "get_basis", "CASE_BASIS", "BASIS_NAMES", "rnn_model_rhs_row", "rnn_model_jacobian_row"]
 
 _GAMMA_SCALE = 1.0 / (2.0 * GAMMA_WIDTH_RAD**2)  # 1/rad^2
 
@@ -138,15 +138,21 @@ def closed_loop_regressor_jacobian_row(y, inp, g_sign, out):
 
 
 # ---- RNN basis (case D) ----------------------------------------------------------------------
-@numba.njit(cache=True)
-def rnn_regressor_row(y, inp, g_sign, out):
-    """Phi_w(y, v) (x) I_4 of eq. (42)/(43), shape (48, 4); ``Theta[k*4+j] = W[k, j]``."""
+@numba.njit(cache=True, inline="always")
+def _rnn_features(y, inp):
+    """phi_w(y, v) of eq. (42): the RNN basis's 12 features (``_RNN_FEATURES`` order)."""
     gamma, _, cs, _, _ = _features(y)
     p, r = y[2], y[3]
-    phi_w = (
+    return (
         y[0], y[1], p, r, inp[0], inp[1], gamma, cs, gamma * inp[0], gamma * inp[1],
         math.cos(0.1 * p - 1.5), math.sin(0.1 * r),
     )  # fmt: skip
+
+
+@numba.njit(cache=True)
+def rnn_regressor_row(y, inp, g_sign, out):
+    """Phi_w(y, v) (x) I_4 of eq. (42)/(43), shape (48, 4); ``Theta[k*4+j] = W[k, j]``."""
+    phi_w = _rnn_features(y, inp)
     out[:, :] = 0.0
     for k in range(12):
         for j in range(4):
@@ -170,6 +176,35 @@ def rnn_regressor_jacobian_row(y, inp, g_sign, out):
         out[9 * 4 + j, j, 0] = dgamma * inp[1]
         out[10 * 4 + j, j, 2] = -0.1 * math.sin(0.1 * p - 1.5)
         out[11 * 4 + j, j, 3] = 0.1 * math.cos(0.1 * r)
+
+
+# The RNN model's right-hand side and Jacobian without forming Phi (48 x 4, 4 nonzeros per row of
+# 12) or its derivative (48 x 4 x 4, 40 nonzeros): the sums of the generic Phi^T Theta over the
+# nonzero terms, in the same order (so the same numbers). Case D's rpem step evaluates them four
+# and once per step.
+@numba.njit(cache=True)
+def rnn_model_rhs_row(y, inp, theta, g_sign, out):
+    """``Phi^T Theta`` of the RNN basis, eq. (43): ``out_j = sum_k W[k, j] phi_w[k]``, (4,)."""
+    phi_w = _rnn_features(y, inp)
+    for j in range(4):
+        acc = 0.0
+        for k in range(12):
+            acc += phi_w[k] * theta[k * 4 + j]
+        out[j] = acc
+
+
+@numba.njit(cache=True)
+def rnn_model_jacobian_row(y, inp, theta, g_sign, jac):
+    """``d(Phi^T Theta)/dy`` of the RNN basis, (4, 4): ``sum_k W[k, j] d phi_w[k] / d y``."""
+    _, dgamma, _, dcs_dp, dcs_dr = _features(y)
+    p, r = y[2], y[3]
+    d_cos_p, d_sin_r = -0.1 * math.sin(0.1 * p - 1.5), 0.1 * math.cos(0.1 * r)
+    for j in range(4):
+        w = theta[j::4]  # W[:, j]
+        jac[j, 0] = ((0.0 + w[0] * 1.0) + w[6] * dgamma + w[8] * (dgamma * inp[0])) + w[9] * (dgamma * inp[1])
+        jac[j, 1] = 0.0 + w[1] * 1.0
+        jac[j, 2] = ((0.0 + w[2] * 1.0) + w[7] * dcs_dp) + w[10] * d_cos_p
+        jac[j, 3] = ((0.0 + w[3] * 1.0) + w[7] * dcs_dr) + w[11] * d_sin_r
 
 
 @numba.njit(cache=True)

@@ -61,6 +61,8 @@ from estimators.bases import (
     closed_loop_regressor_row,
     physical_regressor_jacobian_row,
     physical_regressor_row,
+    rnn_model_jacobian_row,
+    rnn_model_rhs_row,
     rnn_regressor_jacobian_row,
     rnn_regressor_row,
 )
@@ -320,9 +322,11 @@ def _filter_law_step(
 
 @numba.njit(cache=True, inline="always")
 def _model_rhs(bcode, y, inp, theta, g_sign, phi_work, out):
-    """``Phi(y, s)^T Theta`` (6); for the physical basis the model's own right-hand side (the same sum)."""
+    """``Phi(y, s)^T Theta`` (6); for the physical and RNN bases without forming Phi (the same sums)."""
     if bcode == 0:
         _derivative_row(y, inp, theta, g_sign, out)
+    elif bcode == 2:
+        rnn_model_rhs_row(y, inp, theta, g_sign, out)
     else:
         _regressor(bcode, y, inp, g_sign, phi_work)
         _rhs(phi_work, theta, out)
@@ -333,6 +337,9 @@ def _model_jacobian(bcode, y, inp, theta, g_sign, dphi, jac):
     """``d(Phi^T Theta)/dy`` with the input held; the physical basis has it in closed form."""
     if bcode == 0:
         _jacobian_row(y, inp, theta, g_sign, jac)
+        return
+    if bcode == 2:
+        rnn_model_jacobian_row(y, inp, theta, g_sign, jac)
         return
     _regressor_jacobian(bcode, y, inp, g_sign, dphi)
     jac[:] = 0.0  # summed along contiguous dphi[k]

@@ -2,7 +2,7 @@
 import numpy as np
 import pytest
 
-from estimators.bases import get_basis
+from estimators.bases import get_basis, rnn_model_jacobian_row, rnn_model_rhs_row, rnn_regressor_jacobian_row, rnn_regressor_row
 from f16_env.model import A_MATRIX, B_MATRIX, K_SEED, G_SIGN_LITERAL
 
 
@@ -69,6 +69,26 @@ def test_rnn_weights_are_w_transpose_phi(samples):
     phi = basis.regressor(x, u)  # (n, 48, 4)
     features = phi[:, 0::4, 0]  # Phi_w in the first column block
     np.testing.assert_allclose(np.einsum("kj,nk->nj", w, features), literal_model(x, u, -1.0), atol=1e-12)
+
+
+def test_rnn_model_rhs_and_jacobian_are_the_generic_sums():
+    # the Phi-free kernels of case D's rpem step give the same numbers as Phi^T Theta and
+    # sum_k Theta_k dPhi_k summed in the same order (bit for bit)
+    rng = np.random.default_rng(5)
+    for _ in range(50):
+        y, u, theta = rng.normal(size=4) * [0.3, 1.0, 1.0, 0.5], rng.normal(size=2) * 10, rng.normal(size=48)
+        phi, dphi = np.empty((48, 4)), np.empty((48, 4, 4))
+        rnn_regressor_row(y, u, -1.0, phi)
+        rnn_regressor_jacobian_row(y, u, -1.0, dphi)
+        rhs_ref, jac_ref = np.zeros(4), np.zeros((4, 4))
+        for k in range(48):  # the generic kernels' order
+            rhs_ref += phi[k] * theta[k]
+            jac_ref += theta[k] * dphi[k]
+        rhs, jac = np.empty(4), np.empty((4, 4))
+        rnn_model_rhs_row(y, u, theta, -1.0, rhs)
+        rnn_model_jacobian_row(y, u, theta, -1.0, jac)
+        np.testing.assert_array_equal(rhs, rhs_ref)
+        np.testing.assert_array_equal(jac, jac_ref)
 
 
 def test_bad_arguments():
