@@ -159,23 +159,31 @@ def rnn_regressor_row(y, inp, g_sign, out):
             out[k * 4 + j, j] = phi_w[k]
 
 
+@numba.njit(cache=True, inline="always")
+def _rnn_feature_derivatives(y, inp):
+    """The nonzero d phi_w[k] / d y besides d phi_w[k] / d y_k = 1 (k < 4), in this order:
+    ``d6/d beta, d7/dp, d7/dr, d8/d beta, d9/d beta, d10/dp, d11/dr``."""
+    _, dgamma, _, dcs_dp, dcs_dr = _features(y)
+    p, r = y[2], y[3]
+    return dgamma, dcs_dp, dcs_dr, dgamma * inp[0], dgamma * inp[1], -0.1 * math.sin(0.1 * p - 1.5), 0.1 * math.cos(0.1 * r)
+
+
 @numba.njit(cache=True)
 def rnn_regressor_jacobian_row(y, inp, g_sign, out):
     """d Phi[k, i] / d y_j of the RNN basis, shape (48, 4, 4)."""
-    _, dgamma, _, dcs_dp, dcs_dr = _features(y)
-    p, r = y[2], y[3]
+    d6, d7p, d7r, d8, d9, d10, d11 = _rnn_feature_derivatives(y, inp)
     # d phi_w[k] / d y as (k, j, value) triples.
     out[:, :, :] = 0.0
     for j in range(4):
         for k in range(4):
             out[k * 4 + j, j, k] = 1.0
-        out[6 * 4 + j, j, 0] = dgamma
-        out[7 * 4 + j, j, 2] = dcs_dp
-        out[7 * 4 + j, j, 3] = dcs_dr
-        out[8 * 4 + j, j, 0] = dgamma * inp[0]
-        out[9 * 4 + j, j, 0] = dgamma * inp[1]
-        out[10 * 4 + j, j, 2] = -0.1 * math.sin(0.1 * p - 1.5)
-        out[11 * 4 + j, j, 3] = 0.1 * math.cos(0.1 * r)
+        out[6 * 4 + j, j, 0] = d6
+        out[7 * 4 + j, j, 2] = d7p
+        out[7 * 4 + j, j, 3] = d7r
+        out[8 * 4 + j, j, 0] = d8
+        out[9 * 4 + j, j, 0] = d9
+        out[10 * 4 + j, j, 2] = d10
+        out[11 * 4 + j, j, 3] = d11
 
 
 # The RNN model's right-hand side and Jacobian without forming Phi (48 x 4, 4 nonzeros per row of
@@ -196,15 +204,13 @@ def rnn_model_rhs_row(y, inp, theta, g_sign, out):
 @numba.njit(cache=True)
 def rnn_model_jacobian_row(y, inp, theta, g_sign, jac):
     """``d(Phi^T Theta)/dy`` of the RNN basis, (4, 4): ``sum_k W[k, j] d phi_w[k] / d y``."""
-    _, dgamma, _, dcs_dp, dcs_dr = _features(y)
-    p, r = y[2], y[3]
-    d_cos_p, d_sin_r = -0.1 * math.sin(0.1 * p - 1.5), 0.1 * math.cos(0.1 * r)
+    d6, d7p, d7r, d8, d9, d10, d11 = _rnn_feature_derivatives(y, inp)
     for j in range(4):
         w = theta[j::4]  # W[:, j]
-        jac[j, 0] = ((0.0 + w[0] * 1.0) + w[6] * dgamma + w[8] * (dgamma * inp[0])) + w[9] * (dgamma * inp[1])
+        jac[j, 0] = ((0.0 + w[0] * 1.0) + w[6] * d6 + w[8] * d8) + w[9] * d9
         jac[j, 1] = 0.0 + w[1] * 1.0
-        jac[j, 2] = ((0.0 + w[2] * 1.0) + w[7] * dcs_dp) + w[10] * d_cos_p
-        jac[j, 3] = ((0.0 + w[3] * 1.0) + w[7] * dcs_dr) + w[11] * d_sin_r
+        jac[j, 2] = ((0.0 + w[2] * 1.0) + w[7] * d7p) + w[10] * d10
+        jac[j, 3] = ((0.0 + w[3] * 1.0) + w[7] * d7r) + w[11] * d11
 
 
 @numba.njit(cache=True)

@@ -334,7 +334,7 @@ def _model_rhs(bcode, y, inp, theta, g_sign, phi_work, out):
 
 @numba.njit(cache=True)
 def _model_jacobian(bcode, y, inp, theta, g_sign, dphi, jac):
-    """``d(Phi^T Theta)/dy`` with the input held; the physical basis has it in closed form."""
+    """``d(Phi^T Theta)/dy`` with the input held; the physical and RNN bases have it in closed form."""
     if bcode == 0:
         _jacobian_row(y, inp, theta, g_sign, jac)
         return

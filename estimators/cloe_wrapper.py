@@ -198,7 +198,7 @@ class CLOEWrapper(EstimatorWrapper):
         tau = self._tau_at(info)
         self.estimator.reset(info["measurement"][None], x_d=info["reference"][None], tau=tau[None], reset_theta=reset_parameters)
         if self._tau_on_input:
-            self._wmem[:2] = tau / self._limits  # added to the next action (_env_action)
+            self._tau_units[:] = tau / self._limits  # added to the next action (_env_action)
         self._pe.reset()
 
     def _tau_at(self, info: dict) -> np.ndarray:

@@ -492,7 +492,7 @@ def _joint_gn_row(y_pred, theta, mm, gg, phi, P, weight, x_tau, q_y, forgetting,
         if r < 4:
             for c in range(4):
                 P[r, c] = top[r, c] - (t0 * w[0, c] + t1 * w[1, c] + t2 * w[2, c] + t3 * w[3, c])
-            for c in range(p):  # from 0 with an offset: a loop from 4 is not vectorised (see below)
+            for c in range(p):  # from 0 with an offset: a loop from 4 is not vectorised (see above)
                 P[r, 4 + c] = top[r, 4 + c] - (t0 * w[0, 4 + c] + t1 * w[1, 4 + c] + t2 * w[2, 4 + c] + t3 * w[3, 4 + c]) if adapt != 0 else 0.0
         elif adapt != 0:
             for c in range(4):
