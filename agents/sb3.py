@@ -1,4 +1,8 @@
-"""Training and evaluation with stable-baselines3 (the optional ``rl`` extra).
+"""Training and evaluation with stable-baselines3 (the optional ``rl`` extra), for any wrapper.
+
+:mod:`agents.training` (``f16-cloe train``) is the full pipeline on a named observation source:
+hyper-parameters from rl-zoo3 YAML files, checkpoints and ``--resume``, held-out evaluation.
+This module is the small API for a wrapper class of your own.
 
 The env stays on Gymnasium's 5-tuple API; SB3's vectorised 4-tuple API is met only here, at the
 ``agents/`` boundary, through SB3's own ``make_vec_env``.
@@ -22,6 +26,7 @@ import gymnasium as gym
 import numpy as np
 
 import f16_env  # noqa: F401  (registers F16Lateral-v0)
+from agents.metrics import summarise, tracking_metrics
 
 __all__ = ["ALGORITHMS", "make_training_env", "train", "evaluate"]
 
@@ -154,10 +159,13 @@ def evaluate(
     Returns
     -------
     dict
-        ``mean_return``, ``std_return``, ``roll_rmse`` (rad, true roll vs reference over all
-        steps), ``terminated_fraction`` and ``episodes``.
+        ``mean_return``, ``std_return``, ``terminated_fraction``, ``episodes`` and the mean over
+        episodes of the tracking metrics of :func:`agents.metrics.tracking_metrics`
+        (``roll_rmse``, ``roll_rmse_settled``, ``surface_rate_rms_deg``, ``saturation_fraction``).
+        For held-out flights of an observation source, :func:`agents.evaluation.evaluate_policy`
+        also scores the estimator, batches the flights and handles recurrent policies.
     """
-    returns, sq_errors, terminated_count = [], [], 0
+    flights = []
     # One env for all episodes: an estimator wrapper keeps what it learned across resets, as in
     # training; only the first reset is seeded (a seeded reset would restart the estimator).
     env = gym.make("F16Lateral-v0", **(env_kwargs or {}))
@@ -165,24 +173,21 @@ def evaluate(
         env = wrapper_class(env, **(wrapper_kwargs or {}))
     try:
         for episode in range(n_episodes):
-            obs, _ = env.reset(seed=seed) if episode == 0 else env.reset()
-            total, steps = 0.0, 0
+            obs, info = env.reset(seed=seed) if episode == 0 else env.reset()
+            log, total, steps = [info], 0.0, 0
             while True:
                 action, _ = model.predict(obs, deterministic=True)
                 obs, reward, terminated, truncated, info = env.step(action)
                 total += reward
-                sq_errors.append((info["state"][1] - info["reference"][1]) ** 2)
+                log.append(info)
                 steps += 1
                 if terminated or truncated or (max_steps is not None and steps >= max_steps):
-                    terminated_count += int(terminated)
                     break
-            returns.append(total)
+            arrays = {k: np.array([i[k] for i in log]) for k in ("state", "reference", "applied_action")}
+            flights.append({"return": total, "terminated": bool(terminated),
+                            **tracking_metrics(**arrays, action_limits=env.unwrapped.action_limits)})  # fmt: skip
     finally:
         env.close()
-    return {
-        "mean_return": float(np.mean(returns)),
-        "std_return": float(np.std(returns)),
-        "roll_rmse": float(np.sqrt(np.mean(sq_errors))),
-        "terminated_fraction": terminated_count / n_episodes,
-        "episodes": n_episodes,
-    }
+    summary = summarise(flights)
+    summary["episodes"] = summary.pop("n_flights")
+    return summary

@@ -37,6 +37,7 @@ import numpy.typing as npt
 
 import f16_env  # noqa: F401  (registers F16Lateral-v0)
 from agents.lqr import LQRPolicy
+from estimators.metrics import attenuation_of, window
 from f16_env.model import N_INPUT, N_STATE
 
 __all__ = [
@@ -246,33 +247,7 @@ def run_episode(
 
 
 def _window(ep: Episode | int, start_fraction: float) -> slice:
-    if not 0.0 <= start_fraction < 1.0:
-        raise ValueError(f"`start_fraction` must be in [0, 1), got {start_fraction!r}")
-    n = ep if isinstance(ep, int) else ep.time.shape[0]
-    return slice(int(n * start_fraction), None)
-
-
-def attenuation_of(x_hat: Array, measurement: Array, state: Array, *, start_fraction: float = 0.5) -> float:
-    """``RMSE(x_hat - x) / RMSE(z - x)`` of time-major arrays over their end: the one definition.
-
-    Every benchmark computes the attenuation (DESIGN.md) through this function.
-
-    Parameters
-    ----------
-    x_hat, measurement, state : arrays (T + 1, 4)
-        Estimate, measurement z and true state x, time on axis 0 (t = 0 first).
-    start_fraction : float, default 0.5
-        The window starts at entry ``int((T + 1) * start_fraction)`` (0.5: the second half).
-
-    Returns
-    -------
-    float
-        Pooled over the four states; 1 for ``x_hat = z``.
-    """
-    w = _window(int(np.shape(state)[0]), start_fraction)
-    num = np.sqrt(np.mean((np.asarray(x_hat)[w] - np.asarray(state)[w]) ** 2))
-    den = np.sqrt(np.mean((np.asarray(measurement)[w] - np.asarray(state)[w]) ** 2))
-    return float(num / den)
+    return window(ep if isinstance(ep, int) else ep.time.shape[0], start_fraction)
 
 
 def attenuation(ep: Episode, *, start_fraction: float = 0.5) -> float:

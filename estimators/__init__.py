@@ -12,12 +12,21 @@ Contents
 - :mod:`estimators.kalman`, :mod:`estimators.ekf_models`, :mod:`estimators.smoother`,
   :mod:`estimators.lowpass` -- the Kalman-filter baselines.
 - The Gymnasium wrappers, one output contract (:mod:`estimators.wrapper_base`):
-  :class:`CLOEWrapper`, :class:`CLOEEKFWrapper` (CLOE's theta_hat as an EKF's model), :class:`EKFWrapper`, :class:`LowPassWrapper`, :class:`RawMeasurementWrapper`.
+  :class:`CLOEWrapper`, :class:`CLOEEKFWrapper` (CLOE's theta_hat as an EKF's model), :class:`EKFWrapper`, :class:`LowPassWrapper`, :class:`RawMeasurementWrapper`,
+  :class:`TrueStateWrapper` (the oracle).
 """
 
 from estimators.adaptive_wrapper import CLOEEKFWrapper
-from estimators.baseline_wrappers import EKFWrapper, LowPassWrapper, RawMeasurementWrapper
+from estimators.baseline_wrappers import EKFWrapper, LowPassWrapper, RawMeasurementWrapper, TrueStateWrapper
 from estimators.cloe_wrapper import CLOEWrapper
 from estimators.wrapper_base import EstimatorWrapper
 
-__all__ = ["CLOEWrapper", "CLOEEKFWrapper", "EKFWrapper", "LowPassWrapper", "RawMeasurementWrapper", "EstimatorWrapper"]
+__all__ = [
+    "CLOEWrapper",
+    "CLOEEKFWrapper",
+    "EKFWrapper",
+    "LowPassWrapper",
+    "RawMeasurementWrapper",
+    "TrueStateWrapper",
+    "EstimatorWrapper",
+]

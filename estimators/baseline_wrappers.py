@@ -7,6 +7,7 @@ Contents
   law with a known gain (EKF_wc).
 - :class:`LowPassWrapper` -- a first-order low-pass filter of ``z`` (:mod:`estimators.lowpass`).
 - :class:`RawMeasurementWrapper` -- ``x_hat = z``: the reference every estimator must beat.
+- :class:`TrueStateWrapper` -- ``x_hat = x``: the oracle, an upper bound for agents.
 
 All follow the contract of :class:`~estimators.wrapper_base.EstimatorWrapper`: observation
 ``{"x_hat", "reference"}`` (plus ``"theta_hat"`` for the joint EKF) or a flat Box, and
@@ -34,7 +35,7 @@ from estimators.lowpass import LowPassFilter
 from estimators.wrapper_base import EstimatorWrapper, env_noise_covariance
 from f16_env.model import K_SEED, N_STATE, N_THETA
 
-__all__ = ["EKFWrapper", "LowPassWrapper", "RawMeasurementWrapper"]
+__all__ = ["EKFWrapper", "LowPassWrapper", "RawMeasurementWrapper", "TrueStateWrapper"]
 
 Array = npt.NDArray[np.float64]
 _R_FLOOR: Final = 1e-12  # added to a singular env noise_cov so that the EKF's S stays invertible
@@ -271,7 +272,28 @@ class LowPassWrapper(EstimatorWrapper):
         self._filter.update(np.asarray(info["measurement"], dtype=np.float64)[None])
 
 
-class RawMeasurementWrapper(EstimatorWrapper):
+class _InfoEntryWrapper(EstimatorWrapper):
+    """``x_hat = info[_key]``: an entry the env already reports, in the estimators' contract."""
+
+    _key: str
+
+    def __init__(self, env: gym.Env, *, observation: str = "dict") -> None:
+        super().__init__(env, observation=observation)
+        self._value = np.zeros(N_STATE)
+
+    @property
+    def x_hat(self) -> Array:
+        """The entry of the latest ``info`` (4,)."""
+        return self._value
+
+    def _reset_estimator(self, info: dict, *, reset_parameters: bool) -> None:
+        self._value = np.asarray(info[self._key], dtype=np.float64)
+
+    def _update_estimator(self, info: dict) -> None:
+        self._value = np.asarray(info[self._key], dtype=np.float64)
+
+
+class RawMeasurementWrapper(_InfoEntryWrapper):
     """``x_hat = z``: the raw sensor in the estimators' output contract (attenuation 1 by definition).
 
     Parameters
@@ -281,17 +303,19 @@ class RawMeasurementWrapper(EstimatorWrapper):
     observation : {"dict", "flat"}, default "dict"
     """
 
-    def __init__(self, env: gym.Env, *, observation: str = "dict") -> None:
-        super().__init__(env, observation=observation)
-        self._z = np.zeros(N_STATE)
+    _key = "measurement"
 
-    @property
-    def x_hat(self) -> Array:
-        """The latest measurement (4,)."""
-        return self._z
 
-    def _reset_estimator(self, info: dict, *, reset_parameters: bool) -> None:
-        self._z = np.asarray(info["measurement"], dtype=np.float64)
+class TrueStateWrapper(_InfoEntryWrapper):
+    """``x_hat = x``: the true state in the estimators' output contract, an oracle (attenuation 0).
 
-    def _update_estimator(self, info: dict) -> None:
-        self._z = np.asarray(info["measurement"], dtype=np.float64)
+    No sensor can give this; it is the upper bound an agent on a perfect estimate would reach.
+
+    Parameters
+    ----------
+    env : gymnasium.Env
+        An ``F16Lateral-v0`` env.
+    observation : {"dict", "flat"}, default "dict"
+    """
+
+    _key = "state"

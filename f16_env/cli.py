@@ -1,4 +1,6 @@
-"""The ``f16-cloe`` command line: ``demo``, ``reproduce`` (:mod:`benchmarks.reproduce`) and ``bench`` (:mod:`benchmarks.cli`)."""
+"""The ``f16-cloe`` command line: ``demo``, ``reproduce`` (:mod:`benchmarks.reproduce`), ``bench``
+(:mod:`benchmarks.cli`), ``train`` / ``evaluate`` (:mod:`agents.cli`) and ``rl-study``
+(:mod:`benchmarks.rl_study`)."""
 
 from __future__ import annotations
 
@@ -77,7 +79,7 @@ def _demo(args: argparse.Namespace) -> int:
     return 0
 
 
-def _delegate(module: str) -> "callable":
+def _delegate(module: str, function: str = "main") -> "callable":
     def run(args: argparse.Namespace) -> int:
         import importlib
 
@@ -86,7 +88,7 @@ def _delegate(module: str) -> "callable":
         except ModuleNotFoundError as err:
             print(f"this command is not available in this version ({err.name} is missing)", file=sys.stderr)
             return 2
-        return int(target.main(args.rest) or 0)
+        return int(getattr(target, function)(args.rest) or 0)
 
     return run
 
@@ -112,12 +114,15 @@ def main(argv: Sequence[str] | None = None) -> int:
     demo.add_argument("--on", choices=("measurement", "state"), default="measurement", help="what the LQR acts on")
     demo.add_argument("--out", default="results/demo.png", help="figure path (default results/demo.png)")
     demo.set_defaults(func=_demo)
-    for name, module, text in (
-        ("reproduce", "benchmarks.reproduce", "reproduce the seed's §VI (cases A-E, Table II, Fig. 7, Fig. 9)"),
-        ("bench", "benchmarks.cli", "run the accuracy and speed benchmarks"),
+    for name, module, function, text in (
+        ("reproduce", "benchmarks.reproduce", "main", "reproduce the seed's §VI (cases A-E, Table II, Fig. 7, Fig. 9)"),
+        ("bench", "benchmarks.cli", "main", "run the accuracy and speed benchmarks"),
+        ("train", "agents.cli", "train_main", "train an RL agent on an observation source (the `rl` extra)"),
+        ("evaluate", "agents.cli", "evaluate_main", "score a trained agent or the LQR on full flights"),
+        ("rl-study", "benchmarks.rl_study", "main", "the RL study: every observation source, several seeds"),
     ):
         cmd = sub.add_parser(name, help=text, add_help=False)
-        cmd.set_defaults(func=_delegate(module), delegated=True)
+        cmd.set_defaults(func=_delegate(module, function), delegated=True)
     # The delegated commands parse their own options (argparse.REMAINDER would drop a leading
     # "--out"), so everything this parser does not know is handed on.
     args, rest = parser.parse_known_args(argv)

@@ -72,10 +72,14 @@ class F16LateralEnv(gym.Env[np.ndarray, np.ndarray]):
 
     ## Rewards
 
-    ``r_k = -[sum_i Q_i (x_i - x_d,i)^2 + sum_j R_j a_j^2]`` on the true pre-step state, the
-    reference at the same time and the clipped normalised action (Gymnasium's classic-control
-    order), ``Q = state_cost = (1, 1, 0.1, 0.1)``, ``R = action_cost = 0.01``. ``r_k <= 0``,
-    bounded below inside the envelope.
+    ``r_k = exp(-c_k)``, ``c_k = sum_i Q_i (x_i - x_d,i)^2 + sum_j R_j a_j^2``: the quadratic
+    tracking cost of the true pre-step state against the reference at the same time, plus the
+    cost of the clipped normalised action (Gymnasium's classic-control order), with
+    ``Q = state_cost = (1, 1, 0.1, 0.1)`` per rad^2 (rad/s)^2 and ``R = action_cost = 0.01``.
+    ``0 < r_k <= 1``: 1 for perfect tracking at zero deflection, and every step flown inside the
+    envelope earns a positive reward, so ending the episode by leaving the envelope never pays
+    (a negative per-step reward would make crashing at once the best policy). Lower cost still
+    means higher return; an episode's return is at most its number of steps.
 
     ## Starting State
 
@@ -112,7 +116,9 @@ class F16LateralEnv(gym.Env[np.ndarray, np.ndarray]):
 
     ## Version History
 
-    * v0: initial version.
+    * v0: initial version. Reward changed from ``-c_k`` to ``exp(-c_k)`` (same id): with a
+      negative reward, agents learned to leave the envelope at once, since termination ends the
+      penalties.
 
     Parameters
     ----------

@@ -1,8 +1,8 @@
 """The environment's per-step numerics, shared by the single and the vector environment.
 
-One fused, batch-first numba kernel clips and scales the action, computes the cost from the
-pre-step state, integrates the aircraft over the step (RK4, input held), adds the sensor noise
-and checks the safe envelope. The single env is a batch of one over it.
+One fused, batch-first numba kernel clips and scales the action, computes the reward
+``exp(-cost)`` from the pre-step state, integrates the aircraft over the step (RK4, input
+held), adds the sensor noise and checks the safe envelope. The single env is a batch of one over it.
 """
 
 from __future__ import annotations
@@ -46,7 +46,9 @@ def _batch_step(
         for j in range(N_STATE):
             err = x[i, j] - x_ref[i, j]
             cost += q_cost[j] * err * err
-        reward_out[i] = -cost
+        # Bounded in (0, 1]: every step inside the envelope earns a positive reward, so leaving
+        # the envelope (which ends the episode) never pays; lower cost still means more reward.
+        reward_out[i] = np.exp(-cost)
     _rk4_step(x, u_out, dt, theta, g_sign, x_next)
     for i in range(n):
         status = STATUS_OK

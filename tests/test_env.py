@@ -40,7 +40,39 @@ def test_step_matches_rk4_and_noise_is_added():
     np.testing.assert_allclose(obs[:4], expected, atol=1e-6)  # float32 observation, no noise
     np.testing.assert_allclose(info2["applied_action"], [10.75, -7.5])
     assert info2["time"] == pytest.approx(0.01)
-    assert isinstance(reward, float) and reward <= 0 and not terminated and not truncated
+    assert isinstance(reward, float) and not terminated and not truncated
+    # r = exp(-cost) on the pre-step state: x_d = 0 at t = 0 (the square wave starts at +1 only
+    # after the prefilter rises, so compute it from the env's own reference).
+    err = info["state"] - info["reference"]
+    cost = float(np.dot([1, 1, 0.1, 0.1], err**2) + 0.01 * np.sum(action.astype(float) ** 2))
+    assert reward == pytest.approx(np.exp(-cost), rel=1e-12)
+    assert 0.0 < reward <= 1.0
+
+
+def test_reward_is_bounded_and_flying_beats_crashing():
+    # Every step inside the envelope earns in (0, 1], so an episode that ends by leaving the
+    # envelope collects less than one that keeps flying (the old -cost reward paid crashing).
+    env = make()
+    env.reset(seed=3)
+    crash_return, crash_steps = 0.0, 0
+    while True:
+        _, r, terminated, truncated, info = env.step(np.array([1.0, 1.0]))
+        crash_return += r
+        crash_steps += 1
+        assert 0.0 < r <= 1.0
+        if terminated or truncated:
+            break
+    assert terminated and "envelope" in info["termination_reason"]
+    from agents.lqr import LQRPolicy
+
+    policy = LQRPolicy()
+    obs, _ = env.reset(seed=3)
+    fly_return, terminated, truncated = 0.0, False, False
+    while not (terminated or truncated):  # the whole episode, to the TimeLimit
+        obs, r, terminated, truncated, _ = env.step(policy.predict(obs)[0])
+        fly_return += r
+    assert truncated and not terminated
+    assert fly_return > crash_return
 
 
 def test_actions_are_clipped_to_the_box():

@@ -1,0 +1,188 @@
+"""Evaluation flights of any policy on an observation source, scored with the tracking metrics.
+
+:func:`evaluate_policy` flies one full episode per seed (100 s by default) with every flight in
+lock-step, so that the policy is asked for a batch of actions per step (one forward pass of
+the network for all flights). It is correct for every kind of policy:
+
+- recurrent policies (sb3-contrib's ``RecurrentPPO``) keep their LSTM state across the flight
+  and get ``episode_start`` at its first step;
+- ``VecNormalize`` statistics, when given, normalise the observations (frozen, as SB3's
+  evaluation does; rewards are scored raw);
+- an estimator is scored *cold* (a seeded reset: ``theta_hat = 0``) or *warm* (the state
+  saved at the end of training loaded after the seeded reset).
+
+The seeds are the flights' own: give seeds that training never used
+(:data:`EVAL_SEED_BASE` and on).
+
+Examples
+--------
+>>> from agents.lqr import LQRPolicy
+>>> res = evaluate_policy(LQRPolicy(), source="cloe", seeds=[1_000_000], seconds=2.0)
+>>> res["summary"]["n_flights"], res["flights"][0]["terminated"]
+(1, False)
+>>> round(res["flights"][0]["roll_rmse"], 2) < 1.0
+True
+"""
+
+from __future__ import annotations
+
+import os
+from typing import Any, Final, Sequence
+
+import gymnasium as gym
+import numpy as np
+
+from agents.metrics import summarise, tracking_metrics
+from agents.sources import SOURCES, env_id, estimator_of
+from estimators.crb import cramer_rao_bound
+from estimators.metrics import attenuation_of, determined_within_crb
+
+__all__ = ["EVAL_SEED_BASE", "evaluate_policy", "fly"]
+
+EVAL_SEED_BASE: Final = 1_000_000  # evaluation seeds start here; training seeds stay far below
+
+
+def fly(
+    policy: Any,
+    *,
+    source: str,
+    seeds: Sequence[int],
+    seconds: float = 100.0,
+    env_kwargs: dict | None = None,
+    source_kwargs: dict | None = None,
+    normalizer: Any = None,
+    estimator_state: str | os.PathLike | None = None,
+) -> list[dict[str, Any]]:
+    """Fly one episode per seed with ``policy`` and record each flight.
+
+    Parameters
+    ----------
+    policy : object
+        Anything with an SB3-like ``predict(obs, state=None, episode_start=None,
+        deterministic=True)`` that takes a batch of observations (an SB3 or sb3-contrib model,
+        :class:`agents.lqr.LQRPolicy`).
+    source : str
+        Observation source (a key of :data:`agents.sources.SOURCES`).
+    seeds : sequence of int
+        One flight per seed; each env is reset with its seed (an estimator starts cold).
+    seconds : float
+        Flight length, s (the episode may end earlier by termination).
+    env_kwargs, source_kwargs : dict, optional
+        Arguments of the env and of the source's wrapper.
+    normalizer : VecNormalize, optional
+        Frozen observation statistics of training (``normalize_obs`` is applied).
+    estimator_state : path, optional
+        A file written by the source's estimator wrapper's ``save``; loaded after each seeded
+        reset (a warm start). None: cold.
+
+    Returns
+    -------
+    list of dict
+        Per flight: ``seed``, ``return``, ``steps``, ``terminated``, ``reason`` and the arrays
+        ``state``, ``measurement``, ``reference``, ``applied_action``, ``x_hat`` (or None),
+        ``theta_hat`` (final, or None), ``time``; ``action_limits``.
+    """
+    if not seeds:
+        raise ValueError("`seeds` must not be empty")
+    env_kwargs = dict(env_kwargs or {})
+    dt = float(env_kwargs.get("dt", 0.01))
+    n_steps = int(round(seconds / dt))
+    if n_steps < 1:
+        raise ValueError(f"`seconds` must cover at least one step of {dt} s, got {seconds!r}")
+    envs = [gym.make(env_id(source), max_episode_steps=n_steps, source_kwargs=source_kwargs, **env_kwargs) for _ in seeds]
+    try:
+        records, obs = [], []
+        for env, seed in zip(envs, seeds):
+            o, info = env.reset(seed=int(seed))
+            if estimator_state is not None:
+                estimator = estimator_of(env)
+                if estimator is None or not hasattr(estimator, "load"):
+                    raise ValueError(f"`estimator_state` was given but source {source!r} has no estimator that loads one")
+                estimator.load(estimator_state)
+            obs.append(o)
+            records.append({"seed": int(seed), "return": 0.0, "terminated": False, "reason": "", "log": [info]})
+        obs_batch = np.stack(obs)
+        active = np.ones(len(envs), dtype=bool)
+        lstm_state, episode_start = None, np.ones(len(envs), dtype=bool)
+        while active.any():
+            model_obs = normalizer.normalize_obs(obs_batch) if normalizer is not None else obs_batch
+            actions, lstm_state = policy.predict(model_obs, state=lstm_state, episode_start=episode_start, deterministic=True)
+            episode_start = np.zeros(len(envs), dtype=bool)
+            for i in np.flatnonzero(active):
+                o, reward, terminated, truncated, info = envs[i].step(actions[i])
+                obs_batch[i] = o
+                rec = records[i]
+                rec["return"] += float(reward)
+                rec["log"].append(info)
+                if terminated or truncated:
+                    active[i] = False
+                    rec["terminated"] = bool(terminated)
+                    rec["reason"] = str(info.get("termination_reason", ""))
+        limits = envs[0].unwrapped.action_limits
+    finally:
+        for env in envs:
+            env.close()
+    for rec in records:
+        log = rec.pop("log")
+        rec["steps"] = len(log) - 1
+        for key in ("time", "state", "measurement", "reference", "applied_action"):
+            rec[key] = np.array([info[key] for info in log])
+        rec["x_hat"] = np.array([info["x_hat"] for info in log]) if "x_hat" in log[0] else None
+        rec["theta_hat"] = np.asarray(log[-1]["theta_hat"]) if "theta_hat" in log[-1] else None
+        rec["action_limits"] = limits
+    return records
+
+
+def _score_flight(rec: dict[str, Any], noise_cov: Any) -> dict[str, Any]:
+    out: dict[str, Any] = {"seed": rec["seed"], "return": rec["return"], "terminated": rec["terminated"],
+                           "steps": rec["steps"], "reason": rec["reason"]}  # fmt: skip
+    out.update(tracking_metrics(rec["state"], rec["reference"], rec["applied_action"], rec["action_limits"]))
+    if rec["x_hat"] is not None:
+        out["attenuation"] = attenuation_of(rec["x_hat"], rec["measurement"], rec["state"])
+    if rec["theta_hat"] is not None and rec["theta_hat"].shape == (22,) and rec["steps"] >= 2:
+        # CRB of this flight (the inputs held after each state, initial state estimated): what
+        # the estimator could have determined under the policy that flew it
+        crb = cramer_rao_bound(rec["state"][:-1], rec["applied_action"][1:], 0.01, noise_cov=noise_cov,
+                               include_initial_state=True)  # fmt: skip
+        from f16_env.model import THETA_TRUE
+
+        out.update(determined_within_crb(rec["theta_hat"], crb.std[:22], THETA_TRUE))
+    return out
+
+
+def evaluate_policy(
+    policy: Any,
+    *,
+    source: str,
+    seeds: Sequence[int],
+    seconds: float = 100.0,
+    env_kwargs: dict | None = None,
+    source_kwargs: dict | None = None,
+    normalizer: Any = None,
+    estimator_state: str | os.PathLike | None = None,
+) -> dict[str, Any]:
+    """Fly and score one episode per seed.
+
+    Parameters
+    ----------
+    policy, source, seeds, seconds, env_kwargs, source_kwargs, normalizer, estimator_state
+        As in :func:`fly`.
+
+    Returns
+    -------
+    dict
+        ``"flights"``: per-flight scores (``return``, ``terminated``, the tracking metrics of
+        :func:`agents.metrics.tracking_metrics`, and for estimator sources ``attenuation``; for
+        sources with ``theta_hat`` of the 22 parameters also ``n_determined``, ``within_3crb``
+        and ``crb_median_pct`` against the flight's own CRB); ``"summary"``: their
+        :func:`agents.metrics.summarise`.
+    """
+    if source not in SOURCES:
+        env_id(source)  # raises with the list of sources
+    records = fly(
+        policy, source=source, seeds=seeds, seconds=seconds, env_kwargs=env_kwargs, source_kwargs=source_kwargs,
+        normalizer=normalizer, estimator_state=estimator_state,
+    )  # fmt: skip
+    noise_cov = (env_kwargs or {}).get("noise_cov", 0.1)
+    flights = [_score_flight(rec, noise_cov) for rec in records]
+    return {"flights": flights, "summary": summarise(flights)}

@@ -1,0 +1,480 @@
+"""``f16-cloe rl-study``: does CLOE help an agent learn, against the field's own answers to noise?
+
+PPO is trained on every observation source of :mod:`agents.sources` at the same budget,
+sb3-contrib's recurrent PPO on the raw measurement, and the seed's LQR flies as a fixed
+reference; every agent is scored on the same held-out 100 s flights (seeds from
+:data:`agents.evaluation.EVAL_SEED_BASE`). A noise sweep repeats ``raw``, ``cloe`` and
+``oracle`` at R = 0.01 I and 0.5 I.
+
+Runs are independent tasks in a process pool (one torch, BLAS and numba thread each). Each
+finished run is appended to ``results.csv`` as it arrives; a re-run skips finished runs and
+resumes interrupted ones from their checkpoints, so the study can be completed in chunks.
+Outputs in ``--out``: ``results.csv`` (one row per run), ``report.md`` (a table per source x
+algorithm: interquartile means with 95 % bootstrap confidence intervals over the training
+seeds) and ``learning_curves.png`` (IQM and interquartile band per source).
+
+Usage::
+
+    f16-cloe rl-study --budget smoke --out results/rl_study_smoke    # CI, under 2 minutes
+    f16-cloe rl-study --budget full --out results/rl_study --workers 2
+
+Interquartile means and their percentile-bootstrap intervals are computed here (the method of
+rliable, Agarwal et al. 2021: the mean of the middle 50 % of runs, resampled over runs); the
+``rliable`` package itself does not import with the current ``arch``/``pandas`` releases.
+"""
+
+from __future__ import annotations
+
+import argparse
+import csv
+import json
+import os
+import sys
+import time
+from concurrent.futures import ProcessPoolExecutor, as_completed
+from dataclasses import asdict, dataclass
+from pathlib import Path
+from typing import Any, Final, Sequence
+
+import numpy as np
+
+__all__ = ["RunSpec", "BUDGETS", "plan", "run_task", "iqm", "bootstrap_ci", "summarise_runs", "main"]
+
+COLUMNS: Final = (
+    "algo", "obs", "noise", "seed", "timesteps", "wall_s", "mean_return", "std_return", "roll_rmse",
+    "roll_rmse_settled", "surface_rate_rms_deg", "saturation_fraction", "terminated_fraction", "attenuation",
+    "within_3crb", "n_determined", "crb_median_pct", "cold_mean_return", "cold_roll_rmse_settled",
+    "cold_attenuation", "cold_within_3crb", "cold_terminated_fraction",
+)  # fmt: skip
+REPORTED: Final = ("mean_return", "roll_rmse_settled", "roll_rmse", "surface_rate_rms_deg", "saturation_fraction",
+                   "terminated_fraction")  # fmt: skip
+
+
+@dataclass(frozen=True)
+class RunSpec:
+    """One run of the study: an agent trained (or the LQR) on a source at a noise level.
+
+    Parameters
+    ----------
+    algo : str
+        A key of :data:`agents.training.ALGOS`, or ``"lqr"`` (the seed's LQR, not trained).
+    obs : str
+        The observation source.
+    noise : float
+        Sensor noise, ``R = noise I``.
+    seed : int
+        Training seed.
+    timesteps : int
+        Training steps (0 for the LQR).
+    """
+
+    algo: str
+    obs: str
+    noise: float
+    seed: int
+    timesteps: int
+
+    @property
+    def key(self) -> str:
+        """The run's folder name and its identity in ``results.csv``."""
+        return f"{self.algo}_{self.obs}_R{self.noise:g}_s{self.seed}"
+
+
+@dataclass(frozen=True)
+class Budget:
+    """A study budget: training steps, seeds, evaluation flights."""
+
+    timesteps: int
+    main_seeds: int  # raw, stack, recurrent PPO, cloe, oracle
+    other_seeds: int  # lowpass, ekf, joint_ekf, cloe_notau, cloe_theta
+    sweep_seeds: int  # the noise sweep
+    eval_episodes: int
+    eval_seconds: float
+    hyperparams: dict[str, Any]
+
+
+BUDGETS: Final[dict[str, Budget]] = {
+    "smoke": Budget(timesteps=128, main_seeds=1, other_seeds=1, sweep_seeds=1, eval_episodes=2, eval_seconds=2.0,
+                    hyperparams={"n_steps": 64, "n_envs": 2, "batch_size": 64, "n_epochs": 1}),
+    "full": Budget(timesteps=150_000, main_seeds=5, other_seeds=3, sweep_seeds=3, eval_episodes=10,
+                   eval_seconds=100.0, hyperparams={}),
+}  # fmt: skip
+MAIN_SOURCES: Final = ("raw", "stack", "cloe", "oracle")
+OTHER_SOURCES: Final = ("lowpass", "ekf", "joint_ekf", "cloe_notau", "cloe_theta")
+SWEEP_SOURCES: Final = ("raw", "cloe", "oracle")
+SWEEP_NOISE: Final = (0.01, 0.5)
+NOISE: Final = 0.1
+
+
+def plan(budget: str) -> list[RunSpec]:
+    """Every run of the study at ``budget``, the LQR references first (they take seconds).
+
+    Parameters
+    ----------
+    budget : str
+        A key of :data:`BUDGETS`.
+
+    Returns
+    -------
+    list of RunSpec
+
+    Raises
+    ------
+    ValueError
+        If ``budget`` is not a key of :data:`BUDGETS`.
+    """
+    if budget not in BUDGETS:
+        raise ValueError(f"`budget` must be one of {list(BUDGETS)}, got {budget!r}")
+    b = BUDGETS[budget]
+    runs = [RunSpec("lqr", obs, noise, 0, 0) for noise in (NOISE, *SWEEP_NOISE) for obs in SWEEP_SOURCES]
+    for seed in range(b.main_seeds):  # seed-major, so that a partial study covers every source
+        runs += [RunSpec("ppo", obs, NOISE, seed, b.timesteps) for obs in MAIN_SOURCES]
+        runs.append(RunSpec("recurrent_ppo", "raw", NOISE, seed, b.timesteps))
+        if seed < b.other_seeds:
+            runs += [RunSpec("ppo", obs, NOISE, seed, b.timesteps) for obs in OTHER_SOURCES]
+        if seed < b.sweep_seeds:
+            runs += [RunSpec("ppo", obs, noise, seed, b.timesteps) for noise in SWEEP_NOISE for obs in SWEEP_SOURCES]
+    return runs
+
+
+def _single_threaded() -> None:
+    """One torch, BLAS and numba thread per worker: the study's parallelism is its processes."""
+    for var in ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS", "NUMBA_NUM_THREADS"):
+        os.environ[var] = "1"
+    try:
+        import torch
+
+        torch.set_num_threads(1)
+    except ImportError:  # pragma: no cover - torch is in the rl extra
+        pass
+
+
+def _row(spec: RunSpec, metrics: dict[str, Any]) -> dict[str, Any]:
+    row: dict[str, Any] = {**asdict(spec)}
+    for key in COLUMNS:
+        if key.startswith("cold_"):  # only where a learned estimator state made "warm" differ
+            row[key] = metrics["cold"].get(key[5:], "") if "warm" in metrics else ""
+        elif key not in row:
+            row[key] = metrics.get(key, "")
+    row["timesteps"] = metrics.get("timesteps", spec.timesteps)
+    return row
+
+
+def run_task(spec: RunSpec, out: str, budget: str) -> dict[str, Any]:
+    """Run one task (train and evaluate, or fly the LQR) and return its ``results.csv`` row.
+
+    Parameters
+    ----------
+    spec : RunSpec
+        The run.
+    out : str
+        The study folder; a trained run lives in ``out/runs/<spec.key>`` and resumes from there.
+    budget : str
+        A key of :data:`BUDGETS`.
+
+    Returns
+    -------
+    dict
+    """
+    _single_threaded()
+    b = BUDGETS[budget]
+    if spec.algo == "lqr":
+        from agents.evaluation import EVAL_SEED_BASE, evaluate_policy
+        from agents.lqr import LQRPolicy
+
+        start = time.perf_counter()
+        seeds = [EVAL_SEED_BASE + k for k in range(b.eval_episodes)]
+        res = evaluate_policy(LQRPolicy(), source=spec.obs, seeds=seeds, seconds=b.eval_seconds,
+                              env_kwargs={"noise_cov": spec.noise})  # fmt: skip
+        return _row(spec, {**res["summary"], "wall_s": round(time.perf_counter() - start, 1)})
+    from agents.training import train_agent
+
+    metrics = train_agent(
+        algo=spec.algo, source=spec.obs, out=Path(out) / "runs" / spec.key, timesteps=spec.timesteps,
+        seed=spec.seed, noise=spec.noise, resume=True, hyperparams=b.hyperparams, eval_episodes=b.eval_episodes,
+        eval_seconds=b.eval_seconds,
+    )  # fmt: skip
+    return _row(spec, metrics)
+
+
+def read_results(path: Path) -> list[dict[str, Any]]:
+    """The rows of a ``results.csv`` (numbers parsed; empty cells NaN)."""
+    if not path.exists():
+        return []
+    rows = []
+    with open(path, newline="") as fh:
+        for raw in csv.DictReader(fh):
+            row: dict[str, Any] = {}
+            for k, v in raw.items():
+                if k in ("algo", "obs"):
+                    row[k] = v
+                else:
+                    row[k] = float(v) if v not in ("", None) else float("nan")
+            rows.append(row)
+    return rows
+
+
+def _append(path: Path, row: dict[str, Any]) -> None:
+    new = not path.exists()
+    with open(path, "a", newline="") as fh:
+        writer = csv.DictWriter(fh, fieldnames=list(COLUMNS))
+        if new:
+            writer.writeheader()
+        writer.writerow({k: row.get(k, "") for k in COLUMNS})
+
+
+def _done_keys(rows: list[dict[str, Any]]) -> set[str]:
+    return {RunSpec(r["algo"], r["obs"], r["noise"], int(r["seed"]), 0).key for r in rows}
+
+
+def iqm(values: Sequence[float]) -> float:
+    """Interquartile mean: the mean of the middle 50 % of the values (rliable's aggregate).
+
+    Parameters
+    ----------
+    values : sequence of float
+        One score per run; non-finite entries are dropped.
+
+    Returns
+    -------
+    float
+        NaN when no value is finite.
+
+    Examples
+    --------
+    >>> iqm([0.0, 1.0, 2.0, 3.0, 100.0])
+    2.0
+    """
+    v = np.sort(np.asarray(values, dtype=np.float64))
+    v = v[np.isfinite(v)]
+    if v.size == 0:
+        return float("nan")
+    n = v.size
+    lo, hi = n / 4.0, 3.0 * n / 4.0
+    # fractional weights at the quartiles, as scipy.stats.trim_mean on a continuum of runs
+    weights = np.clip(np.minimum(np.arange(1, n + 1), hi) - np.maximum(np.arange(n), lo), 0.0, 1.0)
+    return float(np.sum(weights * v) / np.sum(weights))
+
+
+def bootstrap_ci(values: Sequence[float], *, reps: int = 2000, seed: int = 0, level: float = 0.95) -> tuple[float, float]:
+    """Percentile bootstrap interval of the IQM, resampling runs with replacement.
+
+    Parameters
+    ----------
+    values : sequence of float
+        One score per run; non-finite entries are dropped.
+    reps : int
+        Bootstrap resamples.
+    seed : int
+        Seed of the resampling.
+    level : float
+        Coverage of the interval.
+
+    Returns
+    -------
+    (low, high) : tuple of float
+    """
+    v = np.asarray(values, dtype=np.float64)
+    v = v[np.isfinite(v)]
+    if v.size == 0:
+        return float("nan"), float("nan")
+    rng = np.random.default_rng(seed)
+    stats = np.array([iqm(rng.choice(v, size=v.size, replace=True)) for _ in range(reps)])
+    alpha = (1.0 - level) / 2.0
+    return float(np.quantile(stats, alpha)), float(np.quantile(stats, 1.0 - alpha))
+
+
+def summarise_runs(rows: list[dict[str, Any]]) -> list[dict[str, Any]]:
+    """One entry per (algo, obs, noise): the IQM and 95 % CI of each reported metric over seeds.
+
+    Parameters
+    ----------
+    rows : list of dict
+        Rows of ``results.csv`` (:func:`read_results`).
+
+    Returns
+    -------
+    list of dict
+        ``algo, obs, noise, n`` and, per metric, ``(iqm, low, high)``.
+    """
+    groups: dict[tuple, list[dict[str, Any]]] = {}
+    for r in rows:
+        groups.setdefault((r["algo"], r["obs"], r["noise"]), []).append(r)
+    out = []
+    for (algo, obs, noise), members in sorted(groups.items(), key=lambda kv: (kv[0][2], kv[0][0] != "lqr", kv[0][0], kv[0][1])):
+        entry: dict[str, Any] = {"algo": algo, "obs": obs, "noise": noise, "n": len(members)}
+        for key in (*REPORTED, "attenuation", "within_3crb", "cold_mean_return", "cold_roll_rmse_settled"):
+            vals = [m[key] for m in members]
+            entry[key] = (iqm(vals), *bootstrap_ci(vals))
+        out.append(entry)
+    return out
+
+
+def _fmt(triple: tuple[float, float, float], spec: str) -> str:
+    mid, lo, hi = triple
+    if not np.isfinite(mid):
+        return ""
+    if np.isclose(lo, hi):
+        return format(mid, spec)
+    return f"{mid:{spec}} [{lo:{spec}}, {hi:{spec}}]"
+
+
+def report(rows: list[dict[str, Any]], *, budget: str) -> str:
+    """The study's markdown report: a table per noise level, a row per source x algorithm."""
+    b = BUDGETS[budget]
+    lines = [
+        f"# RL study ({budget} budget)", "",
+        f"PPO on every observation source, {b.timesteps} steps per run, the seed's LQR as a fixed reference; "
+        f"{b.eval_episodes} held-out flights of {b.eval_seconds:g} s per run. Interquartile mean over the training "
+        "seeds, with its 95 % percentile-bootstrap interval (resampling runs). Estimator sources are scored warm "
+        "(the training's theta_hat loaded); the `cold` columns start each flight from theta_hat = 0.", "",
+    ]  # fmt: skip
+    by_noise: dict[float, list[dict[str, Any]]] = {}
+    for entry in summarise_runs(rows):
+        by_noise.setdefault(entry["noise"], []).append(entry)
+    header = ("| algo | obs | runs | return | roll_rmse_settled (rad) | roll_rmse (rad) | surface rate (deg/step) "
+              "| saturation | terminated | attenuation | within 3 CRB | cold return | cold roll_rmse_settled |")  # fmt: skip
+    for noise, entries in sorted(by_noise.items()):
+        lines += [f"## R = {noise:g} I", "", header, "|" + "---|" * 13]
+        for e in entries:
+            lines.append(
+                f"| {e['algo']} | {e['obs']} | {e['n']} | {_fmt(e['mean_return'], '.0f')} | "
+                f"{_fmt(e['roll_rmse_settled'], '.3f')} | {_fmt(e['roll_rmse'], '.3f')} | "
+                f"{_fmt(e['surface_rate_rms_deg'], '.2f')} | {_fmt(e['saturation_fraction'], '.2f')} | "
+                f"{_fmt(e['terminated_fraction'], '.2f')} | {_fmt(e['attenuation'], '.3f')} | "
+                f"{_fmt(e['within_3crb'], '.2f')} | {_fmt(e['cold_mean_return'], '.0f')} | "
+                f"{_fmt(e['cold_roll_rmse_settled'], '.3f')} |"
+            )
+        lines.append("")
+    return "\n".join(lines)
+
+
+def learning_curves(out: Path, rows: list[dict[str, Any]], path: Path, *, n_bins: int = 20) -> None:
+    """IQM and interquartile band of the training return per source (PPO and recurrent PPO, R = 0.1 I)."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    from matplotlib.figure import Figure
+
+    from agents.training import read_monitor
+
+    curves: dict[str, list[np.ndarray]] = {}
+    edges = None
+    for r in rows:
+        if r["algo"] == "lqr" or r["noise"] != NOISE:
+            continue
+        spec = RunSpec(r["algo"], r["obs"], r["noise"], int(r["seed"]), int(r["timesteps"]))
+        steps, returns = read_monitor(out / "runs" / spec.key / "monitor")
+        if steps.size == 0:
+            continue
+        edges = np.linspace(0, r["timesteps"], n_bins + 1) if edges is None else edges
+        idx = np.clip(np.digitize(steps, edges) - 1, 0, n_bins - 1)
+        binned = np.array([returns[idx == k].mean() if np.any(idx == k) else np.nan for k in range(n_bins)])
+        label = r["obs"] if r["algo"] == "ppo" else f"{r['obs']} ({r['algo']})"
+        curves.setdefault(label, []).append(binned)
+    fig = Figure(figsize=(9, 5.5), dpi=100)
+    ax = fig.add_subplot()
+    if edges is not None:
+        centres = 0.5 * (edges[1:] + edges[:-1])
+        for label, runs in sorted(curves.items()):
+            data = np.array(runs)
+            mid = np.array([iqm(data[:, k]) for k in range(n_bins)])
+            ax.plot(centres, mid, label=f"{label} ({data.shape[0]})")
+            if data.shape[0] > 1:
+                lo, hi = np.nanpercentile(data, 25, axis=0), np.nanpercentile(data, 75, axis=0)
+                ax.fill_between(centres, lo, hi, alpha=0.15)
+    ax.set_xlabel("training timesteps")
+    ax.set_ylabel("return of a 20 s training episode (max 2000)")
+    ax.set_title("PPO per observation source, R = 0.1 I: IQM over seeds, interquartile band")
+    ax.grid(alpha=0.3)
+    if curves:
+        ax.legend(fontsize=8, ncol=2)
+    fig.tight_layout()
+    fig.savefig(path)
+
+
+def run_study(*, budget: str, out: str | Path, workers: int = 2, progress: bool = True) -> list[dict[str, Any]]:
+    """Run (or complete) the study; returns every row of ``results.csv``.
+
+    Parameters
+    ----------
+    budget : {"smoke", "full"}
+        See :data:`BUDGETS`.
+    out : path
+        Study folder: ``results.csv``, ``report.md``, ``learning_curves.png``, ``runs/``.
+    workers : int
+        Parallel processes (each single-threaded).
+    progress : bool
+        Show a progress bar.
+
+    Raises
+    ------
+    ValueError
+        On an unknown budget or a non-positive ``workers``.
+    """
+    specs = plan(budget)
+    if not isinstance(workers, int) or workers < 1:
+        raise ValueError(f"`workers` must be a positive integer, got {workers!r}")
+    out = Path(out)
+    out.mkdir(parents=True, exist_ok=True)
+    results = out / "results.csv"
+    meta = out / "study.json"
+    if meta.exists() and json.loads(meta.read_text())["budget"] != budget:
+        raise ValueError(f"`out` {str(out)!r} holds a study of another budget; use another folder")
+    meta.write_text(json.dumps({"budget": budget}))
+    done = _done_keys(read_results(results))
+    todo = [s for s in specs if s.key not in done]
+    bar = None
+    if progress:
+        from tqdm import tqdm
+
+        bar = tqdm(total=len(specs), initial=len(specs) - len(todo), desc="rl-study", unit="run")
+    if todo:
+        import multiprocessing
+
+        with ProcessPoolExecutor(max_workers=workers, mp_context=multiprocessing.get_context("spawn"),
+                                 initializer=_single_threaded) as pool:  # fmt: skip
+            futures = {pool.submit(run_task, spec, str(out), budget): spec for spec in todo}
+            for future in as_completed(futures):
+                _append(results, future.result())  # written as it arrives: an interruption loses no run
+                if bar is not None:
+                    bar.update(1)
+    if bar is not None:
+        bar.close()
+    rows = read_results(results)
+    (out / "report.md").write_text(report(rows, budget=budget))
+    learning_curves(out, rows, out / "learning_curves.png")
+    return rows
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    """Entry point of ``f16-cloe rl-study``.
+
+    Parameters
+    ----------
+    argv : sequence of str, optional
+        Command-line arguments (default ``sys.argv[1:]``).
+
+    Returns
+    -------
+    int
+        Exit status (2 on a usage or argument error).
+    """
+    p = argparse.ArgumentParser(prog="f16-cloe rl-study", description=__doc__.splitlines()[0])
+    p.add_argument("--budget", choices=list(BUDGETS), default="smoke")
+    p.add_argument("--out", default=None, help="study folder (default results/rl_study_<budget>)")
+    p.add_argument("--workers", type=int, default=2, help="parallel processes (default 2)")
+    p.add_argument("--no-progress", action="store_true")
+    args = p.parse_args(argv)
+    out = args.out or f"results/rl_study_{args.budget}"
+    try:
+        rows = run_study(budget=args.budget, out=out, workers=args.workers, progress=not args.no_progress)
+    except ValueError as err:
+        print(f"f16-cloe rl-study: {err}", file=sys.stderr)
+        return 2
+    print(f"{len(rows)} runs in {out}/results.csv; report {out}/report.md")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,63 @@
+"""The RL study: its plan, its statistics, and a smoke run that resumes without re-running."""
+import csv
+
+import numpy as np
+import pytest
+
+from benchmarks.rl_study import BUDGETS, bootstrap_ci, iqm, plan, read_results, run_study
+
+
+def test_plan_covers_the_issue_s_grid():
+    runs = plan("full")
+    count = lambda **kw: sum(all(getattr(r, k) == v for k, v in kw.items()) for r in runs)  # noqa: E731
+    for obs in ("raw", "stack", "cloe", "oracle"):
+        assert count(algo="ppo", obs=obs, noise=0.1) == 5
+    assert count(algo="recurrent_ppo", obs="raw") == 5
+    for obs in ("lowpass", "ekf", "joint_ekf", "cloe_notau", "cloe_theta"):
+        assert count(algo="ppo", obs=obs, noise=0.1) == 3
+    for noise in (0.01, 0.5):
+        for obs in ("raw", "cloe", "oracle"):
+            assert count(algo="ppo", obs=obs, noise=noise) == 3 and count(algo="lqr", obs=obs, noise=noise) == 1
+    assert len({r.key for r in runs}) == len(runs)
+    assert {r.timesteps for r in runs if r.algo != "lqr"} == {BUDGETS["full"].timesteps}
+    with pytest.raises(ValueError, match="`budget` must be one of"):
+        plan("huge")
+
+
+def test_iqm_and_bootstrap_against_scipy():
+    from scipy.stats import trim_mean
+
+    rng = np.random.default_rng(0)
+    for n in (4, 8, 20):  # sizes where a quarter is a whole number of runs: scipy's trim_mean agrees
+        x = rng.normal(size=n)
+        assert iqm(x) == pytest.approx(trim_mean(x, 0.25))
+    assert iqm([0.0, 1.0, 2.0, 3.0, 100.0]) == pytest.approx(2.0)  # robust to the outlier
+    assert np.isnan(iqm([np.nan]))
+    small, large = rng.normal(size=20), rng.normal(size=320)
+    lo, hi = bootstrap_ci(small)
+    assert lo < iqm(small) < hi
+    lo_l, hi_l = bootstrap_ci(large)
+    assert 2.5 < (hi - lo) / (hi_l - lo_l) < 6.5  # the interval shrinks like 1/sqrt(n): 4x for 16x the runs
+    assert bootstrap_ci([1.0, 1.0, 1.0]) == (1.0, 1.0)
+
+
+def test_smoke_study_writes_its_outputs_and_resumes(tmp_path):
+    rows = run_study(budget="smoke", out=tmp_path, workers=2, progress=False)
+    assert len(rows) == len(plan("smoke"))
+    report = (tmp_path / "report.md").read_text()
+    assert "## R = 0.1 I" in report and "| ppo | cloe |" in report and "| recurrent_ppo | raw |" in report
+    assert (tmp_path / "learning_curves.png").stat().st_size > 0
+    for r in rows:
+        assert np.isfinite(r["mean_return"]) and np.isfinite(r["roll_rmse_settled"])
+    # an interrupted study: drop the last finished row; the re-run completes it, adds no duplicate
+    with open(tmp_path / "results.csv") as fh:
+        lines = fh.readlines()
+    (tmp_path / "results.csv").write_text("".join(lines[:-1]))
+    again = run_study(budget="smoke", out=tmp_path, workers=1, progress=False)
+    assert len(again) == len(rows)
+    keys = [(r["algo"], r["obs"], r["noise"], r["seed"]) for r in read_results(tmp_path / "results.csv")]
+    assert len(set(keys)) == len(keys)
+    with pytest.raises(ValueError, match="another budget"):
+        run_study(budget="full", out=tmp_path, workers=1, progress=False)
+    with pytest.raises(ValueError, match="`workers`"):
+        run_study(budget="smoke", out=tmp_path, workers=0)
