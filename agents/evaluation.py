@@ -72,15 +72,17 @@ def fly(
     normalizer : VecNormalize, optional
         Frozen observation statistics of training (``normalize_obs`` is applied).
     estimator_state : path, optional
-        A file written by the source's estimator wrapper's ``save``; loaded after each seeded
-        reset (a warm start). None: cold.
+        A file written by the source's estimator wrapper's ``save``, loaded by each seeded reset
+        (``options={"estimator_state": ...}``: a warm start, already in the first
+        observation). None: cold.
 
     Returns
     -------
     list of dict
         Per flight: ``seed``, ``return``, ``steps``, ``terminated``, ``reason`` and the arrays
         ``state``, ``measurement``, ``reference``, ``applied_action``, ``x_hat`` (or None),
-        ``theta_hat`` (final, or None), ``time``; ``action_limits``.
+        ``theta_hat`` (final, or None), ``time``; the env's ``action_limits``, ``theta``,
+        ``noise_cov`` and ``dt``.
     """
     if not seeds:
         raise ValueError("`seeds` must not be empty")
@@ -92,13 +94,14 @@ def fly(
     envs = [gym.make(env_id(source), max_episode_steps=n_steps, source_kwargs=source_kwargs, **env_kwargs) for _ in seeds]
     try:
         records, obs = [], []
+        options = None
+        if estimator_state is not None:
+            estimator = estimator_of(envs[0])
+            if estimator is None or not hasattr(estimator, "load"):
+                raise ValueError(f"`estimator_state` was given but source {source!r} has no estimator that loads one")
+            options = {"estimator_state": str(estimator_state)}  # loaded inside the seeded reset
         for env, seed in zip(envs, seeds):
-            o, info = env.reset(seed=int(seed))
-            if estimator_state is not None:
-                estimator = estimator_of(env)
-                if estimator is None or not hasattr(estimator, "load"):
-                    raise ValueError(f"`estimator_state` was given but source {source!r} has no estimator that loads one")
-                estimator.load(estimator_state)
+            o, info = env.reset(seed=int(seed), options=options)
             obs.append(o)
             records.append({"seed": int(seed), "return": 0.0, "terminated": False, "reason": "", "log": [info]})
         obs_batch = np.stack(obs)
@@ -118,7 +121,8 @@ def fly(
                     active[i] = False
                     rec["terminated"] = bool(terminated)
                     rec["reason"] = str(info.get("termination_reason", ""))
-        limits = envs[0].unwrapped.action_limits
+        base = envs[0].unwrapped
+        aircraft = {"action_limits": base.action_limits, "theta": base.theta, "noise_cov": base.noise_cov, "dt": base.dt}
     finally:
         for env in envs:
             env.close()
@@ -129,24 +133,24 @@ def fly(
             rec[key] = np.array([info[key] for info in log])
         rec["x_hat"] = np.array([info["x_hat"] for info in log]) if "x_hat" in log[0] else None
         rec["theta_hat"] = np.asarray(log[-1]["theta_hat"]) if "theta_hat" in log[-1] else None
-        rec["action_limits"] = limits
+        rec.update(aircraft)
     return records
 
 
-def _score_flight(rec: dict[str, Any], noise_cov: Any) -> dict[str, Any]:
+def _score_flight(rec: dict[str, Any]) -> dict[str, Any]:
     out: dict[str, Any] = {"seed": rec["seed"], "return": rec["return"], "terminated": rec["terminated"],
                            "steps": rec["steps"], "reason": rec["reason"]}  # fmt: skip
     out.update(tracking_metrics(rec["state"], rec["reference"], rec["applied_action"], rec["action_limits"]))
     if rec["x_hat"] is not None:
         out["attenuation"] = attenuation_of(rec["x_hat"], rec["measurement"], rec["state"])
-    if rec["theta_hat"] is not None and rec["theta_hat"].shape == (22,) and rec["steps"] >= 2:
+    # no CRB without noise (R singular): a noise-free flight determines everything
+    noisy = float(np.linalg.eigvalsh(rec["noise_cov"]).min()) > 0.0
+    if rec["theta_hat"] is not None and rec["theta_hat"].shape == (22,) and rec["steps"] >= 2 and noisy:
         # CRB of this flight (the inputs held after each state, initial state estimated): what
         # the estimator could have determined under the policy that flew it
-        crb = cramer_rao_bound(rec["state"][:-1], rec["applied_action"][1:], 0.01, noise_cov=noise_cov,
-                               include_initial_state=True)  # fmt: skip
-        from f16_env.model import THETA_TRUE
-
-        out.update(determined_within_crb(rec["theta_hat"], crb.std[:22], THETA_TRUE))
+        crb = cramer_rao_bound(rec["state"][:-1], rec["applied_action"][1:], rec["dt"], theta=rec["theta"],
+                               noise_cov=rec["noise_cov"], include_initial_state=True)  # fmt: skip
+        out.update(determined_within_crb(rec["theta_hat"], crb.std[:22], rec["theta"]))
     return out
 
 
@@ -183,6 +187,5 @@ def evaluate_policy(
         policy, source=source, seeds=seeds, seconds=seconds, env_kwargs=env_kwargs, source_kwargs=source_kwargs,
         normalizer=normalizer, estimator_state=estimator_state,
     )  # fmt: skip
-    noise_cov = (env_kwargs or {}).get("noise_cov", 0.1)
-    flights = [_score_flight(rec, noise_cov) for rec in records]
+    flights = [_score_flight(rec) for rec in records]
     return {"flights": flights, "summary": summarise(flights)}

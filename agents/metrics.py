@@ -71,7 +71,7 @@ def settled_mask(roll_reference: npt.ArrayLike, *, threshold: float = SWITCH_THR
         raise ValueError(f"`roll_reference` must be a non-empty 1-D array, got shape {ref.shape}")
     moving = np.r_[False, np.abs(np.diff(ref)) > threshold]
     onsets = np.flatnonzero(moving & ~np.r_[False, moving[:-1]])
-    edges = np.r_[0, onsets[onsets > 0], ref.size]
+    edges = np.r_[0, onsets[onsets > 1], ref.size]  # a move from entry 1 on is the first hold's
     mask = np.zeros(ref.size, dtype=bool)
     for start, stop in zip(edges[:-1], edges[1:]):
         mask[start + (stop - start) // 2 : stop] = True

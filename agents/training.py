@@ -11,7 +11,7 @@ What ``--out DIR`` receives:
 | ``model.zip`` | the trained model (SB3 ``save``) |
 | ``vecnormalize.pkl`` | the frozen ``VecNormalize`` statistics, when the hyper-parameters normalise |
 | ``estimator.npz`` | the estimator's learned state (sub-env 0) for a warm evaluation, where there is one |
-| ``monitor/<i>.monitor.csv`` | SB3's monitor log of sub-env ``i`` (outside the estimator wrapper) |
+| ``monitor/<i>.<k>.monitor.csv`` | SB3's monitor log of sub-env ``i`` in training segment ``k`` (0, then one per resume), outside the estimator wrapper |
 | ``metrics.json`` | ``algo, obs, seed, timesteps, wall_s`` and the evaluation's metrics |
 | ``learning_curve.png`` | training-episode return against timesteps |
 | ``checkpoint/`` | everything a resumed run needs: model, statistics, replay buffer, estimators, step count |
@@ -29,6 +29,7 @@ A smoke run (a few hundred steps)::
 from __future__ import annotations
 
 import json
+import os
 import shutil
 import time
 from dataclasses import dataclass
@@ -178,16 +179,34 @@ def _split_hyperparams(hp: dict[str, Any]) -> tuple[dict[str, Any], dict[str, An
     return run, algo_kwargs
 
 
-def _make_env_fn(source: str, index: int, monitor_dir: Path, env_kwargs: dict, source_kwargs: dict | None) -> Callable[[], gym.Env]:
+def _make_env_fn(
+    source: str, index: int, monitor_dir: Path, segment: int, env_kwargs: dict, source_kwargs: dict | None
+) -> Callable[[], gym.Env]:
     def make() -> gym.Env:
         from stable_baselines3.common.monitor import Monitor
 
         env = gym.make(env_id(source), source_kwargs=source_kwargs, **env_kwargs)
-        # Monitor outside the estimator wrapper: episodes a wrapper ends are recorded too;
-        # appending keeps the log of a resumed run whole.
-        return Monitor(env, str(monitor_dir / str(index)), override_existing=False)
+        # Monitor outside the estimator wrapper: episodes a wrapper ends are recorded too. One
+        # file per sub-env and training segment (a resume starts a segment), each with SB3's
+        # header, so that SB3's and rl-zoo3's readers load them.
+        return Monitor(env, str(monitor_dir / f"{index}.{segment}"))
 
     return make
+
+
+def _monitor_rows(monitor_dir: Path) -> dict[str, int]:
+    """Episode rows in each monitor file (the two header lines excluded)."""
+    return {p.name: max(0, len(p.read_text().splitlines()) - 2) for p in sorted(monitor_dir.glob("*.monitor.csv"))}
+
+
+def _truncate_monitor(monitor_dir: Path, rows: dict[str, int]) -> None:
+    """Cut the monitor files back to a checkpoint: the steps after it are flown again."""
+    for path in sorted(monitor_dir.glob("*.monitor.csv")):
+        if path.name not in rows:
+            path.unlink()  # a segment begun after the checkpoint
+            continue
+        lines = path.read_text().splitlines(keepends=True)
+        path.write_text("".join(lines[: 2 + rows[path.name]]))
 
 
 def _estimators(venv: Any) -> list[Any]:
@@ -200,74 +219,106 @@ def _estimators(venv: Any) -> list[Any]:
     return [e for e in found if e is not None and e.n_params > 0 and hasattr(e, "save")]
 
 
-def _checkpoint_callback(directory: Path, every: int) -> Any:
-    """An SB3 callback that calls :func:`_save_checkpoint` every ``every`` env steps."""
+def _checkpoint_callback(directory: Path, every: int, wall: Callable[[], float]) -> Any:
+    """An SB3 callback that calls :func:`_save_checkpoint` every ``every`` env steps.
+
+    It saves at the start of a rollout, after the previous update: nothing collected but not
+    yet trained on is lost (PPO's rollout buffer is not saved), and the count starts at the
+    step the run (or its resume) started from.
+    """
     from stable_baselines3.common.callbacks import BaseCallback
 
     class Checkpoint(BaseCallback):
-        def __init__(self) -> None:
-            super().__init__()
-            self.last = 0
+        def _on_training_start(self) -> None:
+            self.last = self.num_timesteps
 
-        def _on_step(self) -> bool:
+        def _on_rollout_start(self) -> None:
             if self.num_timesteps - self.last >= every:
                 self.last = self.num_timesteps
-                _save_checkpoint(self.model, directory)
+                _save_checkpoint(self.model, directory, wall_s=wall())
+
+        def _on_step(self) -> bool:
             return True
 
     return Checkpoint()
 
 
-def _save_checkpoint(model: Any, directory: Path) -> None:
-    """Model, VecNormalize statistics, replay buffer, estimators' state, step count; atomically."""
+def _save_checkpoint(model: Any, directory: Path, *, wall_s: float) -> None:
+    """Model, VecNormalize statistics, replay buffer, estimators' state, step count, monitor rows.
+
+    Written into a fresh folder that then replaces the previous checkpoint: a run killed at
+    any moment leaves one complete checkpoint (``state.json``, written last, marks it
+    complete; see :func:`_find_checkpoint`).
+    """
     tmp = directory.with_name(directory.name + ".tmp")
+    old = directory.with_name(directory.name + ".old")
     shutil.rmtree(tmp, ignore_errors=True)
     tmp.mkdir(parents=True)
     model.save(tmp / "model.zip")
-    venv = model.get_env()
     if model.get_vec_normalize_env() is not None:
         model.get_vec_normalize_env().save(str(tmp / "vecnormalize.pkl"))
-    if hasattr(model, "replay_buffer") and model.replay_buffer is not None:
+    if getattr(model, "replay_buffer", None) is not None:
         model.save_replay_buffer(tmp / "replay_buffer.pkl")
-    base = venv.venv if hasattr(venv, "venv") else venv
-    for i, est in enumerate(_estimators(base)):
+    for i, est in enumerate(_estimators(_base_venv(model.get_env()))):
         est.save(tmp / f"estimator_{i}.npz")
-    (tmp / "state.json").write_text(json.dumps({"num_timesteps": int(model.num_timesteps)}))
-    shutil.rmtree(directory, ignore_errors=True)
-    tmp.rename(directory)  # a run killed while saving keeps the previous checkpoint
+    state = {"num_timesteps": int(model.num_timesteps), "wall_s": float(wall_s),
+             "monitor_rows": _monitor_rows(directory.parent / "monitor")}  # fmt: skip
+    (tmp / "state.json").write_text(json.dumps(state))
+    shutil.rmtree(old, ignore_errors=True)
+    if directory.exists():
+        directory.rename(old)
+    tmp.rename(directory)
+    shutil.rmtree(old, ignore_errors=True)
+
+
+def _find_checkpoint(directory: Path) -> Path | None:
+    """The complete checkpoint: ``directory``, or the one a kill left mid-swap (``.old``)."""
+    for candidate in (directory, directory.with_name(directory.name + ".old")):
+        if (candidate / "state.json").exists():
+            return candidate
+    return None
+
+
+def _base_venv(venv: Any) -> Any:
+    """The DummyVecEnv under a VecNormalize (or the venv itself)."""
+    return venv.venv if hasattr(venv, "venv") else venv
 
 
 def read_monitor(monitor_dir: str | Path) -> tuple[np.ndarray, np.ndarray]:
-    """Training episodes of all sub-envs in time order: cumulative timesteps and returns.
+    """Training episodes of all sub-envs in step order: total timesteps and returns.
 
     Parameters
     ----------
     monitor_dir : path
-        A folder of SB3 ``*.monitor.csv`` files.
+        A folder of SB3 monitor files ``<env index>.<segment>.monitor.csv`` (as
+        :func:`train_agent` writes them).
 
     Returns
     -------
     steps, returns : arrays of shape (n_episodes,)
-        Total env steps (all sub-envs) at the end of each episode, and its return.
+        The run's total env steps when each episode ended (the sub-envs step in lock-step, so
+        ``n_envs`` times the sub-env's own cumulative steps; an episode cut by a resume is not
+        counted) and its return, sorted by steps.
     """
-    rows = []
-    for path in sorted(Path(monitor_dir).glob("*.monitor.csv")):
-        offset = 0.0  # a resumed run appends a new header whose wall times restart at 0
-        last_t = 0.0
-        for line in path.read_text().splitlines():
-            if line.startswith("#"):
-                offset = last_t
-                continue
-            if line.startswith("r,"):
-                continue
-            r, length, t = line.split(",")[:3]
-            last_t = offset + float(t)
-            rows.append((last_t, float(r), int(length)))
-    if not rows:
+    per_env: dict[int, list[tuple[int, Path]]] = {}
+    for path in Path(monitor_dir).glob("*.monitor.csv"):
+        index, _, segment = path.name[: -len(".monitor.csv")].partition(".")
+        per_env.setdefault(int(index), []).append((int(segment or 0), path))
+    steps, returns = [], []
+    for files in per_env.values():
+        lengths, rs = [], []
+        for _, path in sorted(files):
+            for line in path.read_text().splitlines()[2:]:  # SB3's "#{...}" and "r,l,t" headers
+                r, length = line.split(",")[:2]
+                rs.append(float(r))
+                lengths.append(int(length))
+        steps.append(len(per_env) * np.cumsum(lengths, dtype=np.int64))
+        returns.append(np.array(rs))
+    if not steps:
         return np.zeros(0), np.zeros(0)
-    rows.sort()
-    data = np.array(rows)
-    return np.cumsum(data[:, 2]), data[:, 1]
+    all_steps, all_returns = np.concatenate(steps), np.concatenate(returns)
+    order = np.argsort(all_steps, kind="stable")
+    return all_steps[order].astype(np.float64), all_returns[order]
 
 
 def plot_learning_curve(monitor_dir: str | Path, path: str | Path, *, title: str = "") -> None:
@@ -392,7 +443,7 @@ def train_agent(
     hyperparams: dict[str, Any] | None = None,
     hyperparams_file: str | Path | None = None,
     source_kwargs: dict | None = None,
-    episode_steps: int = TRAIN_EPISODE_STEPS,
+    episode_steps: int | None = None,
     eval_episodes: int = 10,
     eval_seconds: float = 100.0,
     checkpoint_every: int = 50_000,
@@ -419,16 +470,18 @@ def train_agent(
         Sensor noise ``R = noise I`` of training and evaluation; default the env's (0.1).
     resume : bool
         Continue from ``out/checkpoint`` (model, statistics, replay buffer, estimators, step
-        count); a finished run is only re-evaluated. Without it, an ``out`` that holds a run
-        is an error (nothing is overwritten).
+        count, monitor logs cut back to the checkpoint) to ``timesteps``; a finished run's
+        ``metrics.json`` is read back. The run's settings (``run.json``) must be the same.
+        Without it, an ``out`` that holds a run is an error (nothing is overwritten).
     hyperparams : dict, optional
         Entries that override the YAML's (rl-zoo3's ``--hyperparams``).
     hyperparams_file : path, optional
         Another rl-zoo3 YAML file.
     source_kwargs : dict, optional
         Arguments of the source's wrapper.
-    episode_steps : int
-        Length of a training episode (``max_episode_steps``), steps.
+    episode_steps : int, optional
+        Length of a training episode (``max_episode_steps``), steps; default the YAML's
+        ``env_kwargs.max_episode_steps``, else :data:`TRAIN_EPISODE_STEPS`.
     eval_episodes, eval_seconds : int, float
         Held-out evaluation flights and their length.
     checkpoint_every : int
@@ -446,19 +499,20 @@ def train_agent(
     Raises
     ------
     ValueError
-        On an unknown algorithm or source, a non-positive step count, or an ``out`` that holds
-        a run while ``resume`` is False.
+        On an unknown algorithm or source, a non-positive step count, an ``out`` that holds
+        a run while ``resume`` is False, or a resume with other settings than the run's.
     """
     spec = _check_algo(algo)
     env_id(source)
-    for name, value in (("timesteps", timesteps), ("n_envs", n_envs)):
+    for name, value in (("timesteps", timesteps), ("n_envs", n_envs), ("episode_steps", episode_steps)):
         if value is not None and (not isinstance(value, (int, np.integer)) or value < 1):
             raise ValueError(f"`{name}` must be a positive integer, got {value!r}")
     if noise is not None and not (np.isfinite(noise) and noise >= 0):
         raise ValueError(f"`noise` must be a finite number >= 0, got {noise!r}")
     out = Path(out)
     ckpt = out / "checkpoint"
-    if not resume and (ckpt.exists() or (out / "model.zip").exists()):
+    found = _find_checkpoint(ckpt)
+    if not resume and (found is not None or (out / "model.zip").exists()):
         raise ValueError(f"`out` {str(out)!r} already holds a run: pass resume=True (--resume) or another folder")
     if resume and (out / "metrics.json").exists():
         return json.loads((out / "metrics.json").read_text())
@@ -472,38 +526,59 @@ def train_agent(
     if noise is not None:
         env_kwargs["noise_cov"] = float(noise)
     eval_env_kwargs = {k: v for k, v in env_kwargs.items() if k != "max_episode_steps"}
-    env_kwargs.setdefault("max_episode_steps", int(episode_steps))
+    if episode_steps is not None:
+        env_kwargs["max_episode_steps"] = int(episode_steps)
+    env_kwargs.setdefault("max_episode_steps", TRAIN_EPISODE_STEPS)
+    cfg = {"algo": algo, "obs": source, "seed": int(seed), "n_envs": n_envs, "env_kwargs": env_kwargs,
+           "eval_env_kwargs": eval_env_kwargs, "source_kwargs": source_kwargs,
+           "hyperparams": {k: repr(v) if callable(v) else v for k, v in hp.items()}}  # fmt: skip
+    cfg = json.loads(json.dumps(cfg, default=str))  # as it reads back from run.json
+    monitor_dir = out / "monitor"
+    if resume and found is not None:
+        saved = json.loads((out / "run.json").read_text())
+        changed = sorted(k for k in cfg if saved.get(k) != cfg[k])
+        if changed:  # a resumed run continues the same experiment, or it is another run
+            raise ValueError(f"`resume`: the run in {str(out)!r} differs in {changed}; continue it with its own "
+                             "settings or train into another folder")  # fmt: skip
+        state = json.loads((found / "state.json").read_text())
+        _truncate_monitor(monitor_dir, state.get("monitor_rows", {}))
+        segment = 1 + max((int(p.name.split(".")[1]) for p in monitor_dir.glob("*.monitor.csv")), default=-1)
+    else:
+        state, segment = None, 0
+        shutil.rmtree(monitor_dir, ignore_errors=True)  # a run killed before its first checkpoint restarts whole
     out.mkdir(parents=True, exist_ok=True)
-    (out / "monitor").mkdir(exist_ok=True)
-    cfg = {"algo": algo, "obs": source, "seed": int(seed), "timesteps": total, "n_envs": n_envs,
-           "noise": noise, "env_kwargs": env_kwargs, "eval_env_kwargs": eval_env_kwargs,
-           "source_kwargs": source_kwargs, "hyperparams": {k: repr(v) if callable(v) else v for k, v in hp.items()}}  # fmt: skip
-    (out / "run.json").write_text(json.dumps(cfg, indent=1, default=str))
+    monitor_dir.mkdir(exist_ok=True)
+    (out / "run.json").write_text(json.dumps(cfg, indent=1))
 
     from stable_baselines3.common.vec_env import DummyVecEnv, VecNormalize
 
-    venv = DummyVecEnv([_make_env_fn(source, i, out / "monitor", env_kwargs, source_kwargs) for i in range(n_envs)])
+    venv = DummyVecEnv([_make_env_fn(source, i, monitor_dir, segment, env_kwargs, source_kwargs) for i in range(n_envs)])
     cls = spec.cls()
     start = time.perf_counter()
-    wall_before = 0.0
-    if resume and ckpt.exists():
-        state = json.loads((ckpt / "state.json").read_text())
-        wall_before = float(state.get("wall_s", 0.0))
-        if (ckpt / "vecnormalize.pkl").exists():
-            venv = VecNormalize.load(str(ckpt / "vecnormalize.pkl"), venv)
-        model = cls.load(str(ckpt / "model.zip"), env=venv, device="cpu")
-        if spec.off_policy and (ckpt / "replay_buffer.pkl").exists():
-            model.load_replay_buffer(ckpt / "replay_buffer.pkl")
-        # A fresh seeded episode for each sub-env (a new seed per resume point, so that the
-        # continued run does not replay the first episodes' noise), then the estimators'
-        # learned state on top of the seeded reset, which restarted them.
-        venv.seed(int(seed) + 7919 * int(model.num_timesteps))
+    wall_before = 0.0 if state is None else float(state.get("wall_s", 0.0))
+
+    def wall() -> float:
+        return wall_before + time.perf_counter() - start
+
+    if state is not None:
+        if (found / "vecnormalize.pkl").exists():
+            venv = VecNormalize.load(str(found / "vecnormalize.pkl"), venv)
+        model = cls.load(str(found / "model.zip"), env=venv, device="cpu")
+        if spec.off_policy and (found / "replay_buffer.pkl").exists():
+            model.load_replay_buffer(found / "replay_buffer.pkl")
+        # New random streams from the resume point on (torch, numpy, the action space and the
+        # sub-envs' seeded resets; `load` re-seeded them all with the run's seed), training env
+        # seeds kept below the evaluation seeds.
+        model.set_random_seed((int(seed) * 1009 + 7919 * (int(model.num_timesteps) // 64 + 1)) % (EVAL_SEED_BASE // 2))
+        # The seeded reset restarts the estimators; each one's learned state is loaded by that
+        # same reset, so the first observation already shows it.
+        estimators = _estimators(_base_venv(venv))
+        if estimators:
+            _base_venv(venv).set_options([{"estimator_state": str(found / f"estimator_{i}.npz")} for i in range(n_envs)])
         model._last_obs = venv.reset()
         model._last_episode_starts = np.ones(n_envs, dtype=bool)
         if isinstance(venv, VecNormalize):
             model._last_original_obs = venv.get_original_obs()
-        for i, est in enumerate(_estimators(venv.venv if isinstance(venv, VecNormalize) else venv)):
-            est.load(ckpt / f"estimator_{i}.npz")
         reset_num_timesteps = False
     else:
         if run["normalize"] is not None:
@@ -513,33 +588,33 @@ def train_agent(
         reset_num_timesteps = True
     remaining = total - int(model.num_timesteps)
     if remaining > 0:
-        callback = _checkpoint_callback(ckpt, int(checkpoint_every))
+        callback = _checkpoint_callback(ckpt, int(checkpoint_every), wall)
         model.learn(remaining, callback=callback, reset_num_timesteps=reset_num_timesteps, progress_bar=progress_bar)
-    wall = wall_before + time.perf_counter() - start
-    _save_checkpoint(model, ckpt)
-    state = json.loads((ckpt / "state.json").read_text())
-    (ckpt / "state.json").write_text(json.dumps({**state, "wall_s": wall}))
+    wall_s = wall()
+    _save_checkpoint(model, ckpt, wall_s=wall_s)
 
     model.save(out / "model.zip")
     if isinstance(venv, VecNormalize):
         venv.save(str(out / "vecnormalize.pkl"))
-    estimators = _estimators(venv.venv if isinstance(venv, VecNormalize) else venv)
+    estimators = _estimators(_base_venv(venv))
     if estimators:
         estimators[0].save(out / "estimator.npz")
     venv.close()
-    plot_learning_curve(out / "monitor", out / "learning_curve.png", title=f"{algo} on {source}, seed {seed}")
+    plot_learning_curve(monitor_dir, out / "learning_curve.png", title=f"{algo} on {source}, seed {seed}")
 
     evaluation = evaluate_run(out, episodes=eval_episodes, seconds=eval_seconds)
     headline = evaluation.get("warm", evaluation["cold"])
     metrics: dict[str, Any] = {"algo": algo, "obs": source, "seed": int(seed), "timesteps": int(model.num_timesteps),
-                               "wall_s": round(wall, 1), "noise": 0.1 if noise is None else float(noise),
+                               "wall_s": round(wall_s, 1), "noise": float(eval_env_kwargs.get("noise_cov", 0.1)),
                                "eval_seeds": [EVAL_SEED_BASE, EVAL_SEED_BASE + eval_episodes - 1],
                                "eval_seconds": eval_seconds, **headline}  # fmt: skip
     metrics["cold"] = evaluation["cold"]
     if "warm" in evaluation:
         metrics["warm"] = evaluation["warm"]
     metrics["flights"] = evaluation.get("flights_warm", evaluation["flights_cold"])
-    (out / "metrics.json").write_text(json.dumps(metrics, indent=1, default=_json_default))
+    tmp = out / "metrics.json.tmp"
+    tmp.write_text(json.dumps(metrics, indent=1, default=_json_default))
+    os.replace(tmp, out / "metrics.json")  # metrics.json marks a finished run: written whole or not at all
     return metrics
 
 

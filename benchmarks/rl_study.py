@@ -19,8 +19,8 @@ Usage::
     f16-cloe rl-study --budget full --out results/rl_study --workers 2
 
 Interquartile means and their percentile-bootstrap intervals are computed here (the method of
-rliable, Agarwal et al. 2021: the mean of the middle 50 % of runs, resampled over runs); the
-``rliable`` package itself does not import with the current ``arch``/``pandas`` releases.
+rliable, Agarwal et al. 2021: scipy's 25 % trimmed mean over runs, resampled over runs); the
+``rliable`` package itself (1.2.0) does not import with the current ``arch`` release.
 """
 
 from __future__ import annotations
@@ -245,15 +245,12 @@ def iqm(values: Sequence[float]) -> float:
     >>> iqm([0.0, 1.0, 2.0, 3.0, 100.0])
     2.0
     """
-    v = np.sort(np.asarray(values, dtype=np.float64))
+    from scipy.stats import trim_mean
+
+    v = np.asarray(values, dtype=np.float64)
     v = v[np.isfinite(v)]
-    if v.size == 0:
-        return float("nan")
-    n = v.size
-    lo, hi = n / 4.0, 3.0 * n / 4.0
-    # fractional weights at the quartiles, as scipy.stats.trim_mean on a continuum of runs
-    weights = np.clip(np.minimum(np.arange(1, n + 1), hi) - np.maximum(np.arange(n), lo), 0.0, 1.0)
-    return float(np.sum(weights * v) / np.sum(weights))
+    # rliable's IQM is scipy's trim_mean at 25 %: int(n / 4) runs cut from each end
+    return float(trim_mean(v, 0.25)) if v.size else float("nan")
 
 
 def bootstrap_ci(values: Sequence[float], *, reps: int = 2000, seed: int = 0, level: float = 0.95) -> tuple[float, float]:
@@ -303,7 +300,8 @@ def summarise_runs(rows: list[dict[str, Any]]) -> list[dict[str, Any]]:
     out = []
     for (algo, obs, noise), members in sorted(groups.items(), key=lambda kv: (kv[0][2], kv[0][0] != "lqr", kv[0][0], kv[0][1])):
         entry: dict[str, Any] = {"algo": algo, "obs": obs, "noise": noise, "n": len(members)}
-        for key in (*REPORTED, "attenuation", "within_3crb", "cold_mean_return", "cold_roll_rmse_settled"):
+        for key in (*REPORTED, "attenuation", "within_3crb", "n_determined", "crb_median_pct", "cold_mean_return",
+                    "cold_roll_rmse_settled", "cold_attenuation", "cold_within_3crb"):
             vals = [m[key] for m in members]
             entry[key] = (iqm(vals), *bootstrap_ci(vals))
         out.append(entry)
@@ -346,6 +344,29 @@ def report(rows: list[dict[str, Any]], *, budget: str) -> str:
                 f"{_fmt(e['cold_roll_rmse_settled'], '.3f')} |"
             )
         lines.append("")
+    lines += [
+        "## The estimator under the policy that flies", "",
+        "Each estimator's attenuation RMSE(x_hat - x) / RMSE(z - x) over the second half of each flight and, "
+        "where it estimates theta (CLOE, the joint EKF), its theta_hat at the flight's end against the CRB of "
+        "that same flight: `n determined` "
+        "parameters have a CRB under 30 %; `within 3 CRB` is the fraction of them within 3 CRB-sigma; the CRB "
+        "median says how much the policy's flight lets the data determine. Warm: theta_hat from training "
+        "loaded at the start; cold: theta_hat = 0.", "",
+        "| R | algo | obs | runs | attenuation | within 3 CRB | n determined | CRB median (%) | cold attenuation "
+        "| cold within 3 CRB |",
+        "|" + "---|" * 10,
+    ]  # fmt: skip
+    for noise, entries in sorted(by_noise.items()):
+        for e in entries:
+            if not np.isfinite(e["attenuation"][0]) or e["obs"] == "oracle":
+                continue
+            lines.append(
+                f"| {noise:g} | {e['algo']} | {e['obs']} | {e['n']} | {_fmt(e['attenuation'], '.3f')} | "
+                f"{_fmt(e['within_3crb'], '.2f')} | {_fmt(e['n_determined'], '.1f')} | "
+                f"{_fmt(e['crb_median_pct'], '.0f')} | {_fmt(e['cold_attenuation'], '.3f')} | "
+                f"{_fmt(e['cold_within_3crb'], '.2f')} |"
+            )
+    lines.append("")
     return "\n".join(lines)
 
 
@@ -411,6 +432,8 @@ def run_study(*, budget: str, out: str | Path, workers: int = 2, progress: bool 
     ------
     ValueError
         On an unknown budget or a non-positive ``workers``.
+    RuntimeError
+        After the other runs finished, if any run failed (listed in ``failures.log``).
     """
     specs = plan(budget)
     if not isinstance(workers, int) or workers < 1:
@@ -429,21 +452,35 @@ def run_study(*, budget: str, out: str | Path, workers: int = 2, progress: bool 
         from tqdm import tqdm
 
         bar = tqdm(total=len(specs), initial=len(specs) - len(todo), desc="rl-study", unit="run")
+    failures = []
     if todo:
         import multiprocessing
 
-        with ProcessPoolExecutor(max_workers=workers, mp_context=multiprocessing.get_context("spawn"),
-                                 initializer=_single_threaded) as pool:  # fmt: skip
+        _single_threaded()  # in the parent too, before the pool: the workers inherit the variables
+        pool = ProcessPoolExecutor(max_workers=workers, mp_context=multiprocessing.get_context("spawn"),
+                                   initializer=_single_threaded)  # fmt: skip
+        try:
             futures = {pool.submit(run_task, spec, str(out), budget): spec for spec in todo}
             for future in as_completed(futures):
-                _append(results, future.result())  # written as it arrives: an interruption loses no run
+                spec = futures[future]
+                try:
+                    _append(results, future.result())  # written as it arrives: an interruption loses no run
+                except Exception as err:  # one failed run must not stall the others; it is retried on a re-run
+                    failures.append(f"{spec.key}: {type(err).__name__}: {err}")
+                    with open(out / "failures.log", "a") as fh:
+                        fh.write(failures[-1] + "\n")
                 if bar is not None:
                     bar.update(1)
+        finally:
+            pool.shutdown(wait=True, cancel_futures=True)
     if bar is not None:
         bar.close()
     rows = read_results(results)
     (out / "report.md").write_text(report(rows, budget=budget))
     learning_curves(out, rows, out / "learning_curves.png")
+    if failures:
+        raise RuntimeError(f"{len(failures)} run(s) failed (see {out / 'failures.log'}; a re-run retries them): "
+                           + "; ".join(failures[:3]))  # fmt: skip
     return rows
 
 
@@ -472,6 +509,9 @@ def main(argv: Sequence[str] | None = None) -> int:
     except ValueError as err:
         print(f"f16-cloe rl-study: {err}", file=sys.stderr)
         return 2
+    except RuntimeError as err:  # some runs failed; the others are in results.csv
+        print(f"f16-cloe rl-study: {err}", file=sys.stderr)
+        return 1
     print(f"{len(rows)} runs in {out}/results.csv; report {out}/report.md")
     return 0
 

@@ -217,7 +217,12 @@ class EKFWrapper(EstimatorWrapper):
         np.savez(path, model=self.model, x=self._filter.x, P=self._filter.P)
 
     def load(self, path: str) -> None:
-        """Restore what :meth:`save` wrote.
+        """Restore the learned parameters of a file :meth:`save` wrote.
+
+        ``Theta_hat`` and its covariance (``model="joint"``) are restored; the state estimate and
+        its covariance stay this episode's, uncorrelated with the loaded parameters (as
+        :meth:`estimators.CLOEWrapper.load`): the saved ones describe another flight. A filter
+        without parameters only checks the file's model.
 
         Parameters
         ----------
@@ -232,7 +237,15 @@ class EKFWrapper(EstimatorWrapper):
         with np.load(path) as data:
             if str(data["model"]) != self.model:
                 raise ValueError(f"`path` holds a '{data['model']}' filter, this wrapper's model is {self.model!r}")
-            self._filter.reset(x0=data["x"], P0=data["P"])
+            saved_x, saved_P = np.asarray(data["x"]), np.asarray(data["P"])
+        x, P = self._filter.x.copy(), self._filter.P.copy()
+        if saved_x.shape != x.shape or saved_P.shape != P.shape:
+            raise ValueError(f"`path` holds a filter of shape {saved_x.shape}, this wrapper's is {x.shape}")
+        x[:, N_STATE:] = saved_x[:, N_STATE:]
+        P[:, N_STATE:, N_STATE:] = saved_P[:, N_STATE:, N_STATE:]
+        P[:, :N_STATE, N_STATE:] = 0.0
+        P[:, N_STATE:, :N_STATE] = 0.0
+        self._filter.reset(x0=x, P0=P)
         self._diverged = False
 
 

@@ -155,11 +155,25 @@ class EstimatorWrapper(gym.Wrapper, gym.utils.RecordConstructorArgs):
         """Reset the env and the estimator's filter.
 
         ``Theta_hat`` restarts too when ``seed`` is given or ``options["reset_estimator"]`` is True.
+        ``options["estimator_state"]`` (a file of the wrapper's ``save``) starts the episode from
+        that learned state instead, after the (seeded) reset: a warm start whose first
+        observation already shows it.
+
+        Raises
+        ------
+        ValueError
+            If ``options["estimator_state"]`` is given to a wrapper without a ``load`` method.
         """
         options = dict(options or {})
         reset_parameters = bool(options.pop("reset_estimator", False)) or seed is not None
+        state_path = options.pop("estimator_state", None)
+        load = getattr(self, "load", None)
+        if state_path is not None and load is None:
+            raise ValueError(f"`options['estimator_state']`: {type(self).__name__} has no learned state to load")
         obs, info = self.env.reset(seed=seed, options=options or None)
         self._reset_estimator(info, reset_parameters=reset_parameters)
+        if state_path is not None:
+            load(state_path)
         self._reference = np.asarray(info["reference"], dtype=float)
         return self._finish(info)[0], info
 

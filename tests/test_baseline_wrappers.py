@@ -130,8 +130,18 @@ def test_theta_persists_across_reset_and_training_flag_freezes_it(tmp_path) -> N
     env.save(tmp_path / "ekf.npz")
     _, info = env.reset(options={"reset_estimator": True})
     np.testing.assert_array_equal(info["theta_hat"], 0.0)
+    x_hat_now = env.x_hat.copy()
     env.load(tmp_path / "ekf.npz")
     np.testing.assert_array_equal(env.theta_hat, learned)
+    # the state estimate stays this episode's: the saved one belongs to another flight
+    np.testing.assert_array_equal(env.x_hat, x_hat_now)
+    P = env.filter.P[0]
+    np.testing.assert_array_equal(P[:4, 4:], 0.0)
+    # a warm start through reset: the first observation already shows the learned parameters
+    _, info = env.reset(seed=5, options={"estimator_state": tmp_path / "ekf.npz"})
+    np.testing.assert_array_equal(info["theta_hat"], learned)
+    with pytest.raises(ValueError, match="has no learned state to load"):
+        LowPassWrapper(gym.make("F16Lateral-v0")).reset(options={"estimator_state": tmp_path / "ekf.npz"})
     with pytest.raises(ValueError, match="holds a 'joint' filter, this wrapper's model is 'true'"):
         EKFWrapper(gym.make("F16Lateral-v0"), model="true").load(tmp_path / "ekf.npz")
 

@@ -114,6 +114,10 @@ def test_save_and_load_round_trip(tmp_path):
     _, info2 = other.reset()  # a seeded reset would start over
     np.testing.assert_array_equal(info2["theta_hat"], info["theta_hat"])
     np.testing.assert_allclose(info2["theta_std"], info["theta_std"])
+    # a warm start in one call: the seeded reset, then the saved state, in the first observation
+    obs, info3 = make(case="E", observation="flat").reset(seed=3, options={"estimator_state": tmp_path / "cloe.npz"})
+    np.testing.assert_array_equal(info3["theta_hat"], info["theta_hat"])
+    np.testing.assert_allclose(obs[8:], info["theta_hat"], rtol=1e-6)
     with pytest.raises(ValueError, match="holds case 'E'"):
         make(case="A").load(tmp_path / "cloe.npz")
 

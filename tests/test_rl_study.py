@@ -28,10 +28,11 @@ def test_iqm_and_bootstrap_against_scipy():
     from scipy.stats import trim_mean
 
     rng = np.random.default_rng(0)
-    for n in (4, 8, 20):  # sizes where a quarter is a whole number of runs: scipy's trim_mean agrees
+    for n in (3, 4, 5, 8, 20):
         x = rng.normal(size=n)
-        assert iqm(x) == pytest.approx(trim_mean(x, 0.25))
+        assert iqm(x) == pytest.approx(trim_mean(x, 0.25))  # rliable's definition
     assert iqm([0.0, 1.0, 2.0, 3.0, 100.0]) == pytest.approx(2.0)  # robust to the outlier
+    assert iqm([0.0, 1.0, 5.0]) == pytest.approx(2.0)  # three runs: nothing is cut
     assert np.isnan(iqm([np.nan]))
     small, large = rng.normal(size=20), rng.normal(size=320)
     lo, hi = bootstrap_ci(small)

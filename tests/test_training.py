@@ -40,7 +40,7 @@ def test_smoke_run_of_every_algorithm(algo, tmp_path):
     assert m["algo"] == algo and m["obs"] == source and m["timesteps"] >= 128
     saved = json.loads((tmp_path / "metrics.json").read_text())
     assert saved["mean_return"] == pytest.approx(m["mean_return"])
-    for name in ("model.zip", "learning_curve.png", "run.json", "monitor/0.monitor.csv", "checkpoint/state.json"):
+    for name in ("model.zip", "learning_curve.png", "run.json", "monitor/0.0.monitor.csv", "checkpoint/state.json"):
         assert (tmp_path / name).exists(), name
     assert (tmp_path / "vecnormalize.pkl").exists() == (algo in ("ppo", "recurrent_ppo"))
     if source == "cloe_theta":  # an estimator that learns: scored cold and warm, its state saved
@@ -61,15 +61,14 @@ def test_a_seeded_run_repeats_and_an_existing_run_is_not_overwritten(tmp_path):
 
 
 def test_resume_continues_model_buffer_estimator_and_monitor(tmp_path, monkeypatch):
-    # A run interrupted after its checkpoint: only checkpoint/, monitor/ and run.json are left.
+    # A run interrupted after a checkpoint: only checkpoint/, monitor/ and run.json are left.
     from estimators import CLOEWrapper
 
     kwargs = dict(algo="sac", source="cloe_theta", seed=0, hyperparams=TINY["sac"], eval_episodes=1,
-                  eval_seconds=1.0)
+                  eval_seconds=1.0, episode_steps=20)
     train_agent(out=tmp_path, timesteps=96, **kwargs)
     for name in ("metrics.json", "model.zip", "estimator.npz"):
         (tmp_path / name).unlink()
-    n_episodes_before = read_monitor(tmp_path / "monitor")[0].size
     saved_theta = np.load(tmp_path / "checkpoint" / "estimator_0.npz")["theta_hat"]
     loaded = []
     original = CLOEWrapper.load
@@ -84,7 +83,36 @@ def test_resume_continues_model_buffer_estimator_and_monitor(tmp_path, monkeypat
     with open(tmp_path / "checkpoint" / "replay_buffer.pkl", "rb") as fh:
         buffer = pickle.load(fh)
     assert buffer.size() == 192
-    assert read_monitor(tmp_path / "monitor")[0].size >= n_episodes_before
+    # the monitor log: 4 episodes of 20 steps before the checkpoint at 96, 4 after, in order
+    assert sorted(p.name for p in (tmp_path / "monitor").iterdir()) == ["0.0.monitor.csv", "0.1.monitor.csv"]
+    steps, _ = read_monitor(tmp_path / "monitor")
+    np.testing.assert_array_equal(steps, 20 * np.arange(1, 9))
+    from stable_baselines3.common.monitor import load_results
+
+    assert len(load_results(str(tmp_path / "monitor"))) == 8  # SB3's own reader loads the files
+
+
+def test_resume_cuts_the_log_back_to_the_checkpoint_and_checks_the_settings(tmp_path):
+    from agents.training import _find_checkpoint
+
+    kwargs = dict(algo="ppo", source="raw", seed=0, hyperparams=TINY["ppo"], eval_episodes=1, eval_seconds=1.0,
+                  episode_steps=16, checkpoint_every=64)
+    train_agent(out=tmp_path, timesteps=128, **kwargs)
+    state = json.loads((tmp_path / "checkpoint" / "state.json").read_text())
+    assert state["num_timesteps"] == 128 and state["wall_s"] > 0
+    assert state["monitor_rows"] == {"0.0.monitor.csv": 4, "1.0.monitor.csv": 4}
+    # a kill mid-swap leaves the previous checkpoint as checkpoint.old: it is found
+    (tmp_path / "checkpoint").rename(tmp_path / "checkpoint.old")
+    assert _find_checkpoint(tmp_path / "checkpoint") == tmp_path / "checkpoint.old"
+    (tmp_path / "metrics.json").unlink()
+    with (tmp_path / "monitor" / "0.0.monitor.csv").open("a") as fh:
+        fh.write("1.0,16,9.9\n")  # an episode flown after the checkpoint, before the kill
+    with pytest.raises(ValueError, match="differs in"):
+        train_agent(out=tmp_path, timesteps=256, resume=True, **{**kwargs, "seed": 1})
+    m = train_agent(out=tmp_path, timesteps=256, resume=True, **kwargs)
+    assert m["timesteps"] == 256
+    steps, _ = read_monitor(tmp_path / "monitor")
+    np.testing.assert_array_equal(steps, np.repeat(32 * np.arange(1, 9), 2))  # 2 envs x 16 steps, no orphan row
 
 
 def test_bad_training_arguments(tmp_path):
