@@ -53,6 +53,8 @@ __all__ = [
     "read_monitor",
     "plot_learning_curve",
     "load_agent",
+    "evaluate_run",
+    "score_run",
 ]
 
 HYPERPARAMS_DIR: Final = Path(__file__).with_name("hyperparams")
@@ -199,6 +201,12 @@ def _monitor_rows(monitor_dir: Path) -> dict[str, int]:
     return {p.name: max(0, len(p.read_text().splitlines()) - 2) for p in sorted(monitor_dir.glob("*.monitor.csv"))}
 
 
+def _segment_of(path: Path) -> int:
+    """The training segment of a monitor file ``<i>.<k>.monitor.csv`` (0 for ``<i>.monitor.csv``)."""
+    parts = path.name[: -len(".monitor.csv")].split(".")
+    return int(parts[1]) if len(parts) > 1 else 0
+
+
 def _truncate_monitor(monitor_dir: Path, rows: dict[str, int]) -> None:
     """Cut the monitor files back to a checkpoint: the steps after it are flown again."""
     for path in sorted(monitor_dir.glob("*.monitor.csv")):
@@ -302,8 +310,8 @@ def read_monitor(monitor_dir: str | Path) -> tuple[np.ndarray, np.ndarray]:
     """
     per_env: dict[int, list[tuple[int, Path]]] = {}
     for path in Path(monitor_dir).glob("*.monitor.csv"):
-        index, _, segment = path.name[: -len(".monitor.csv")].partition(".")
-        per_env.setdefault(int(index), []).append((int(segment or 0), path))
+        index = int(path.name.split(".")[0])
+        per_env.setdefault(index, []).append((_segment_of(path), path))
     steps, returns = [], []
     for files in per_env.values():
         lengths, rs = [], []
@@ -541,8 +549,9 @@ def train_agent(
             raise ValueError(f"`resume`: the run in {str(out)!r} differs in {changed}; continue it with its own "
                              "settings or train into another folder")  # fmt: skip
         state = json.loads((found / "state.json").read_text())
-        _truncate_monitor(monitor_dir, state.get("monitor_rows", {}))
-        segment = 1 + max((int(p.name.split(".")[1]) for p in monitor_dir.glob("*.monitor.csv")), default=-1)
+        if "monitor_rows" in state:  # (checkpoints of the first version did not record them)
+            _truncate_monitor(monitor_dir, state["monitor_rows"])
+        segment = 1 + max((_segment_of(p) for p in monitor_dir.glob("*.monitor.csv")), default=-1)
     else:
         state, segment = None, 0
         shutil.rmtree(monitor_dir, ignore_errors=True)  # a run killed before its first checkpoint restarts whole
@@ -602,19 +611,52 @@ def train_agent(
     venv.close()
     plot_learning_curve(monitor_dir, out / "learning_curve.png", title=f"{algo} on {source}, seed {seed}")
 
-    evaluation = evaluate_run(out, episodes=eval_episodes, seconds=eval_seconds)
+    return score_run(out, timesteps=int(model.num_timesteps), wall_s=wall_s, episodes=eval_episodes,
+                     seconds=eval_seconds)  # fmt: skip
+
+
+def score_run(
+    run_dir: str | Path, *, timesteps: int, wall_s: float, episodes: int = 10, seconds: float = 100.0
+) -> dict[str, Any]:
+    """Evaluate a trained run (:func:`evaluate_run`) and write its ``metrics.json``.
+
+    :func:`train_agent` ends with this; call it again to re-score a run after the evaluation
+    changed, without training it again.
+
+    Parameters
+    ----------
+    run_dir : path
+        The run's folder (``run.json``, ``model.zip``, ...).
+    timesteps : int
+        Steps the model was trained for.
+    wall_s : float
+        Wall time of its training, s.
+    episodes, seconds : int, float
+        Held-out flights and their length.
+
+    Returns
+    -------
+    dict
+        The content of ``metrics.json``: ``algo, obs, seed, timesteps, wall_s, noise``, the
+        headline summary (warm where the source has an estimator state, else cold), ``"cold"``,
+        ``"warm"`` and the headline's per-flight scores under ``"flights"``.
+    """
+    run_dir = Path(run_dir)
+    cfg = json.loads((run_dir / "run.json").read_text())
+    evaluation = evaluate_run(run_dir, episodes=episodes, seconds=seconds)
     headline = evaluation.get("warm", evaluation["cold"])
-    metrics: dict[str, Any] = {"algo": algo, "obs": source, "seed": int(seed), "timesteps": int(model.num_timesteps),
-                               "wall_s": round(wall_s, 1), "noise": float(eval_env_kwargs.get("noise_cov", 0.1)),
-                               "eval_seeds": [EVAL_SEED_BASE, EVAL_SEED_BASE + eval_episodes - 1],
-                               "eval_seconds": eval_seconds, **headline}  # fmt: skip
+    metrics: dict[str, Any] = {"algo": cfg["algo"], "obs": cfg["obs"], "seed": int(cfg["seed"]),
+                               "timesteps": int(timesteps), "wall_s": round(float(wall_s), 1),
+                               "noise": float(cfg["eval_env_kwargs"].get("noise_cov", 0.1)),
+                               "eval_seeds": [EVAL_SEED_BASE, EVAL_SEED_BASE + episodes - 1],
+                               "eval_seconds": seconds, **headline}  # fmt: skip
     metrics["cold"] = evaluation["cold"]
     if "warm" in evaluation:
         metrics["warm"] = evaluation["warm"]
     metrics["flights"] = evaluation.get("flights_warm", evaluation["flights_cold"])
-    tmp = out / "metrics.json.tmp"
+    tmp = run_dir / "metrics.json.tmp"
     tmp.write_text(json.dumps(metrics, indent=1, default=_json_default))
-    os.replace(tmp, out / "metrics.json")  # metrics.json marks a finished run: written whole or not at all
+    os.replace(tmp, run_dir / "metrics.json")  # metrics.json marks a finished run: written whole or not at all
     return metrics
 
 

@@ -20,7 +20,8 @@ Usage::
 
 Interquartile means and their percentile-bootstrap intervals are computed here (the method of
 rliable, Agarwal et al. 2021: scipy's 25 % trimmed mean over runs, resampled over runs); the
-``rliable`` package itself (1.2.0) does not import with the current ``arch`` release.
+``rliable`` package itself (1.2.0) does not import here: its dependency ``arch`` 7.2.0 breaks
+on pandas 3.
 """
 
 from __future__ import annotations
@@ -101,7 +102,10 @@ BUDGETS: Final[dict[str, Budget]] = {
 }  # fmt: skip
 MAIN_SOURCES: Final = ("raw", "stack", "cloe", "oracle")
 OTHER_SOURCES: Final = ("lowpass", "ekf", "joint_ekf", "cloe_notau", "cloe_theta")
-SWEEP_SOURCES: Final = ("raw", "cloe", "oracle")
+SWEEP_SOURCES: Final = ("raw", "cloe")  # PPO; the LQR flies "oracle" too
+# The oracle needs no sweep run: neither its observation (the true state) nor the aircraft
+# depends on R, so its runs at R = 0.01 and 0.5 repeat the R = 0.1 run to the last digit
+# (checked: seed 0, return 8315.417404352596 at all three).
 SWEEP_NOISE: Final = (0.01, 0.5)
 NOISE: Final = 0.1
 
@@ -126,7 +130,7 @@ def plan(budget: str) -> list[RunSpec]:
     if budget not in BUDGETS:
         raise ValueError(f"`budget` must be one of {list(BUDGETS)}, got {budget!r}")
     b = BUDGETS[budget]
-    runs = [RunSpec("lqr", obs, noise, 0, 0) for noise in (NOISE, *SWEEP_NOISE) for obs in SWEEP_SOURCES]
+    runs = [RunSpec("lqr", obs, noise, 0, 0) for noise in (NOISE, *SWEEP_NOISE) for obs in (*SWEEP_SOURCES, "oracle")]
     for seed in range(b.main_seeds):  # seed-major, so that a partial study covers every source
         runs += [RunSpec("ppo", obs, NOISE, seed, b.timesteps) for obs in MAIN_SOURCES]
         runs.append(RunSpec("recurrent_ppo", "raw", NOISE, seed, b.timesteps))
@@ -160,7 +164,7 @@ def _row(spec: RunSpec, metrics: dict[str, Any]) -> dict[str, Any]:
     return row
 
 
-def run_task(spec: RunSpec, out: str, budget: str) -> dict[str, Any]:
+def run_task(spec: RunSpec, out: str, budget: str, reevaluate: bool = False) -> dict[str, Any]:
     """Run one task (train and evaluate, or fly the LQR) and return its ``results.csv`` row.
 
     Parameters
@@ -171,6 +175,9 @@ def run_task(spec: RunSpec, out: str, budget: str) -> dict[str, Any]:
         The study folder; a trained run lives in ``out/runs/<spec.key>`` and resumes from there.
     budget : str
         A key of :data:`BUDGETS`.
+    reevaluate : bool
+        Score a finished trained run again from its saved model (the evaluation changed), without
+        training.
 
     Returns
     -------
@@ -187,8 +194,13 @@ def run_task(spec: RunSpec, out: str, budget: str) -> dict[str, Any]:
         res = evaluate_policy(LQRPolicy(), source=spec.obs, seeds=seeds, seconds=b.eval_seconds,
                               env_kwargs={"noise_cov": spec.noise})  # fmt: skip
         return _row(spec, {**res["summary"], "wall_s": round(time.perf_counter() - start, 1)})
-    from agents.training import train_agent
+    from agents.training import score_run, train_agent
 
+    run_dir = Path(out) / "runs" / spec.key
+    if reevaluate:
+        old = json.loads((run_dir / "metrics.json").read_text())
+        return _row(spec, score_run(run_dir, timesteps=old["timesteps"], wall_s=old["wall_s"],
+                                    episodes=b.eval_episodes, seconds=b.eval_seconds))  # fmt: skip
     metrics = train_agent(
         algo=spec.algo, source=spec.obs, out=Path(out) / "runs" / spec.key, timesteps=spec.timesteps,
         seed=spec.seed, noise=spec.noise, resume=True, hyperparams=b.hyperparams, eval_episodes=b.eval_episodes,
@@ -391,6 +403,11 @@ def learning_curves(out: Path, rows: list[dict[str, Any]], path: Path, *, n_bins
         edges = np.linspace(0, r["timesteps"], n_bins + 1) if edges is None else edges
         idx = np.clip(np.digitize(steps, edges) - 1, 0, n_bins - 1)
         binned = np.array([returns[idx == k].mean() if np.any(idx == k) else np.nan for k in range(n_bins)])
+        # With n_envs sub-envs in lock-step, full-length episodes end in bursts (every
+        # n_envs x 2000 steps): a bin without an episode keeps the run's last value.
+        for k in range(1, n_bins):
+            if np.isnan(binned[k]):
+                binned[k] = binned[k - 1]
         label = r["obs"] if r["algo"] == "ppo" else f"{r['obs']} ({r['algo']})"
         curves.setdefault(label, []).append(binned)
     fig = Figure(figsize=(9, 5.5), dpi=100)
@@ -414,7 +431,9 @@ def learning_curves(out: Path, rows: list[dict[str, Any]], path: Path, *, n_bins
     fig.savefig(path)
 
 
-def run_study(*, budget: str, out: str | Path, workers: int = 2, progress: bool = True) -> list[dict[str, Any]]:
+def run_study(
+    *, budget: str, out: str | Path, workers: int = 2, progress: bool = True, reevaluate: Sequence[str] = ()
+) -> list[dict[str, Any]]:
     """Run (or complete) the study; returns every row of ``results.csv``.
 
     Parameters
@@ -427,6 +446,9 @@ def run_study(*, budget: str, out: str | Path, workers: int = 2, progress: bool 
         Parallel processes (each single-threaded).
     progress : bool
         Show a progress bar.
+    reevaluate : sequence of str
+        Observation sources whose finished trained runs are scored again from their saved
+        models (after a change of the evaluation), their rows replaced.
 
     Raises
     ------
@@ -445,8 +467,17 @@ def run_study(*, budget: str, out: str | Path, workers: int = 2, progress: bool 
     if meta.exists() and json.loads(meta.read_text())["budget"] != budget:
         raise ValueError(f"`out` {str(out)!r} holds a study of another budget; use another folder")
     meta.write_text(json.dumps({"budget": budget}))
+    rows = read_results(results)
+    again = [s for s in specs if s.algo != "lqr" and s.obs in set(reevaluate) and s.key in _done_keys(rows)]
+    if again:  # their rows go; the tasks below write the new ones
+        keep = [r for r in rows if _done_keys([r]).isdisjoint({s.key for s in again})]
+        results.unlink()
+        for r in keep:
+            _append(results, {k: ("" if isinstance(v, float) and np.isnan(v) else int(v) if k in ("seed", "timesteps")
+                              else v) for k, v in r.items()})  # fmt: skip
     done = _done_keys(read_results(results))
     todo = [s for s in specs if s.key not in done]
+    redo = {s.key for s in again}
     bar = None
     if progress:
         from tqdm import tqdm
@@ -460,7 +491,7 @@ def run_study(*, budget: str, out: str | Path, workers: int = 2, progress: bool 
         pool = ProcessPoolExecutor(max_workers=workers, mp_context=multiprocessing.get_context("spawn"),
                                    initializer=_single_threaded)  # fmt: skip
         try:
-            futures = {pool.submit(run_task, spec, str(out), budget): spec for spec in todo}
+            futures = {pool.submit(run_task, spec, str(out), budget, spec.key in redo): spec for spec in todo}
             for future in as_completed(futures):
                 spec = futures[future]
                 try:
@@ -502,10 +533,13 @@ def main(argv: Sequence[str] | None = None) -> int:
     p.add_argument("--out", default=None, help="study folder (default results/rl_study_<budget>)")
     p.add_argument("--workers", type=int, default=2, help="parallel processes (default 2)")
     p.add_argument("--no-progress", action="store_true")
+    p.add_argument("--reevaluate", nargs="*", default=[], metavar="OBS",
+                   help="score these sources' finished runs again from their saved models (no training)")
     args = p.parse_args(argv)
     out = args.out or f"results/rl_study_{args.budget}"
     try:
-        rows = run_study(budget=args.budget, out=out, workers=args.workers, progress=not args.no_progress)
+        rows = run_study(budget=args.budget, out=out, workers=args.workers, progress=not args.no_progress,
+                         reevaluate=args.reevaluate)  # fmt: skip
     except ValueError as err:
         print(f"f16-cloe rl-study: {err}", file=sys.stderr)
         return 2

@@ -16,8 +16,11 @@ def test_plan_covers_the_issue_s_grid():
     for obs in ("lowpass", "ekf", "joint_ekf", "cloe_notau", "cloe_theta"):
         assert count(algo="ppo", obs=obs, noise=0.1) == 3
     for noise in (0.01, 0.5):
+        for obs in ("raw", "cloe"):
+            assert count(algo="ppo", obs=obs, noise=noise) == 3
+        assert count(algo="ppo", obs="oracle", noise=noise) == 0  # R does not reach the oracle
         for obs in ("raw", "cloe", "oracle"):
-            assert count(algo="ppo", obs=obs, noise=noise) == 3 and count(algo="lqr", obs=obs, noise=noise) == 1
+            assert count(algo="lqr", obs=obs, noise=noise) == 1
     assert len({r.key for r in runs}) == len(runs)
     assert {r.timesteps for r in runs if r.algo != "lqr"} == {BUDGETS["full"].timesteps}
     with pytest.raises(ValueError, match="`budget` must be one of"):
@@ -58,6 +61,11 @@ def test_smoke_study_writes_its_outputs_and_resumes(tmp_path):
     assert len(again) == len(rows)
     keys = [(r["algo"], r["obs"], r["noise"], r["seed"]) for r in read_results(tmp_path / "results.csv")]
     assert len(set(keys)) == len(keys)
+    # re-scoring one source from its saved models replaces its row, trains nothing
+    mtime = (tmp_path / "runs" / "ppo_cloe_theta_R0.1_s0" / "model.zip").stat().st_mtime
+    again = run_study(budget="smoke", out=tmp_path, workers=1, progress=False, reevaluate=["cloe_theta"])
+    assert len(again) == len(rows) and sum(r["obs"] == "cloe_theta" for r in again) == 1
+    assert (tmp_path / "runs" / "ppo_cloe_theta_R0.1_s0" / "model.zip").stat().st_mtime == mtime
     with pytest.raises(ValueError, match="another budget"):
         run_study(budget="full", out=tmp_path, workers=1, progress=False)
     with pytest.raises(ValueError, match="`workers`"):
