@@ -287,8 +287,11 @@ def bootstrap_ci(values: Sequence[float], *, reps: int = 2000, seed: int = 0, le
     v = v[np.isfinite(v)]
     if v.size == 0:
         return float("nan"), float("nan")
+    from scipy.stats import trim_mean
+
     rng = np.random.default_rng(seed)
-    stats = np.array([iqm(rng.choice(v, size=v.size, replace=True)) for _ in range(reps)])
+    resamples = v[rng.integers(0, v.size, size=(reps, v.size))]  # one resample of the runs per row
+    stats = trim_mean(resamples, 0.25, axis=1)
     alpha = (1.0 - level) / 2.0
     return float(np.quantile(stats, alpha)), float(np.quantile(stats, 1.0 - alpha))
 
