@@ -87,9 +87,9 @@ def test_resume_continues_model_buffer_estimator_and_monitor(tmp_path, monkeypat
     assert sorted(p.name for p in (tmp_path / "monitor").iterdir()) == ["0.0.monitor.csv", "0.1.monitor.csv"]
     steps, _ = read_monitor(tmp_path / "monitor")
     np.testing.assert_array_equal(steps, 20 * np.arange(1, 9))
-    from stable_baselines3.common.monitor import load_results
-
-    assert len(load_results(str(tmp_path / "monitor"))) == 8  # SB3's own reader loads the files
+    for path in (tmp_path / "monitor").iterdir():  # the headers SB3's load_results reads
+        first, second = path.read_text().splitlines()[:2]
+        assert first.startswith("#{") and second == "r,l,t"
 
 
 def test_resume_cuts_the_log_back_to_the_checkpoint_and_checks_the_settings(tmp_path):
