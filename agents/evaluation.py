@@ -33,7 +33,7 @@ import gymnasium as gym
 import numpy as np
 
 from agents.metrics import summarise, tracking_metrics
-from agents.sources import SOURCES, env_id, estimator_of
+from agents.sources import env_id, estimator_of
 from estimators.crb import cramer_rao_bound
 from estimators.metrics import attenuation_of, determined_within_crb
 
@@ -181,8 +181,6 @@ def evaluate_policy(
         and ``crb_median_pct`` against the flight's own CRB); ``"summary"``: their
         :func:`agents.metrics.summarise`.
     """
-    if source not in SOURCES:
-        env_id(source)  # raises with the list of sources
     records = fly(
         policy, source=source, seeds=seeds, seconds=seconds, env_kwargs=env_kwargs, source_kwargs=source_kwargs,
         normalizer=normalizer, estimator_state=estimator_state,
