@@ -19,7 +19,6 @@ import time
 from typing import Callable, Sequence
 
 import gymnasium as gym
-import numba
 import numpy as np
 
 import f16_env  # noqa: F401
@@ -31,27 +30,19 @@ def _wrapped(factory: Callable[[gym.Env], gym.Env]) -> Callable[[], gym.Env]:
     return lambda: factory(gym.make("F16Lateral-v0"))
 
 
-@numba.njit(cache=True)
-def _no_step(imem, fmem, z, u, x_d, time, tau_table, training, pe_f, pe_i, wmem, obs, out):  # same arguments, no work
-    return 0
-
-
 def _python_only_cloe(env: gym.Env) -> gym.Env:
-    """``CLOEWrapper(case="E")`` whose compiled step (estimator, PE window, observation) is a no-op.
+    """``CLOEWrapper(case="E")`` whose estimator step (the three compiled stages) is skipped.
 
-    What remains is the wrapper's Python and one compiled call's dispatch: the share of the
-    wrapped step's cost that no estimator can remove. The module-level kernel is swapped for the
-    duration of each step (which itself costs a little, so this over- rather than underestimates).
+    What remains is the wrapper's Python and its compiled observation (PE window, packing): the
+    share of the wrapped step's cost that no estimator law can remove.
     """
-    import estimators.cloe_wrapper as cloe_wrapper
+    from estimators.cloe_wrapper import CLOEWrapper, _one_row
 
-    class PythonOnly(cloe_wrapper.CLOEWrapper):
-        def step(self, action):  # type: ignore[no-untyped-def]
-            kernel, cloe_wrapper._wrapper_step = cloe_wrapper._wrapper_step, _no_step
-            try:
-                return super().step(action)
-            finally:
-                cloe_wrapper._wrapper_step = kernel
+    class PythonOnly(CLOEWrapper):
+        def _estimate(self, info):  # type: ignore[no-untyped-def]
+            for key, size in (("measurement", 4), ("applied_action", 2), ("reference", 4)):
+                _one_row(info, key, size)
+            return self._observe(info, self._tau_at(info)[None], update_window=True)
 
     return PythonOnly(env, case="E")
 
@@ -66,7 +57,7 @@ def configurations() -> dict[str, Callable[[], gym.Env]]:
         from estimators import CLOEWrapper
 
         configs["CLOEWrapper(case E, default law)"] = _wrapped(lambda e: CLOEWrapper(e, case="E"))
-        configs["  the same, compiled estimator step skipped (the wrapper's Python alone)"] = _wrapped(_python_only_cloe)
+        configs["  the same, estimator step skipped (the wrapper's Python and observation)"] = _wrapped(_python_only_cloe)
         configs["CLOEWrapper(case E, gradient)"] = _wrapped(lambda e: CLOEWrapper(e, case="E", law="gradient"))
         configs["CLOEWrapper(case D)"] = _wrapped(lambda e: CLOEWrapper(e, case="D"))
         from estimators import CLOEEKFWrapper

@@ -31,7 +31,8 @@ import numpy.typing as npt
 
 from estimators.bases import get_basis
 from estimators.cloe import CLOEEstimator
-from estimators.laws import LAW_NAMES, seed_gains
+from estimators.cloe_kernels import LAWS
+from estimators.laws import seed_gains
 from f16_env.model import G_SIGN_DEFAULT
 
 __all__ = ["CasePreset", "CASES", "get_case", "make_estimator", "DEFAULT_LAW", "RPEM_DEFAULTS", "RLS_DEFAULTS"]
@@ -134,8 +135,10 @@ def make_estimator(
     case : str
         ``"A"``-``"E"``.
     law : str
-        One of ``LAW_NAMES``. The gradient laws default to Table I (lambda, Gamma), with no
-        output injection (the seed); the least-squares laws to ``RPEM_DEFAULTS``.
+        A registered law (:data:`estimators.cloe_kernels.LAWS`). The gradient laws default to
+        Table I (lambda, Gamma), with no output injection (the seed); the least-squares laws to
+        ``RPEM_DEFAULTS``; a law added with :func:`~estimators.cloe_kernels.register_law` to the
+        estimator's own defaults and ``gains``.
     n_batch : int
         Batch size.
     dt : float
@@ -164,8 +167,8 @@ def make_estimator(
     (22, 'applied', 'input')
     """
     preset = get_case(case)
-    if law not in LAW_NAMES:
-        raise ValueError(f"`law` must be one of {list(LAW_NAMES)}, got {law!r}")
+    if law not in LAWS:
+        raise ValueError(f"`law` must be one of {list(LAWS)}, got {law!r}")
     basis = get_basis(preset.basis, g_sign=g_sign)
     kwargs: dict[str, Any] = {"input_source": preset.input_source, "tau_site": preset.tau_site}
     if law in ("gradient", "normalized_gradient"):
@@ -173,7 +176,7 @@ def make_estimator(
         kwargs.update(lam=lam, gamma=gamma, injection=0.0, injection_final=0.0)
         if law == "normalized_gradient":
             kwargs.update(nu=1.0, gamma=np.full(basis.n_params, 1000.0))
-    else:
+    elif law in ("rls", "rpem"):
         kwargs.update(RPEM_DEFAULTS)
         if law == "rls":
             kwargs.update(RLS_DEFAULTS, lam=seed_gains(case, basis.n_params)[0])

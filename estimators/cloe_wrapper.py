@@ -9,13 +9,10 @@ from typing import Any, Final
 import gymnasium as gym
 import numba
 import numpy as np
-from numba.core.errors import TypingError as NumbaTypingError
 
-from estimators._views import span, unowned, view
 from estimators.cases import DEFAULT_LAW, get_case, make_estimator
-from estimators.cloe import _B_E, _B_P, _B_PHI, _B_TAUI, _B_TAUM, _B_THETA, _B_XD, _B_Y, _I_P, _I_Q, _I_TAU_IN, _block, _cloe_step_packed
 from estimators.excitation import Excitation, get_excitation
-from estimators.pe_monitor import PEMonitor, _window_update_packed
+from estimators.pe_monitor import PEMonitor, window_add
 from estimators.wrapper_base import EstimatorWrapper, _divergence_reason, _pack_observation, env_noise_covariance
 from f16_env.references import TabulatedSignal
 
@@ -145,13 +142,13 @@ class CLOEWrapper(EstimatorWrapper):
         self._pe = PEMonitor(1, estimator.n_params, window=pe_window, dt=base.dt, n_out=4, store_regressor=False)
         self._tau_table = TabulatedSignal(self._excitation, base.dt)
         p = estimator.n_params
-        # the compiled step's own memory (layout at _wrapper_step)
-        self._wmem = np.concatenate([np.zeros(2), self._limits, [0.0, base.dt], self._high, np.zeros(4 + p)])
-        self._tau_units = self._wmem[:2]  # tau of the next action in action units, written by _wrapper_step
+        self._tau_units = np.zeros(2)  # tau of the next action in action units (_env_action)
+        self._last_finite = np.zeros(4 + p)  # the last finite [x_hat, theta_hat] (returned after a divergence)
         self._n_out = 9 + 2 * p + preset.tau_dim
         self._n_obs = 8 + p
         self._out_slices = (slice(0, 4), slice(4, 4 + p), slice(4 + p, 4 + 2 * p), slice(4 + 2 * p, 8 + 2 * p), 8 + 2 * p, slice(9 + 2 * p, None))
-        self._std_in_kernel: Final = law in ("rls", "rpem")  # the gradient laws' theta_std is a pseudo-inverse
+        # the gradient laws' theta_std is a pseudo-inverse of the information, computed in Python
+        self._std_in_kernel: Final = estimator._law.covariance != "information"
 
     @staticmethod
     def _make_excitation(tau_site: str, dim: int, excitation: Any, kwargs: dict | None) -> Excitation:
@@ -204,13 +201,11 @@ class CLOEWrapper(EstimatorWrapper):
     def _tau_at(self, info: dict) -> np.ndarray:
         """The excitation at ``info["time"]``; tabulates the next chunk when needed.
 
-        The excitation is tabulated on the env's grid (a closed-form multi-sine per step costs
-        more than the rest of the wrapper); the compiled step reads the table itself.
+        The excitation is tabulated on the env's grid: a closed-form multi-sine per step costs
+        more than the rest of the wrapper.
         """
         table = self._tau_table
-        tau = table.at(int(round(info["time"] / table.dt)))
-        self._wmem[4] = table._start
-        return tau
+        return table.at(int(round(info["time"] / table.dt)))
 
     def _env_action(self, action: Any) -> Any:
         """eq. (48): the agent's action clipped to [-1, 1] plus tau (in action units, ``_tau_units``).
@@ -238,31 +233,27 @@ class CLOEWrapper(EstimatorWrapper):
 
     def _estimate(self, info: dict) -> tuple[Any, int]:
         """Absorb one env step and build the observation; returns it and the divergence status."""
-        # One compiled call: the excitation's table lookup, the estimator's step, the PE window
-        # and the observation (this runs at every env step).
-        est, pe = self.estimator, self._pe
-        obs, out = np.empty(self._n_obs, dtype=np.float32), np.empty(self._n_out)
-        z, u, x_d, time = info["measurement"], info["applied_action"], info["reference"], info["time"]
-        args = (self._tau_table._values, self.training, pe._fmem, pe._imem, self._wmem, obs, out)
-        try:
-            status = _wrapper_step(est._imem, est._fmem, z, u, x_d, time, *args)
-        except (TypeError, NumbaTypingError):  # not the env's own float64 arrays
-            z, u, x_d = (np.ascontiguousarray(v, dtype=np.float64) for v in (z, u, x_d))
-            status = _wrapper_step(est._imem, est._fmem, z, u, x_d, float(time), *args)
-        if status < 0:  # the table ends before this step: tabulate the next chunk (nothing has changed)
-            self._tau_at(info)
-            status = _wrapper_step(est._imem, est._fmem, z, u, x_d, float(time), self._tau_table._values, *args[1:])
-            if status < 0:  # the kernel's rounding of time / dt disagreed with _tau_at's
-                raise RuntimeError(f"the excitation table does not reach t = {time} s (info['time'])")
+        est = self.estimator
+        z, u, x_d = (_one_row(info, key, size) for key, size in (("measurement", 4), ("applied_action", 2), ("reference", 4)))
+        tau = self._tau_at(info)[None]
+        est._advance(z, u, x_d, tau, self.training)  # the estimator's step (validated above)
         if est.record:
-            est._append(np.asarray(z, dtype=np.float64)[None], np.asarray(u, dtype=np.float64)[None])
-        return self._publish(info, obs, out), status
+            est._append(z, u)
+        return self._observe(info, tau, update_window=True)
 
     def _finish(self, info: dict) -> tuple[Any, str]:
-        est, pe = self.estimator, self._pe
+        obs, status = self._observe(info, self._tau_at(info)[None], update_window=False)
+        return obs, _divergence_reason(status)
+
+    def _observe(self, info: dict, tau: np.ndarray, *, update_window: bool) -> tuple[Any, int]:
+        """The PE window (eq. 49), the observation and the info entries, in one compiled call."""
         obs, out = np.empty(self._n_obs, dtype=np.float32), np.empty(self._n_out)
-        status = _observe(est._imem, est._fmem, pe._fmem, pe._imem, self._wmem, obs, out)
-        return self._publish(info, obs, out), _divergence_reason(status)
+        tau_units = self._tau_units if self._tau_on_input else _NO_UNITS
+        status = _observe(
+            self.estimator.state, self._pe.window_state, self._pe.scale, update_window, tau[0], self._limits,
+            tau_units, self._high, self._last_finite, obs, out,
+        )  # fmt: skip
+        return self._publish(info, obs, out), status
 
     def _publish(self, info: dict, obs: np.ndarray, out: np.ndarray) -> Any:
         """Put the estimator's outputs (slices of ``out``, fresh every step) into ``info``; the observation."""
@@ -330,88 +321,63 @@ class CLOEWrapper(EstimatorWrapper):
             self.estimator.load_learned_state({k: data[k] for k in data.files if k not in ("case", "law")})
 
 
-# ---- the wrapper's step in one compiled call (batch of one) ----------------------------------
-# ``out`` (float64, a fresh array per step, its slices become the info entries):
-# [x_hat (4), theta_hat (p), theta_std (p), error (4), pe_level (1), tau (m)].
-# ``wmem``: [tau of the next action in action units (2), action limits (2, deg), first step and
-# dt of the excitation table (2), high of the observation box (8 + p), last finite x_hat (4),
-# last finite theta_hat (p)].
-_W_BOX: Final = 6
+# ---- the wrapper's observation in one compiled call (batch of one) -------------------------
+_NO_UNITS: Final = np.zeros(2)  # where tau is not on the input: written, never read
+
+
+def _one_row(info: dict, key: str, size: int) -> np.ndarray:
+    """``info[key]`` as a (1, size) float64 batch (a view for the env's own arrays)."""
+    value = info[key]
+    arr = value if type(value) is np.ndarray and value.dtype == np.float64 else np.asarray(value, dtype=np.float64)
+    if arr.shape != (size,):
+        raise ValueError(f"info[{key!r}] must have {size} entries, got shape {arr.shape}")
+    return arr[None]
 
 
 @numba.njit(cache=True)
-def _observe(imem, fmem, pe_f, pe_i, wmem, obs, out):
-    """Fill ``obs`` (float32, clipped to the box) and ``out`` from the estimator's memory.
+def _observe(state, window, scale, update_window, tau, limits, tau_units, high, last_finite, obs, out):
+    """The PE window, ``tau`` in action units, ``obs`` (float32, clipped to the box) and ``out``.
 
-    Returns 0, or 1 (2) when ``x_hat`` (``theta_hat``) was not finite: the last finite one is
-    returned instead.
+    ``out`` (a fresh array per step, its slices become the info entries) is ``[x_hat (4),
+    theta_hat (p), theta_std (p), error (4), pe_level (1), tau (m)]``; ``last_finite`` holds the
+    last finite ``[x_hat, theta_hat]``. Returns 0, or 1 (2) when ``x_hat`` (``theta_hat``) was
+    not finite: the last finite one is returned instead.
     """
-    imem, fmem, pe_f, pe_i, wmem = unowned(imem), unowned(fmem), unowned(pe_f), unowned(pe_i), unowned(wmem)
-    obs, out = unowned(obs), unowned(out)  # owner-less (estimators._views): passed on for free
-    p, q = imem[_I_P], imem[_I_Q]
-    y, taum = _block(imem, fmem, _B_Y), _block(imem, fmem, _B_TAUM)
-    theta, err, xd = _block(imem, fmem, _B_THETA), _block(imem, fmem, _B_E), _block(imem, fmem, _B_XD)
-    tau = _block(imem, fmem, _B_TAUI) if imem[_I_TAU_IN] == 1 else taum  # the excitation of this step
-    n_obs = 8 + p
-    last = _W_BOX + n_obs  # last finite x_hat, then theta_hat
+    row = state[0]
+    p = row.theta.shape[0]
+    if update_window:  # (49); a non-finite regressor is skipped
+        finite = True
+        for k in range(p):
+            for j in range(4):
+                if not math.isfinite(row.phi[k, j]):
+                    finite = False
+        if finite:
+            window_add(window[0], row.phi, scale)
+    for j in range(2):  # eq. (48): tau is added to the next action, in action units
+        tau_units[j] = tau[j] / limits[j] if tau.shape[0] == 2 else 0.0
     for j in range(4):
-        out[j] = y[j] - taum[j]  # (25)
+        out[j] = row.y[j] - row.tau_measurement[j]  # (25)
     for k in range(p):
-        out[4 + k] = theta[k]
-    bad_x = bad_theta = False  # loops, not np.isfinite: no temporary arrays
+        out[4 + k] = row.theta[k]
+    bad_x = bad_theta = False
     for j in range(4):
         if not math.isfinite(out[j]):
             bad_x = True
     for k in range(p):
         if not math.isfinite(out[4 + k]):
             bad_theta = True
-    for j in range(4):  # keep the last finite estimate
-        if bad_x:
-            out[j] = wmem[last + j]
-        wmem[last + j] = out[j]
-    for k in range(p):
-        if bad_theta:
-            out[4 + k] = wmem[last + 4 + k]
-        wmem[last + 4 + k] = out[4 + k]
-    if imem[2] >= 1:  # least-squares laws: theta_std = sqrt(diag(P_Theta)), capped as CLOEEstimator.theta_std
-        P = _block(imem, fmem, _B_P)
-        off = q - p
-        for k in range(p):
-            v = P[(off + k) * (q + 1)]
-            out[4 + p + k] = min(math.sqrt(max(v, 0.0)), 1e6)
+    for i in range(4 + p):  # keep the last finite estimate
+        if (bad_x and i < 4) or (bad_theta and i >= 4):
+            out[i] = last_finite[i]
+        last_finite[i] = out[i]
+    q = row.P.shape[0]
+    off = q - p  # 4 when P is the joint covariance of [y, Theta]
+    for k in range(p):  # sqrt(diag(P_Theta)), capped as CLOEEstimator.theta_std (the gradient laws overwrite it)
+        out[4 + p + k] = min(math.sqrt(max(row.P[off + k, off + k], 0.0)), 1e6)
     for j in range(4):
-        out[4 + 2 * p + j] = err[j]
-    w_n = pe_i[1] * pe_i[2]
-    out[8 + 2 * p] = pe_f[1 + w_n]  # the window sum of row 0
+        out[4 + 2 * p + j] = row.e[j]
+    out[8 + 2 * p] = window[0].sum
     for j in range(tau.shape[0]):
         out[9 + 2 * p + j] = tau[j]
-    _pack_observation(span(out, 0, 4), span(xd, 0, 4), span(out, 4, 4 + p), span(wmem, _W_BOX, last), obs)  # finite by now
+    _pack_observation(out[0:4], row.x_d, out[4 : 4 + p], high, obs)  # finite by now
     return 1 if bad_x else (2 if bad_theta else 0)
-
-
-@numba.njit(cache=True)
-def _wrapper_step(imem, fmem, z_next, u, xd_next, time, tau_table, training, pe_f, pe_i, wmem, obs, out):
-    """The excitation at ``time`` + ``CLOEEstimator.step`` + ``PEMonitor.update`` + :func:`_observe`.
-
-    Returns :func:`_observe`'s status, or -1 (before anything changed) when ``tau_table`` (the
-    excitation from step ``wmem[4]`` on, every ``wmem[5]`` s) does not reach ``time``.
-    """
-    imem, fmem, pe_f, pe_i, wmem = unowned(imem), unowned(fmem), unowned(pe_f), unowned(pe_i), unowned(wmem)
-    obs, out = unowned(obs), unowned(out)  # owner-less (estimators._views): passed on for free
-    k = int(math.floor(time / wmem[5] + 0.5)) - int(wmem[4])  # the step index, as round(time / dt)
-    if not 0 <= k < tau_table.shape[0]:
-        return -1
-    m = tau_table.shape[1]
-    tau_in = imem[_I_TAU_IN] == 1
-    # the views below are unchecked: a wrong size must raise here, not read past an array
-    if z_next.shape[0] != 4 or u.shape[0] != 2 or xd_next.shape[0] != 4 or m != (2 if tau_in else 4):
-        raise ValueError("info['measurement'], info['applied_action'] and info['reference'] must have 4, 2 and 4 entries")
-    tau_next = span(view(tau_table, (tau_table.shape[0] * m,)), k * m, k * m + m)  # never written: the table is read-only
-    imem[4] = 1 if training else 0  # adapt (icfg)
-    _cloe_step_packed(imem, fmem, view(z_next, (1, 4)), view(u, (1, 2)), view(xd_next, (1, 4)), view(tau_next, (1, m)))
-    if tau_in:  # eq. (48): tau is added to the next action, in action units
-        for j in range(2):
-            wmem[j] = tau_next[j] / wmem[2 + j]
-    p = imem[_I_P]
-    _window_update_packed(view(_block(imem, fmem, _B_PHI), (1, p, 4)), pe_f, pe_i)  # (49); a non-finite regressor is skipped
-    return _observe(imem, fmem, pe_f, pe_i, wmem, obs, out)

@@ -40,10 +40,12 @@ import numba
 import numpy as np
 import numpy.typing as npt
 
-from estimators._views import span, unowned, view
 
 __all__ = [
     "weighted_pe_integrand",
+    "window_dtype",
+    "window_add",
+    "window_update",
     "PEMonitor",
     "theorem1_parameter_bound",
     "theorem1_error_bound",
@@ -86,65 +88,81 @@ def weighted_pe_integrand(regressor: npt.ArrayLike) -> np.ndarray:
     return np.einsum("bi,bi->b", wt_pi, wt_pi)  # (49)
 
 
-@numba.njit(cache=True)
-def _window_update(pi, samples, ptr, sums, count, mins, maxs, scale):
-    """One step of the sliding window of eq. (49), in place; False if ``pi`` is not finite."""
-    n_batch, p, n_out = pi.shape
-    n_window = samples.shape[0]
-    for b in range(n_batch):
-        for i in range(p):
-            for j in range(n_out):
-                if not np.isfinite(pi[b, i, j]):
-                    return False
-    for b in range(n_batch):
-        sample = 0.0
-        for j in range(n_out):
-            col = 0.0
-            for i in range(p):
-                col += pi[b, i, j]
-            sample += col * col
-        sample *= scale  # (49): dt * w^T Pi Pi^T w with w = 1/sqrt(p)
-        sums[b] += sample - samples[ptr, b]
-        samples[ptr, b] = sample
-        if ptr == n_window - 1:  # exact once per window: no rounding drift
-            acc = 0.0
-            for k in range(n_window):
-                acc += samples[k, b]
-            sums[b] = acc
-        count[b] += 1
-        if count[b] >= n_window:
-            mins[b] = min(mins[b], sums[b])
-            maxs[b] = max(maxs[b], sums[b])
-    return True
-
-
-@numba.njit(cache=True)
-def _window_update_packed(pi, fmem, imem):
-    """One step of eq. (49) on a :class:`PEMonitor`'s packed memory (for compiled callers).
+def window_dtype(n_window: int) -> np.dtype:
+    """One row of a :class:`PEMonitor`: the window's samples, their running sum and extremes.
 
     Parameters
     ----------
-    pi : array of shape (n_batch, n_params, n_out)
+    n_window : int
+        Samples per window.
+
+    Fields: ``samples`` (n_window,), ``cursor`` (the slot the next sample replaces), ``sum``
+    (the level of eq. 49), ``min`` and ``max`` (over the full windows seen), ``count`` (samples
+    since the row's reset).
+    """
+    return np.dtype(
+        [("samples", np.float64, (n_window,)), ("cursor", np.int64), ("sum", np.float64),
+         ("min", np.float64), ("max", np.float64), ("count", np.int64)],
+        align=True,
+    )  # fmt: skip
+
+
+@numba.njit(cache=True)
+def window_add(row, pi, scale):
+    """Add one sample of the regressor ``pi`` (p, n_out, finite) to one row of the window, eq. (49).
+
+    ``row`` is a record of :func:`window_dtype`; ``scale`` is ``dt / p`` (the rectangle rule and
+    ``w = 1 / sqrt(p)``). The running sum is recomputed exactly once per window (no rounding drift).
+    """
+    p, n_out = pi.shape
+    n_window = row.samples.shape[0]
+    sample = 0.0
+    for j in range(n_out):
+        col = 0.0
+        for i in range(p):
+            col += pi[i, j]
+        sample += col * col
+    sample *= scale  # (49): dt * w^T Pi Pi^T w with w = 1/sqrt(p)
+    ptr = row.cursor
+    row.sum += sample - row.samples[ptr]
+    row.samples[ptr] = sample
+    if ptr == n_window - 1:  # exact once per window: no rounding drift
+        acc = 0.0
+        for k in range(n_window):
+            acc += row.samples[k]
+        row.sum = acc
+    row.cursor = (ptr + 1) % n_window
+    row.count += 1
+    if row.count >= n_window:
+        row.min = min(row.min, row.sum)
+        row.max = max(row.max, row.sum)
+
+
+@numba.njit(cache=True)
+def window_update(window, pi, scale):
+    """One step of the sliding window of eq. (49) for every row, in place.
+
+    Parameters
+    ----------
+    window : structured array of :func:`window_dtype`, shape (n_batch,)
+    pi : array of shape (n_batch, p, n_out)
         The regressor of this step.
-    fmem, imem : arrays
-        ``PEMonitor._fmem`` and ``PEMonitor._imem``.
+    scale : float
+        ``dt / p``.
 
     Returns
     -------
     bool
         False (nothing changed) if ``pi`` is not finite.
     """
-    fmem, imem = unowned(fmem), unowned(imem)
-    ptr, n_window, n_batch = imem[0], imem[1], imem[2]
-    w_n = n_window * n_batch
-    # views without an owner (estimators._views): this runs at every wrapped env step
-    samples = view(span(fmem, 1, 1 + w_n), (n_window, n_batch))
-    sums = span(fmem, 1 + w_n, 1 + w_n + n_batch)
-    mins = span(fmem, 1 + w_n + n_batch, 1 + w_n + 2 * n_batch)
-    maxs = span(fmem, 1 + w_n + 2 * n_batch, 1 + w_n + 3 * n_batch)
-    if not _window_update(pi, samples, ptr, sums, span(imem, 3, imem.shape[0]), mins, maxs, fmem[0]):
-        return False
-    imem[0] = (ptr + 1) % n_window
+    n_batch, p, n_out = pi.shape
+    for b in range(n_batch):
+        for i in range(p):
+            for j in range(n_out):
+                if not np.isfinite(pi[b, i, j]):
+                    return False
+    for b in range(n_batch):
+        window_add(window[b], pi[b], scale)
     return True
 
 
@@ -217,18 +235,15 @@ class PEMonitor:
         self._regressors = (
             np.zeros((self.n_window, self.n_batch, self.n_params, self.n_out)) if self.store_regressor else None
         )
-        # Packed memory (views below), so that compiled callers pass two arrays:
-        # floats [scale, samples (n_window x n_batch), sum, min, max], ints [ptr, n_window, n_batch, count].
-        w, n = self.n_window, self.n_batch
-        self._fmem = np.zeros(1 + w * n + 3 * n)
-        self._imem = np.zeros(3 + n, dtype=np.int64)
-        self._fmem[0] = self.dt / self.n_params
-        self._imem[1], self._imem[2] = w, n
-        self._samples = self._fmem[1 : 1 + w * n].reshape(w, n)
-        self._sum, self._min, self._max = (self._fmem[1 + w * n + k * n : 1 + w * n + (k + 1) * n] for k in range(3))
-        self.count = self._imem[3:]
-        self._min[:] = np.inf
-        self._max[:] = -np.inf
+        self.scale = self.dt / self.n_params  # (49): the rectangle rule's dt and w = 1 / sqrt(p), squared
+        self.window_state = np.zeros(self.n_batch, dtype=window_dtype(self.n_window))
+        self.window_state["min"] = np.inf
+        self.window_state["max"] = -np.inf
+
+    @property
+    def count(self) -> np.ndarray:
+        """Samples seen since each row's last reset, (n_batch,) int (a view)."""
+        return self.window_state["count"]
 
     def reset(self, mask: npt.ArrayLike | None = None) -> None:
         """Forget the window (and the running extremes) of the rows in ``mask`` (default: all).
@@ -241,13 +256,14 @@ class PEMonitor:
         rows = np.ones(self.n_batch, dtype=bool) if mask is None else np.asarray(mask, dtype=bool)
         if rows.shape != (self.n_batch,):
             raise ValueError(f"`mask` must have shape ({self.n_batch},), got {rows.shape}")
-        self._samples[:, rows] = 0.0
+        window = self.window_state
+        window["samples"][rows] = 0.0
         if self._regressors is not None:
             self._regressors[:, rows] = 0.0
-        self._sum[rows] = 0.0
-        self.count[rows] = 0
-        self._min[rows] = np.inf
-        self._max[rows] = -np.inf
+        window["sum"][rows] = 0.0
+        window["count"][rows] = 0
+        window["min"][rows] = np.inf
+        window["max"][rows] = -np.inf
 
     def update(self, regressor: npt.ArrayLike) -> np.ndarray:
         """Add one sample of the regressor to the window; returns the new level (eq. 49).
@@ -273,17 +289,17 @@ class PEMonitor:
                 f"`regressor` must have shape ({self.n_batch}, {self.n_params}, {self.n_out}), got {pi.shape}"
             )
         pi = np.ascontiguousarray(pi, dtype=np.float64)
-        ptr = int(self._imem[0])
-        if not _window_update_packed(pi, self._fmem, self._imem):
+        ptr = int(self.window_state["cursor"][0])
+        if not window_update(self.window_state, pi, self.scale):
             raise ValueError("`regressor` must be finite")
         if self._regressors is not None:
             self._regressors[ptr] = pi
-        return self._sum.copy()
+        return self.level
 
     @property
     def level(self) -> np.ndarray:
         """Current window integral of eq. (49), shape ``(n_batch,)``."""
-        return self._sum.copy()
+        return self.window_state["sum"].copy()
 
     @property
     def full(self) -> np.ndarray:
@@ -299,8 +315,9 @@ class PEMonitor:
             Minimum and maximum of the level over every full window seen since the last reset
             (NaN for rows whose window has not filled yet).
         """
-        seen = np.isfinite(self._min)
-        return np.where(seen, self._min, np.nan), np.where(seen, self._max, np.nan)
+        low, high = self.window_state["min"], self.window_state["max"]
+        seen = np.isfinite(low)
+        return np.where(seen, low, np.nan), np.where(seen, high, np.nan)
 
     def matrix(self) -> np.ndarray:
         """``S_1 = int_window Pi Pi^T ds`` of eq. (7) over the current window, ``(n_batch, p, p)``.

@@ -255,3 +255,26 @@ def test_a_wrongly_sized_measurement_in_info_raises():
     env.reset(seed=0)
     with pytest.raises(ValueError, match="info\\['measurement'\\]"):
         env.step(np.zeros(2, dtype=np.float32))
+
+
+@pytest.mark.parametrize("case", ["E", "B"])
+def test_wrapper_pickles_mid_episode_and_continues_bit_identically(case):
+    import copy
+    import pickle
+
+    env = make(case=case, observation="flat")
+    obs, info = env.reset(seed=3)
+    policy = LQRPolicy()
+    for _ in range(40):
+        obs, _, _, _, info = env.step(policy(info["x_hat"], info["reference"]))
+    clones = [pickle.loads(pickle.dumps(env)), copy.deepcopy(env)]
+    runs = [env, *clones]
+    infos = [info] * 3
+    for _ in range(40):
+        steps = [e.step(policy(i["x_hat"], i["reference"])) for e, i in zip(runs, infos)]
+        infos = [s[4] for s in steps]
+        for s in steps[1:]:
+            np.testing.assert_array_equal(s[0], steps[0][0])
+            for key in ("x_hat", "theta_hat", "theta_std", "measurement", "tau"):
+                np.testing.assert_array_equal(s[4][key], steps[0][4][key])
+    assert not np.array_equal(infos[0]["theta_hat"], env.estimator.theta0)  # it learned meanwhile

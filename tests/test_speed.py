@@ -15,9 +15,7 @@ def test_every_configuration_steps_and_the_python_only_variant_matches_the_contr
     env.reset(seed=0)
     _, _, _, _, info = env.step(np.zeros(2))
     assert set(info) >= {"x_hat", "theta_hat", "theta_std", "error", "pe_level", "tau"}
-    from estimators import cloe_wrapper
-
-    assert cloe_wrapper._wrapper_step is not speed._no_step  # restored after the step
+    np.testing.assert_array_equal(info["theta_hat"], env.estimator.theta0)  # the estimator never stepped
 
 
 def test_only_that_matches_nothing_is_an_error():
