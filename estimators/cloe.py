@@ -52,13 +52,16 @@ from estimators.laws import refine_output_error
 from f16_env.config import noise_covariance
 from f16_env.model import K_SEED, N_STATE
 
-__all__ = ["CLOEEstimator", "INPUT_SOURCES", "REFINE_PRIOR_STD", "TAU_SITES"]
+__all__ = ["CLOEEstimator", "INPUT_SOURCES", "PARALLEL_MIN_ROWS", "REFINE_PRIOR_STD", "TAU_SITES"]
 
 Array = npt.NDArray[np.float64]
 
 _SNAPSHOT_STEPS: Final = 500  # steps between the recorded theta_hat snapshots (refine's fallback starts)
 REFINE_PRIOR_STD: Final = 30.0  # std of refine()'s weak prior N(theta0, std^2 I), parameter units
 TAU_SITES: Final = ("measurement", "input")
+# Batches from this size on run their rows on all cores (numba prange; NUMBA_NUM_THREADS sets how
+# many: 1 for one process per core). Measured in BENCHMARKS.md §10.
+PARALLEL_MIN_ROWS: Final = 256
 
 
 def _simulate_ok(x0: Array, u: Array, dt: float, theta: Array, g_sign: float, out: Array) -> bool:
@@ -148,6 +151,10 @@ class CLOEEstimator:
     record : bool
         Keep the episode's measurements and applied inputs (since the last :meth:`reset`) for
         :meth:`refine` (case-E setting: physical basis, ``input_source="applied"``).
+    parallel : bool, optional
+        Spread the rows over the cores (numba ``prange``; ``NUMBA_NUM_THREADS`` sets how many,
+        e.g. 1 when one process runs per core). Default: from ``PARALLEL_MIN_ROWS`` rows on.
+        The rows are independent: the estimates do not depend on it.
 
     Attributes
     ----------
@@ -199,6 +206,7 @@ class CLOEEstimator:
         p_reset: float | None = None,
         process_noise_shape: npt.ArrayLike = 1.0,
         record: bool = False,
+        parallel: bool | None = None,
     ) -> None:
         if law not in LAWS:
             raise ValueError(f"`law` must be one of {list(LAWS)}, got {law!r}")
@@ -282,6 +290,10 @@ class CLOEEstimator:
         self._std_cache: Array | None = None
         self._std_time = np.zeros(n)
         self._tau_in = tau_site == "input"
+        # rows spread over the cores for large batches (a parallel launch costs more than a small batch)
+        self.parallel = self.n_batch >= PARALLEL_MIN_ROWS if parallel is None else bool(parallel)
+        self._law_step = self._law.parallel_step if self.parallel and self._law.parallel_step is not None else self._law.step
+        self._prediction = self._basis_kernels.prediction_parallel if self.parallel else self._basis_kernels.prediction
         self.reset_theta()
 
     # ------------------------------------------------------------------ settings
@@ -476,10 +488,10 @@ class CLOEEstimator:
         tau_input, tau_measurement = (tau, self._zeros[N_STATE]) if self._tau_in else (self._zeros[2], tau)
         self._source.kernel(config, state, u)  # s_k
         if self._law.regressor == "sensitivity":  # y^-_{k+1}, Phi, M, G
-            self._basis_kernels.prediction(config, state, self._source.follows_model)
+            self._prediction(config, state, self._source.follows_model)
         else:  # Phi
             self._basis_kernels.regressor(config, state)
-        self._law.step(config, state, self.reset_times, z_next, tau_measurement, x_d, tau_input, adapt)
+        self._law_step(config, state, self.reset_times, z_next, tau_measurement, x_d, tau_input, adapt)
 
     def _append(self, z: Array, u: Array | None) -> None:
         if self._rec_n >= self._rec_z.shape[0]:

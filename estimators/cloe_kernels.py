@@ -212,8 +212,8 @@ def regressor_rows(regressor, config, state):
 
 
 @numba.njit(cache=True, inline="always")
-def prediction_rows(regressor, model_rhs, model_jacobian, config, state, follows_model):
-    """RK4 of (6) with ``s_k`` held: ``y^-_{k+1}``, ``Phi``, and the sensitivity transition.
+def prediction_row(regressor, model_rhs, model_jacobian, config, row, follows_model):
+    """RK4 of (6) with ``s_k`` held, for one row: ``y^-_{k+1}``, ``Phi``, and the sensitivity transition.
 
     ``M = dy_{k+1}/dy_k`` and ``G`` (the input-to-state integral) of this RK4 step with Phi and
     the Jacobian J frozen over it (:func:`estimators.state_param._rk4_transition_row`); with
@@ -221,43 +221,48 @@ def prediction_rows(regressor, model_rhs, model_jacobian, config, state, follows
     ``G (df/ds) (-K)``, ``df/ds`` by central differences.
     """
     dt = config.dt
+    y, s, theta, phi = row.y, row.s, row.theta, row.phi
+    k1, k2, k3, k4, ytmp = row.vec[0], row.vec[1], row.vec[2], row.vec[3], row.vec[4]
+    regressor(y, s, config.g_sign, phi)
+    _rhs(phi, theta, k1)
+    for j in range(4):
+        ytmp[j] = y[j] + 0.5 * dt * k1[j]
+    model_rhs(ytmp, s, theta, config.g_sign, row.phi_work, k2)
+    for j in range(4):
+        ytmp[j] = y[j] + 0.5 * dt * k2[j]
+    model_rhs(ytmp, s, theta, config.g_sign, row.phi_work, k3)
+    for j in range(4):
+        ytmp[j] = y[j] + dt * k3[j]
+    model_rhs(ytmp, s, theta, config.g_sign, row.phi_work, k4)
+    for j in range(4):
+        row.y_pred[j] = y[j] + dt / 6.0 * (k1[j] + 2.0 * k2[j] + 2.0 * k3[j] + k4[j])
+    model_jacobian(y, s, theta, config.g_sign, row.dphi_work, row.jac)
+    _rk4_transition_row(row.jac, dt, row.M, row.G)
+    if follows_model:
+        shifted = row.s_shifted
+        for a in range(s.shape[0]):
+            step = config.fd_step * max(1.0, abs(s[a]))
+            for j in range(s.shape[0]):
+                shifted[j] = s[j]
+            shifted[a] = s[a] + step
+            model_rhs(y, shifted, theta, config.g_sign, row.phi_work, k2)
+            shifted[a] = s[a] - step
+            model_rhs(y, shifted, theta, config.g_sign, row.phi_work, k3)
+            for j in range(4):
+                ytmp[j] = (k2[j] - k3[j]) / (2.0 * step)  # df/ds_a
+            for j in range(4):
+                gd = 0.0
+                for r in range(4):
+                    gd += row.G[j, r] * ytmp[r]  # (G df/ds_a)_j
+                for c in range(4):
+                    row.M[j, c] -= gd * config.K[a, c]
+
+
+@numba.njit(cache=True, inline="always")
+def prediction_rows(regressor, model_rhs, model_jacobian, config, state, follows_model):
+    """:func:`prediction_row` for every row, one after the other."""
     for i in range(state.shape[0]):
-        row = state[i]
-        y, s, theta, phi = row.y, row.s, row.theta, row.phi
-        k1, k2, k3, k4, ytmp = row.vec[0], row.vec[1], row.vec[2], row.vec[3], row.vec[4]
-        regressor(y, s, config.g_sign, phi)
-        _rhs(phi, theta, k1)
-        for j in range(4):
-            ytmp[j] = y[j] + 0.5 * dt * k1[j]
-        model_rhs(ytmp, s, theta, config.g_sign, row.phi_work, k2)
-        for j in range(4):
-            ytmp[j] = y[j] + 0.5 * dt * k2[j]
-        model_rhs(ytmp, s, theta, config.g_sign, row.phi_work, k3)
-        for j in range(4):
-            ytmp[j] = y[j] + dt * k3[j]
-        model_rhs(ytmp, s, theta, config.g_sign, row.phi_work, k4)
-        for j in range(4):
-            row.y_pred[j] = y[j] + dt / 6.0 * (k1[j] + 2.0 * k2[j] + 2.0 * k3[j] + k4[j])
-        model_jacobian(y, s, theta, config.g_sign, row.dphi_work, row.jac)
-        _rk4_transition_row(row.jac, dt, row.M, row.G)
-        if follows_model:
-            shifted = row.s_shifted
-            for a in range(s.shape[0]):
-                step = config.fd_step * max(1.0, abs(s[a]))
-                for j in range(s.shape[0]):
-                    shifted[j] = s[j]
-                shifted[a] = s[a] + step
-                model_rhs(y, shifted, theta, config.g_sign, row.phi_work, k2)
-                shifted[a] = s[a] - step
-                model_rhs(y, shifted, theta, config.g_sign, row.phi_work, k3)
-                for j in range(4):
-                    ytmp[j] = (k2[j] - k3[j]) / (2.0 * step)  # df/ds_a
-                for j in range(4):
-                    gd = 0.0
-                    for r in range(4):
-                        gd += row.G[j, r] * ytmp[r]  # (G df/ds_a)_j
-                    for c in range(4):
-                        row.M[j, c] -= gd * config.K[a, c]
+        prediction_row(regressor, model_rhs, model_jacobian, config, state[i], follows_model)
 
 
 @numba.njit(cache=True)
@@ -273,6 +278,18 @@ def physical_prediction(config, state, follows_model):
 
 
 @numba.njit(cache=True)
+def _physical_prediction_of(config, state, i, follows_model):
+    prediction_row(physical_regressor_row, physical_model_rhs, physical_model_jacobian, config[0], state[i], follows_model)
+
+
+@numba.njit(cache=True, parallel=True)
+def physical_prediction_parallel(config, state, follows_model):
+    """:func:`physical_prediction` with the rows spread over the cores (``prange``)."""
+    for i in numba.prange(state.shape[0]):  # rows by index: a parfor cannot hand a record to its workers
+        _physical_prediction_of(config, state, i, follows_model)
+
+
+@numba.njit(cache=True)
 def closed_loop_regressor(config, state):
     """:func:`regressor_rows` of the closed-loop basis (cases B, C)."""
     regressor_rows(closed_loop_regressor_row, config[0], state)
@@ -282,6 +299,18 @@ def closed_loop_regressor(config, state):
 def closed_loop_prediction(config, state, follows_model):
     """:func:`prediction_rows` of the closed-loop basis."""
     prediction_rows(closed_loop_regressor_row, closed_loop_model_rhs, closed_loop_model_jacobian, config[0], state, follows_model)
+
+
+@numba.njit(cache=True)
+def _closed_loop_prediction_of(config, state, i, follows_model):
+    prediction_row(closed_loop_regressor_row, closed_loop_model_rhs, closed_loop_model_jacobian, config[0], state[i], follows_model)
+
+
+@numba.njit(cache=True, parallel=True)
+def closed_loop_prediction_parallel(config, state, follows_model):
+    """:func:`closed_loop_prediction` with the rows spread over the cores (``prange``)."""
+    for i in numba.prange(state.shape[0]):  # rows by index: a parfor cannot hand a record to its workers
+        _closed_loop_prediction_of(config, state, i, follows_model)
 
 
 @numba.njit(cache=True)
@@ -296,6 +325,18 @@ def rnn_prediction(config, state, follows_model):
     prediction_rows(rnn_regressor_row, rnn_model_rhs, rnn_model_jacobian, config[0], state, follows_model)
 
 
+@numba.njit(cache=True)
+def _rnn_prediction_of(config, state, i, follows_model):
+    prediction_row(rnn_regressor_row, rnn_model_rhs, rnn_model_jacobian, config[0], state[i], follows_model)
+
+
+@numba.njit(cache=True, parallel=True)
+def rnn_prediction_parallel(config, state, follows_model):
+    """:func:`rnn_prediction` with the rows spread over the cores (``prange``)."""
+    for i in numba.prange(state.shape[0]):  # rows by index: a parfor cannot hand a record to its workers
+        _rnn_prediction_of(config, state, i, follows_model)
+
+
 @dataclass(frozen=True)
 class BasisKernels:
     """The compiled stage-2 kernels of a basis (:mod:`estimators.bases` names the bases).
@@ -306,16 +347,19 @@ class BasisKernels:
         ``(config, state) -> None``: ``state.phi`` at ``(y_k, s_k)``.
     prediction : numba function
         ``(config, state, follows_model) -> None``: ``state.y_pred``, ``phi``, ``M``, ``G``.
+    prediction_parallel : numba function
+        The same with the rows spread over the cores (for large batches).
     """
 
     regressor: Callable
     prediction: Callable
+    prediction_parallel: Callable
 
 
 BASES: Final = {
-    "physical": BasisKernels(physical_regressor, physical_prediction),
-    "closed_loop": BasisKernels(closed_loop_regressor, closed_loop_prediction),
-    "rnn": BasisKernels(rnn_regressor, rnn_prediction),
+    "physical": BasisKernels(physical_regressor, physical_prediction, physical_prediction_parallel),
+    "closed_loop": BasisKernels(closed_loop_regressor, closed_loop_prediction, closed_loop_prediction_parallel),
+    "rnn": BasisKernels(rnn_regressor, rnn_prediction, rnn_prediction_parallel),
 }
 
 
@@ -379,102 +423,107 @@ def rls_end_of_step(config, row, reset_times):
 
 
 @numba.njit(cache=True, inline="always")
-def filter_law_rows(increment, end_of_step, config, state, reset_times, z_next, tau_measurement_next, x_d_next, tau_input_next, adapt):
-    """One step of every row of a law on the seed's filter regressor (eq. 14, 16, 10).
+def filter_law_row(increment, end_of_step, config, row, reset_times, z_next, tau_measurement_next, x_d_next, tau_input_next, adapt):
+    """One step of one row of a law on the seed's filter regressor (eq. 14, 16, 10).
 
-    ``state.phi`` holds ``Phi(y_k, s_k)`` (stage 2). Per row: ``h`` by the exact filter (14),
-    ``y^-`` by the parameterisation (16), the error (10), the law's ``increment``, the
-    projection, the model after the update with the output injection ``k_x (x_tau - y)``, the
-    guards, then ``end_of_step`` and the move to ``t_{k+1}``.
+    ``row.phi`` holds ``Phi(y_k, s_k)`` (stage 2). ``h`` by the exact filter (14), ``y^-`` by
+    the parameterisation (16), the error (10), the law's ``increment``, the projection, the model
+    after the update with the output injection ``k_x (x_tau - y)``, the guards, then
+    ``end_of_step`` and the move to ``t_{k+1}`` (``z_next`` and the ``_next`` arrays: this row's).
     """
     dt, lam = config.dt, config.lam
     a, b, c = _filter_coefficients(lam, dt)
-    for i in range(state.shape[0]):
-        row = state[i]
-        p = row.theta.shape[0]
-        y, theta, h, P, phi = row.y, row.theta, row.h, row.P, row.phi
-        h_new, th_new, dth, P_old = row.h_new, row.theta_new, row.dtheta, row.P_old
-        y_pred, y_new, x_tau, e, l_new, free_new = row.y_pred, row.vec[0], row.vec[1], row.vec[2], row.vec[3], row.vec[4]
-        # (14) h exactly (ZOH), (16) y with l under a first-order hold (see state_param)
-        for k in range(p):
-            for j in range(4):
-                h_new[k, j] = a * h[k, j] + b * phi[k, j]  # (14)
+    p = row.theta.shape[0]
+    y, theta, h, P, phi = row.y, row.theta, row.h, row.P, row.phi
+    h_new, th_new, dth, P_old = row.h_new, row.theta_new, row.dtheta, row.P_old
+    y_pred, y_new, x_tau, e, l_new, free_new = row.y_pred, row.vec[0], row.vec[1], row.vec[2], row.vec[3], row.vec[4]
+    # (14) h exactly (ZOH), (16) y with l under a first-order hold (see state_param)
+    for k in range(p):
         for j in range(4):
-            acc = a * row.free[j] + lam * (a * row.l[j] + (b - c) * y[j])
-            for k in range(p):
-                acc += h_new[k, j] * theta[k]
-            y_pred[j] = acc / (1.0 - lam * c)  # (16), solved for y_{k+1} in l(y)
-            l_new[j] = a * row.l[j] + (b - c) * y[j] + c * y_pred[j]  # (14), FOH
-            free_new[j] = a * row.free[j]
-        for j in range(4):
-            x_tau[j] = z_next[i, j] + tau_measurement_next[i, j]  # (8)
-            e[j] = x_tau[j] - y_pred[j]  # (10)
-            row.e[j] = e[j]
-        # ---- the law
+            h_new[k, j] = a * h[k, j] + b * phi[k, j]  # (14)
+    for j in range(4):
+        acc = a * row.free[j] + lam * (a * row.l[j] + (b - c) * y[j])
         for k in range(p):
+            acc += h_new[k, j] * theta[k]
+        y_pred[j] = acc / (1.0 - lam * c)  # (16), solved for y_{k+1} in l(y)
+        l_new[j] = a * row.l[j] + (b - c) * y[j] + c * y_pred[j]  # (14), FOH
+        free_new[j] = a * row.free[j]
+    for j in range(4):
+        x_tau[j] = z_next[j] + tau_measurement_next[j]  # (8)
+        e[j] = x_tau[j] - y_pred[j]  # (10)
+        row.e[j] = e[j]
+    # ---- the law
+    for k in range(p):
+        for q in range(p):
+            P_old[k, q] = P[k, q]
+    ok = increment(config, row, h_new, e, dth)
+    for k in range(p):
+        th_new[k] = theta[k] + dth[k]
+    _project_row(th_new, config.theta_lo, config.theta_hi)
+    if not adapt:  # frozen: no update of Theta_hat or of its covariance / information
+        for k in range(p):
+            th_new[k] = theta[k]
             for q in range(p):
-                P_old[k, q] = P[k, q]
-        ok = increment(config, row, h_new, e, dth)
+                P[k, q] = P_old[k, q]
+    # ---- the model after the update, and the output injection
+    ell = config.injection_final + (config.injection - config.injection_final) * math.exp(-row.t / config.injection_time)
+    kx = -math.expm1(-ell * dt)
+    bad_theta = not ok
+    bad_y = False
+    for j in range(4):
+        acc = y_pred[j]
         for k in range(p):
-            th_new[k] = theta[k] + dth[k]
-        _project_row(th_new, config.theta_lo, config.theta_hi)
-        if not adapt:  # frozen: no update of Theta_hat or of its covariance / information
-            for k in range(p):
-                th_new[k] = theta[k]
-                for q in range(p):
-                    P[k, q] = P_old[k, q]
-        # ---- the model after the update, and the output injection
-        ell = config.injection_final + (config.injection - config.injection_final) * math.exp(-row.t / config.injection_time)
-        kx = -math.expm1(-ell * dt)
-        bad_theta = not ok
-        bad_y = False
+            acc += h_new[k, j] * (th_new[k] - theta[k])
+        inj = kx * (x_tau[j] - acc)
+        y_new[j] = acc + inj
+        free_new[j] += inj  # keeps (16) exact with the injection in its free response
+        if not math.isfinite(y_new[j]) or abs(y_new[j]) > config.y_max:
+            bad_y = True
+    for k in range(p):
+        if not math.isfinite(th_new[k]):
+            bad_theta = True
         for j in range(4):
-            acc = y_pred[j]
-            for k in range(p):
-                acc += h_new[k, j] * (th_new[k] - theta[k])
-            inj = kx * (x_tau[j] - acc)
-            y_new[j] = acc + inj
-            free_new[j] += inj  # keeps (16) exact with the injection in its free response
-            if not math.isfinite(y_new[j]) or abs(y_new[j]) > config.y_max:
+            if not math.isfinite(h_new[k, j]):
                 bad_y = True
-        for k in range(p):
-            if not math.isfinite(th_new[k]):
+        for q in range(p):
+            if not math.isfinite(P[k, q]):
                 bad_theta = True
-            for j in range(4):
-                if not math.isfinite(h_new[k, j]):
-                    bad_y = True
-            for q in range(p):
-                if not math.isfinite(P[k, q]):
-                    bad_theta = True
-        if bad_theta:  # keep the last finite estimate and covariance
-            row.n_guard += 1
-            for k in range(p):
-                th_new[k] = theta[k]
-                for q in range(p):
-                    P[k, q] = P_old[k, q]
+    if bad_theta:  # keep the last finite estimate and covariance
+        row.n_guard += 1
         for k in range(p):
-            theta[k] = th_new[k]
-        if bad_y or bad_theta:  # re-start the model at the measurement
-            row.n_guard += 1 if bad_y and not bad_theta else 0
-            for k in range(p):
-                for j in range(4):
-                    h[k, j] = 0.0
+            th_new[k] = theta[k]
+            for q in range(p):
+                P[k, q] = P_old[k, q]
+    for k in range(p):
+        theta[k] = th_new[k]
+    if bad_y or bad_theta:  # re-start the model at the measurement
+        row.n_guard += 1 if bad_y and not bad_theta else 0
+        for k in range(p):
             for j in range(4):
-                v = x_tau[j] if math.isfinite(x_tau[j]) else y[j]
-                y[j] = v
-                row.free[j] = v
-                row.l[j] = 0.0
-        else:
-            for k in range(p):
-                for j in range(4):
-                    h[k, j] = h_new[k, j]
+                h[k, j] = 0.0
+        for j in range(4):
+            v = x_tau[j] if math.isfinite(x_tau[j]) else y[j]
+            y[j] = v
+            row.free[j] = v
+            row.l[j] = 0.0
+    else:
+        for k in range(p):
             for j in range(4):
-                y[j] = y_new[j]
-                row.free[j] = free_new[j]
-                row.l[j] = l_new[j]
-        end_of_step(config, row, reset_times)
-        row.t += dt
-        _advance(row, x_d_next[i], tau_measurement_next[i], tau_input_next[i])
+                h[k, j] = h_new[k, j]
+        for j in range(4):
+            y[j] = y_new[j]
+            row.free[j] = free_new[j]
+            row.l[j] = l_new[j]
+    end_of_step(config, row, reset_times)
+    row.t += dt
+    _advance(row, x_d_next, tau_measurement_next, tau_input_next)
+
+
+@numba.njit(cache=True, inline="always")
+def filter_law_rows(increment, end_of_step, config, state, reset_times, z_next, tau_measurement_next, x_d_next, tau_input_next, adapt):
+    """:func:`filter_law_row` for every row, one after the other."""
+    for i in range(state.shape[0]):
+        filter_law_row(increment, end_of_step, config, state[i], reset_times, z_next[i], tau_measurement_next[i], x_d_next[i], tau_input_next[i], adapt)
 
 
 @numba.njit(cache=True)
@@ -484,60 +533,100 @@ def gradient_step(config, state, reset_times, z_next, tau_measurement_next, x_d_
 
 
 @numba.njit(cache=True)
+def _gradient_row_of(config, state, i, reset_times, z_next, tau_measurement_next, x_d_next, tau_input_next, adapt):
+    filter_law_row(gradient_increment, no_end_of_step, config[0], state[i], reset_times, z_next[i], tau_measurement_next[i], x_d_next[i], tau_input_next[i], adapt)
+
+
+@numba.njit(cache=True, parallel=True)
+def gradient_step_parallel(config, state, reset_times, z_next, tau_measurement_next, x_d_next, tau_input_next, adapt):
+    """:func:`gradient_step` with the rows spread over the cores (``prange``)."""
+    for i in numba.prange(state.shape[0]):  # rows by index: a parfor cannot hand a record to its workers
+        _gradient_row_of(config, state, i, reset_times, z_next, tau_measurement_next, x_d_next, tau_input_next, adapt)
+
+
+@numba.njit(cache=True)
 def rls_step(config, state, reset_times, z_next, tau_measurement_next, x_d_next, tau_input_next, adapt):
     """Least squares on the filter regressor, with forgetting and covariance resetting."""
     filter_law_rows(rls_increment, rls_end_of_step, config[0], state, reset_times, z_next, tau_measurement_next, x_d_next, tau_input_next, adapt)
 
 
 @numba.njit(cache=True)
-def rpem_step(config, state, reset_times, z_next, tau_measurement_next, x_d_next, tau_input_next, adapt):
-    """The recursive prediction-error method: joint Gauss-Newton over ``(y, Theta)``.
+def _rls_row_of(config, state, i, reset_times, z_next, tau_measurement_next, x_d_next, tau_input_next, adapt):
+    filter_law_row(rls_increment, rls_end_of_step, config[0], state[i], reset_times, z_next[i], tau_measurement_next[i], x_d_next[i], tau_input_next[i], adapt)
 
-    ``state.y_pred``, ``phi``, ``M`` and ``G`` come from the basis's prediction (stage 2); the
+
+@numba.njit(cache=True, parallel=True)
+def rls_step_parallel(config, state, reset_times, z_next, tau_measurement_next, x_d_next, tau_input_next, adapt):
+    """:func:`rls_step` with the rows spread over the cores (``prange``)."""
+    for i in numba.prange(state.shape[0]):  # rows by index: a parfor cannot hand a record to its workers
+        _rls_row_of(config, state, i, reset_times, z_next, tau_measurement_next, x_d_next, tau_input_next, adapt)
+
+
+@numba.njit(cache=True, inline="always")
+def rpem_row(config, row, reset_times, z_next, tau_measurement_next, x_d_next, tau_input_next, adapt):
+    """One row of the recursive prediction-error method: joint Gauss-Newton over ``(y, Theta)``.
+
+    ``row.y_pred``, ``phi``, ``M`` and ``G`` come from the basis's prediction (stage 2); the
     joint step is :func:`estimators.laws._joint_gn_row`, whose state correction is an output
     injection with the Riccati gain, under the process noise ``ell(t) dt diag(shape)``.
     """
-    cfg = config[0]
-    dt = cfg.dt
+    dt = config.dt
+    y, theta, P = row.y, row.theta, row.P
+    x_tau, q_vec, y_new = row.vec[5], row.vec[6], row.vec[7]
+    for j in range(4):
+        x_tau[j] = z_next[j] + tau_measurement_next[j]  # (8)
+        row.e[j] = x_tau[j] - row.y_pred[j]  # (10)
+    q_sched = (config.injection_final + (config.injection - config.injection_final) * math.exp(-row.t / config.injection_time)) * dt
+    for j in range(4):
+        q_vec[j] = q_sched * config.process_noise_shape[j]
+    # P is written only if the step is acceptable (finite, |y| <= y_max, variances > 0)
+    accepted = _joint_gn_row(
+        row.y_pred, theta, row.M, row.G, row.phi, P, config.noise_cov, x_tau, q_vec, row.forgetting,
+        config.y_max, 1 if adapt else 0, y_new, row.theta_new, row.gn_rows, row.gn_small,
+    )  # fmt: skip
+    if accepted:
+        if adapt:  # frozen: Theta_hat stays as it is, even outside the projection's box
+            _project_row(row.theta_new, config.theta_lo, config.theta_hi)
+        for k in range(theta.shape[0]):
+            theta[k] = row.theta_new[k]
+        for j in range(4):
+            y[j] = y_new[j]
+    else:  # keep the last finite estimate; re-start the model at the measurement
+        row.n_guard += 1
+        for j in range(4):
+            P[j, j] += config.p_reset
+            if math.isfinite(x_tau[j]):
+                y[j] = x_tau[j]
+    q = P.shape[0]
+    for c in range(reset_times.shape[0]):  # covariance resetting of the parameter block
+        if row.t < reset_times[c] <= row.t + dt:
+            for k in range(4, q):
+                for r in range(q):
+                    P[k, r] = 0.0
+                    P[r, k] = 0.0
+                P[k, k] = config.p_reset
+    row.forgetting = config.forgetting_final + (row.forgetting - config.forgetting_final) * config.forgetting_rate
+    row.t += dt
+    _advance(row, x_d_next, tau_measurement_next, tau_input_next)
+
+
+@numba.njit(cache=True)
+def rpem_step(config, state, reset_times, z_next, tau_measurement_next, x_d_next, tau_input_next, adapt):
+    """:func:`rpem_row` for every row, one after the other."""
     for i in range(state.shape[0]):
-        row = state[i]
-        y, theta, P = row.y, row.theta, row.P
-        x_tau, q_vec, y_new = row.vec[5], row.vec[6], row.vec[7]
-        for j in range(4):
-            x_tau[j] = z_next[i, j] + tau_measurement_next[i, j]  # (8)
-            row.e[j] = x_tau[j] - row.y_pred[j]  # (10)
-        q_sched = (cfg.injection_final + (cfg.injection - cfg.injection_final) * math.exp(-row.t / cfg.injection_time)) * dt
-        for j in range(4):
-            q_vec[j] = q_sched * cfg.process_noise_shape[j]
-        # P is written only if the step is acceptable (finite, |y| <= y_max, variances > 0)
-        accepted = _joint_gn_row(
-            row.y_pred, theta, row.M, row.G, row.phi, P, cfg.noise_cov, x_tau, q_vec, row.forgetting,
-            cfg.y_max, 1 if adapt else 0, y_new, row.theta_new, row.gn_rows, row.gn_small,
-        )  # fmt: skip
-        if accepted:
-            if adapt:  # frozen: Theta_hat stays as it is, even outside the projection's box
-                _project_row(row.theta_new, cfg.theta_lo, cfg.theta_hi)
-            for k in range(theta.shape[0]):
-                theta[k] = row.theta_new[k]
-            for j in range(4):
-                y[j] = y_new[j]
-        else:  # keep the last finite estimate; re-start the model at the measurement
-            row.n_guard += 1
-            for j in range(4):
-                P[j, j] += cfg.p_reset
-                if math.isfinite(x_tau[j]):
-                    y[j] = x_tau[j]
-        q = P.shape[0]
-        for c in range(reset_times.shape[0]):  # covariance resetting of the parameter block
-            if row.t < reset_times[c] <= row.t + dt:
-                for k in range(4, q):
-                    for r in range(q):
-                        P[k, r] = 0.0
-                        P[r, k] = 0.0
-                    P[k, k] = cfg.p_reset
-        row.forgetting = cfg.forgetting_final + (row.forgetting - cfg.forgetting_final) * cfg.forgetting_rate
-        row.t += dt
-        _advance(row, x_d_next[i], tau_measurement_next[i], tau_input_next[i])
+        rpem_row(config[0], state[i], reset_times, z_next[i], tau_measurement_next[i], x_d_next[i], tau_input_next[i], adapt)
+
+
+@numba.njit(cache=True)
+def _rpem_row_of(config, state, i, reset_times, z_next, tau_measurement_next, x_d_next, tau_input_next, adapt):
+    rpem_row(config[0], state[i], reset_times, z_next[i], tau_measurement_next[i], x_d_next[i], tau_input_next[i], adapt)
+
+
+@numba.njit(cache=True, parallel=True)
+def rpem_step_parallel(config, state, reset_times, z_next, tau_measurement_next, x_d_next, tau_input_next, adapt):
+    """:func:`rpem_row` for every row, rows spread over the cores (``prange``)."""
+    for i in numba.prange(state.shape[0]):  # rows by index: a parfor cannot hand a record to its workers
+        _rpem_row_of(config, state, i, reset_times, z_next, tau_measurement_next, x_d_next, tau_input_next, adapt)
 
 
 @dataclass(frozen=True)
@@ -557,12 +646,16 @@ class Law:
         What ``state.P`` holds: the information matrix (starts at 0; ``theta_std`` by its
         pseudo-inverse), the parameters' covariance (starts at ``p0 I``), or the joint
         covariance of ``[y, Theta]`` (size p + 4, starts at ``diag(R, p0 I)``).
+    parallel_step : numba function, optional
+        ``step`` with the rows spread over the cores (``prange``), used for large batches;
+        without it large batches run ``step``.
     """
 
     name: str
     regressor: str
     step: Callable
     covariance: str
+    parallel_step: Callable | None = None
 
     def __post_init__(self) -> None:
         if self.regressor not in ("filter", "sensitivity"):
@@ -584,10 +677,10 @@ class Law:
 
 
 LAWS: dict[str, Law] = {
-    "gradient": Law("gradient", "filter", gradient_step, "information"),
-    "normalized_gradient": Law("normalized_gradient", "filter", gradient_step, "information"),
-    "rls": Law("rls", "filter", rls_step, "least_squares"),
-    "rpem": Law("rpem", "sensitivity", rpem_step, "joint"),
+    "gradient": Law("gradient", "filter", gradient_step, "information", gradient_step_parallel),
+    "normalized_gradient": Law("normalized_gradient", "filter", gradient_step, "information", gradient_step_parallel),
+    "rls": Law("rls", "filter", rls_step, "least_squares", rls_step_parallel),
+    "rpem": Law("rpem", "sensitivity", rpem_step, "joint", rpem_step_parallel),
 }
 
 

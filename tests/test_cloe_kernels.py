@@ -127,3 +127,20 @@ def test_estimator_pickles_and_continues_bit_identically(case, law):
         np.testing.assert_array_equal(clone.theta_hat, est.theta_hat)
         np.testing.assert_array_equal(clone.covariance, est.covariance)
     assert width in (2, 4)
+
+
+@pytest.mark.parametrize("case, law", [("E", "rpem"), ("E", "rls"), ("A", "gradient")])
+def test_rows_on_all_cores_give_the_serial_numbers(case, law):
+    rng = np.random.default_rng(4)
+    runs = [make_estimator(case, law=law, n_batch=8, parallel=flag) for flag in (False, True)]
+    assert [e.parallel for e in runs] == [False, True]
+    z0 = rng.normal(0, 0.1, (8, 4))
+    for est in runs:
+        est.reset(z0)
+    for _ in range(30):
+        z, u, tau = rng.normal(0, 0.1, (8, 4)), rng.normal(0, 2.0, (8, 2)), rng.normal(0, 0.01, (8, 2 if case == "E" else 4))
+        for est in runs:
+            est.step(z, u=u, tau=tau)
+    np.testing.assert_array_equal(runs[1].x_hat, runs[0].x_hat)
+    np.testing.assert_array_equal(runs[1].theta_hat, runs[0].theta_hat)
+    np.testing.assert_array_equal(runs[1].covariance, runs[0].covariance)
