@@ -278,6 +278,7 @@ class CLOEEstimator:
         c["theta_lo"], c["theta_hi"] = self.theta0 - bound, self.theta0 + bound
         self.state = np.zeros(n, dtype=state_dtype(p, self._q, self._source.width))
         self._zeros = {width: np.zeros((n, width)) for width in (2, N_STATE)}  # inputs a case does not use (read only)
+        self._s = np.zeros((n, self._source.width))  # the basis input s_k of an input source with a kernel
         self.record = bool(record)
         if self.record and (basis.name != "physical" or input_source != "applied"):
             raise ValueError(
@@ -486,11 +487,14 @@ class CLOEEstimator:
         """The three compiled stages of one step, on validated (n_batch, .) float64 arrays."""
         state, config = self.state, self.config
         tau_input, tau_measurement = (tau, self._zeros[N_STATE]) if self._tau_in else (self._zeros[2], tau)
-        self._source.kernel(config, state, u)  # s_k
+        s = u  # s_k: the applied input, or the input source's
+        if self._source.kernel is not None:
+            s = self._s
+            self._source.kernel(config, state, u, s)
         if self._law.regressor == "sensitivity":  # y^-_{k+1}, Phi, M, G
-            self._prediction(config, state, self._source.follows_model)
+            self._prediction(config, state, s, self._source.follows_model)
         else:  # Phi
-            self._basis_kernels.regressor(config, state)
+            self._basis_kernels.regressor(config, state, s)
         self._law_step(config, state, self.reset_times, z_next, tau_measurement, x_d, tau_input, adapt)
 
     def _append(self, z: Array, u: Array | None) -> None:

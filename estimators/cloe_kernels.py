@@ -3,7 +3,8 @@
 One estimator step ``t_k -> t_{k+1}`` is three compiled calls over every row of the batch, each
 chosen by name when the estimator is built (no integer switches inside the kernels):
 
-1. the **input source** (:data:`INPUT_SOURCES`) writes the basis input ``s_k`` into ``state.s``;
+1. the **input source** (:data:`INPUT_SOURCES`) writes the basis input ``s_k`` (for case E it
+   is the applied input itself: no call);
 2. the **basis** (:data:`BASES`) evaluates the model at ``(y_k, s_k)``: the regressor ``Phi``
    (filter laws) or the RK4 prediction ``y^-_{k+1}`` with its sensitivity transition ``M, G``
    (the ``"rpem"`` law);
@@ -78,44 +79,36 @@ __all__ = [
 
 
 # ---- 1. the basis input s_k ---------------------------------------------------------------
+# ("applied", case E, needs no kernel: the input applied to the plant over the step is s_k itself)
 @numba.njit(cache=True)
-def applied_input(config, state, u):
-    """``s_k = u_k``: the input applied to the plant over the step (case E)."""
-    for i in range(state.shape[0]):
-        s = state[i].s
-        for j in range(s.shape[0]):
-            s[j] = u[i, j]
-
-
-@numba.njit(cache=True)
-def model_input(config, state, u):
+def model_input(config, state, u, s):
     """``s_k = v_k = -K (y_k - x_d - tau_measurement) + tau_input``, eq. (27)/(48) (cases A, D)."""
     K = config[0].K
     for i in range(state.shape[0]):
         row = state[i]
-        for a in range(row.s.shape[0]):
+        for a in range(s.shape[1]):
             acc = row.tau_input[a]
             for j in range(4):
                 acc -= K[a, j] * (row.y[j] - row.x_d[j] - row.tau_measurement[j])
-            row.s[a] = acc
+            s[i, a] = acc
 
 
 @numba.njit(cache=True)
-def reference_input(config, state, u):
+def reference_input(config, state, u, s):
     """``s_k = x_d + tau``, eq. (31) (case B)."""
     for i in range(state.shape[0]):
         row = state[i]
-        for j in range(row.s.shape[0]):
-            row.s[j] = row.x_d[j] + row.tau_measurement[j]
+        for j in range(s.shape[1]):
+            s[i, j] = row.x_d[j] + row.tau_measurement[j]
 
 
 @numba.njit(cache=True)
-def excitation_input(config, state, u):
+def excitation_input(config, state, u, s):
     """``s_k = tau``, eq. (38) (case C)."""
     for i in range(state.shape[0]):
         row = state[i]
-        for j in range(row.s.shape[0]):
-            row.s[j] = row.tau_measurement[j]
+        for j in range(s.shape[1]):
+            s[i, j] = row.tau_measurement[j]
 
 
 @dataclass(frozen=True)
@@ -127,8 +120,9 @@ class InputSource:
     name : str
     width : int
         Entries of ``s``.
-    kernel : numba function
-        ``(config, state, u) -> None``, writes ``state.s``.
+    kernel : numba function or None
+        ``(config, state, u, s) -> None``, writes ``s`` (n_batch, width); None: ``s`` is the
+        applied input ``u`` itself.
     follows_model : bool
         ``s`` moves with the model state ``y`` (``ds/dy = -K``): the sensitivity law adds it.
     needs_applied_input : bool
@@ -137,13 +131,13 @@ class InputSource:
 
     name: str
     width: int
-    kernel: Callable
+    kernel: Callable | None
     follows_model: bool = False
     needs_applied_input: bool = False
 
 
 INPUT_SOURCES: Final = {
-    "applied": InputSource("applied", 2, applied_input, needs_applied_input=True),
+    "applied": InputSource("applied", 2, None, needs_applied_input=True),
     "model": InputSource("model", 2, model_input, follows_model=True),
     "reference": InputSource("reference", 4, reference_input),
     "none": InputSource("none", 4, excitation_input),
@@ -204,15 +198,15 @@ def rnn_model_jacobian(y, s, theta, g_sign, dphi_work, jac):
 
 
 @numba.njit(cache=True, inline="always")
-def regressor_rows(regressor, config, state):
+def regressor_rows(regressor, config, state, s):
     """``state.phi = Phi(y_k, s_k)`` for every row (the filter laws' input)."""
     for i in range(state.shape[0]):
         row = state[i]
-        regressor(row.y, row.s, config.g_sign, row.phi)
+        regressor(row.y, s[i], config.g_sign, row.phi)
 
 
 @numba.njit(cache=True, inline="always")
-def prediction_row(regressor, model_rhs, model_jacobian, config, row, follows_model):
+def prediction_row(regressor, model_rhs, model_jacobian, config, row, s, follows_model):
     """RK4 of (6) with ``s_k`` held, for one row: ``y^-_{k+1}``, ``Phi``, and the sensitivity transition.
 
     ``M = dy_{k+1}/dy_k`` and ``G`` (the input-to-state integral) of this RK4 step with Phi and
@@ -221,7 +215,7 @@ def prediction_row(regressor, model_rhs, model_jacobian, config, row, follows_mo
     ``G (df/ds) (-K)``, ``df/ds`` by central differences.
     """
     dt = config.dt
-    y, s, theta, phi = row.y, row.s, row.theta, row.phi
+    y, theta, phi = row.y, row.theta, row.phi
     k1, k2, k3, k4, ytmp = row.vec[0], row.vec[1], row.vec[2], row.vec[3], row.vec[4]
     regressor(y, s, config.g_sign, phi)
     _rhs(phi, theta, k1)
@@ -259,82 +253,82 @@ def prediction_row(regressor, model_rhs, model_jacobian, config, row, follows_mo
 
 
 @numba.njit(cache=True, inline="always")
-def prediction_rows(regressor, model_rhs, model_jacobian, config, state, follows_model):
+def prediction_rows(regressor, model_rhs, model_jacobian, config, state, s, follows_model):
     """:func:`prediction_row` for every row, one after the other."""
     for i in range(state.shape[0]):
-        prediction_row(regressor, model_rhs, model_jacobian, config, state[i], follows_model)
+        prediction_row(regressor, model_rhs, model_jacobian, config, state[i], s[i], follows_model)
 
 
 @numba.njit(cache=True)
-def physical_regressor(config, state):
+def physical_regressor(config, state, s):
     """:func:`regressor_rows` of the physical basis (cases A, E)."""
-    regressor_rows(physical_regressor_row, config[0], state)
+    regressor_rows(physical_regressor_row, config[0], state, s)
 
 
 @numba.njit(cache=True)
-def physical_prediction(config, state, follows_model):
+def physical_prediction(config, state, s, follows_model):
     """:func:`prediction_rows` of the physical basis."""
-    prediction_rows(physical_regressor_row, physical_model_rhs, physical_model_jacobian, config[0], state, follows_model)
+    prediction_rows(physical_regressor_row, physical_model_rhs, physical_model_jacobian, config[0], state, s, follows_model)
 
 
 @numba.njit(cache=True)
-def _physical_prediction_of(config, state, i, follows_model):
-    prediction_row(physical_regressor_row, physical_model_rhs, physical_model_jacobian, config[0], state[i], follows_model)
+def _physical_prediction_of(config, state, s, i, follows_model):
+    prediction_row(physical_regressor_row, physical_model_rhs, physical_model_jacobian, config[0], state[i], s[i], follows_model)
 
 
 @numba.njit(cache=True, parallel=True)
-def physical_prediction_parallel(config, state, follows_model):
+def physical_prediction_parallel(config, state, s, follows_model):
     """:func:`physical_prediction` with the rows spread over the cores (``prange``)."""
     for i in numba.prange(state.shape[0]):  # rows by index: a parfor cannot hand a record to its workers
-        _physical_prediction_of(config, state, i, follows_model)
+        _physical_prediction_of(config, state, s, i, follows_model)
 
 
 @numba.njit(cache=True)
-def closed_loop_regressor(config, state):
+def closed_loop_regressor(config, state, s):
     """:func:`regressor_rows` of the closed-loop basis (cases B, C)."""
-    regressor_rows(closed_loop_regressor_row, config[0], state)
+    regressor_rows(closed_loop_regressor_row, config[0], state, s)
 
 
 @numba.njit(cache=True)
-def closed_loop_prediction(config, state, follows_model):
+def closed_loop_prediction(config, state, s, follows_model):
     """:func:`prediction_rows` of the closed-loop basis."""
-    prediction_rows(closed_loop_regressor_row, closed_loop_model_rhs, closed_loop_model_jacobian, config[0], state, follows_model)
+    prediction_rows(closed_loop_regressor_row, closed_loop_model_rhs, closed_loop_model_jacobian, config[0], state, s, follows_model)
 
 
 @numba.njit(cache=True)
-def _closed_loop_prediction_of(config, state, i, follows_model):
-    prediction_row(closed_loop_regressor_row, closed_loop_model_rhs, closed_loop_model_jacobian, config[0], state[i], follows_model)
+def _closed_loop_prediction_of(config, state, s, i, follows_model):
+    prediction_row(closed_loop_regressor_row, closed_loop_model_rhs, closed_loop_model_jacobian, config[0], state[i], s[i], follows_model)
 
 
 @numba.njit(cache=True, parallel=True)
-def closed_loop_prediction_parallel(config, state, follows_model):
+def closed_loop_prediction_parallel(config, state, s, follows_model):
     """:func:`closed_loop_prediction` with the rows spread over the cores (``prange``)."""
     for i in numba.prange(state.shape[0]):  # rows by index: a parfor cannot hand a record to its workers
-        _closed_loop_prediction_of(config, state, i, follows_model)
+        _closed_loop_prediction_of(config, state, s, i, follows_model)
 
 
 @numba.njit(cache=True)
-def rnn_regressor(config, state):
+def rnn_regressor(config, state, s):
     """:func:`regressor_rows` of the RNN basis (case D)."""
-    regressor_rows(rnn_regressor_row, config[0], state)
+    regressor_rows(rnn_regressor_row, config[0], state, s)
 
 
 @numba.njit(cache=True)
-def rnn_prediction(config, state, follows_model):
+def rnn_prediction(config, state, s, follows_model):
     """:func:`prediction_rows` of the RNN basis."""
-    prediction_rows(rnn_regressor_row, rnn_model_rhs, rnn_model_jacobian, config[0], state, follows_model)
+    prediction_rows(rnn_regressor_row, rnn_model_rhs, rnn_model_jacobian, config[0], state, s, follows_model)
 
 
 @numba.njit(cache=True)
-def _rnn_prediction_of(config, state, i, follows_model):
-    prediction_row(rnn_regressor_row, rnn_model_rhs, rnn_model_jacobian, config[0], state[i], follows_model)
+def _rnn_prediction_of(config, state, s, i, follows_model):
+    prediction_row(rnn_regressor_row, rnn_model_rhs, rnn_model_jacobian, config[0], state[i], s[i], follows_model)
 
 
 @numba.njit(cache=True, parallel=True)
-def rnn_prediction_parallel(config, state, follows_model):
+def rnn_prediction_parallel(config, state, s, follows_model):
     """:func:`rnn_prediction` with the rows spread over the cores (``prange``)."""
     for i in numba.prange(state.shape[0]):  # rows by index: a parfor cannot hand a record to its workers
-        _rnn_prediction_of(config, state, i, follows_model)
+        _rnn_prediction_of(config, state, s, i, follows_model)
 
 
 @dataclass(frozen=True)
@@ -344,9 +338,9 @@ class BasisKernels:
     Attributes
     ----------
     regressor : numba function
-        ``(config, state) -> None``: ``state.phi`` at ``(y_k, s_k)``.
+        ``(config, state, s) -> None``: ``state.phi`` at ``(y_k, s_k)``.
     prediction : numba function
-        ``(config, state, follows_model) -> None``: ``state.y_pred``, ``phi``, ``M``, ``G``.
+        ``(config, state, s, follows_model) -> None``: ``state.y_pred``, ``phi``, ``M``, ``G``.
     prediction_parallel : numba function
         The same with the rows spread over the cores (for large batches).
     """

@@ -31,7 +31,6 @@ field                     shape            meaning
 ``tau_measurement``       (4,)             excitation on the measurement at t_k (cases A-D)
 ``tau_input``             (2,)             excitation on the input at t_k, deg (case E)
 ``n_guard``               ()               how often the non-finite/overflow guard fired
-``s``                     (m,)             this step's basis input s_k (work)
 ``y_pred``                (4,)             this step's prediction y^-_{k+1} (work)
 ``M``, ``G``              (4, 4)           this step's ``dy_{k+1}/dy_k`` and input-to-state
                                            integral (work, ``"rpem"``)
@@ -110,7 +109,6 @@ def state_dtype(p: int, q: int, m: int) -> np.dtype:
             ("tau_input", np.float64, (2,)),
             ("n_guard", np.int64),
             # this step's intermediates, passed from one compiled stage to the next
-            ("s", np.float64, (m,)),
             ("y_pred", np.float64, (4,)),
             ("M", np.float64, (4, 4)),
             ("G", np.float64, (4, 4)),
