@@ -10,6 +10,8 @@ Contents
 - :mod:`agents.training` -- resumable SB3 / sb3-contrib training from rl-zoo3 YAML files.
 - :mod:`agents.cli` -- ``f16-cloe train`` and ``f16-cloe evaluate``.
 - :mod:`agents.sb3` -- the small train/evaluate API for a wrapper class of your own.
+- :mod:`agents.sb3_vec_env` -- :class:`~agents.sb3_vec_env.SB3VecEnv`, a Gymnasium vector env
+  (the native one, or a vector estimator wrapper) as an SB3 ``VecEnv``.
 
 Nothing here is imported eagerly: ``import agents.sources`` registers the source ids, and the
 training modules need the ``rl`` extra.

@@ -14,11 +14,23 @@ Contents
 - The Gymnasium wrappers, one output contract (:mod:`estimators.wrapper_base`):
   :class:`CLOEWrapper`, :class:`CLOEEKFWrapper` (CLOE's theta_hat as an EKF's model), :class:`EKFWrapper`, :class:`LowPassWrapper`, :class:`RawMeasurementWrapper`,
   :class:`TrueStateWrapper` (the oracle).
+- The vector wrappers over the native vector env, the same contract batched
+  (:mod:`estimators.vector_base`, :mod:`estimators.vector_wrappers`): :class:`CLOEVectorWrapper`,
+  :class:`EKFVectorWrapper`, :class:`LowPassVectorWrapper`, :class:`RawMeasurementVectorWrapper`,
+  :class:`TrueStateVectorWrapper`; per-row excitation in :mod:`estimators.vector_excitation`.
 """
 
 from estimators.adaptive_wrapper import CLOEEKFWrapper
 from estimators.baseline_wrappers import EKFWrapper, LowPassWrapper, RawMeasurementWrapper, TrueStateWrapper
 from estimators.cloe_wrapper import CLOEWrapper
+from estimators.vector_wrappers import (
+    CLOEVectorWrapper,
+    EKFVectorWrapper,
+    EstimatorVectorWrapper,
+    LowPassVectorWrapper,
+    RawMeasurementVectorWrapper,
+    TrueStateVectorWrapper,
+)
 from estimators.wrapper_base import EstimatorWrapper
 
 __all__ = [
@@ -29,4 +41,10 @@ __all__ = [
     "RawMeasurementWrapper",
     "TrueStateWrapper",
     "EstimatorWrapper",
+    "CLOEVectorWrapper",
+    "EKFVectorWrapper",
+    "LowPassVectorWrapper",
+    "RawMeasurementVectorWrapper",
+    "TrueStateVectorWrapper",
+    "EstimatorVectorWrapper",
 ]

@@ -317,15 +317,46 @@ class MultiSine(Excitation):
         return out
 
     def _draw(self, rng: np.random.Generator) -> None:
-        self.shifts = rng.uniform(0.0, self.period, size=self.dim)
+        self.shifts = self.draw_shifts(rng, 1)[0]
         self._pack()
+
+    def draw_shifts(self, rng: np.random.Generator, n: int) -> np.ndarray:
+        """The random part of ``n`` episodes' signals: a time shift per channel, ``(n, dim)`` s.
+
+        Parameters
+        ----------
+        rng : numpy.random.Generator
+            The env's generator (what :meth:`reset` draws from).
+        n : int
+            Number of signals (a vector env's rows that start an episode, in row order).
+        """
+        return rng.uniform(0.0, self.period, size=(n, self.dim))
+
+    @property
+    def lines(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """Every sine line of every channel: ``(omega, channel, gain)``, each ``(n_lines,)``.
+
+        ``tau_j(t) = sum_{l: channel_l = j} gain_l sin(omega_l t + phase_l)``, omega in rad/s,
+        ``phase_l`` from :meth:`line_phases`.
+        """
+        return self._omega.copy(), self._channel.copy(), self._gain.copy()
+
+    def line_phases(self, shifts: npt.ArrayLike) -> np.ndarray:
+        """The phase of every line for time shifts per channel: ``(..., dim) -> (..., n_lines)``, rad.
+
+        Parameters
+        ----------
+        shifts : array of shape (..., dim)
+            Time shift of each channel, s (:meth:`draw_shifts`).
+        """
+        return np.concatenate(self.phases) + self._omega * np.asarray(shifts, dtype=float)[..., self._channel]
 
     def _pack(self) -> None:
         """Flatten the lines of every channel: angular frequencies, phases (with shifts), mixing."""
         self._omega = 2.0 * np.pi * np.concatenate(self.frequencies)
         channel = np.concatenate([np.full(f.size, j) for j, f in enumerate(self.frequencies)])
-        self._phase0 = np.concatenate(self.phases) + self._omega * self.shifts[channel]
         self._channel = channel.astype(np.int64)
+        self._phase0 = self.line_phases(self.shifts)
         self._gain = (self.amplitude / self._unit_peak)[channel]
 
 

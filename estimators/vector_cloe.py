@@ -1,0 +1,273 @@
+"""``CLOEVectorWrapper``: the CLOE estimator over every row of the native vector env at once."""
+
+from __future__ import annotations
+
+import math
+import os
+from typing import Any, Final
+
+import numba
+import numpy as np
+import numpy.typing as npt
+from gymnasium.vector import VectorEnv
+
+from estimators.cases import DEFAULT_LAW, get_case, make_estimator
+from estimators.cloe_wrapper import CLOEWrapper
+from estimators.excitation import Excitation
+from estimators.pe_monitor import PEMonitor, window_add
+from estimators.vector_base import EstimatorVectorWrapper, Mask, noise_floor, vector_env_config
+from estimators.vector_excitation import ExcitationRows
+from estimators.wrapper_base import _pack_observation
+
+__all__ = ["CLOEVectorWrapper"]
+
+_NOISE_FLOOR: Final = 1e-6  # R used by the estimator when the env is noise-free (as CLOEWrapper)
+
+
+class CLOEVectorWrapper(EstimatorVectorWrapper):
+    """The CLOE estimate ``x_hat`` and ``theta_hat`` of every row of a vector env, in one batch.
+
+    Row ``i`` behaves as :class:`~estimators.CLOEWrapper` on one env: each step passes the
+    agent's action (for case E with the row's excitation ``tau`` added to it, eq. 48) to the
+    env, and one :class:`~estimators.cloe.CLOEEstimator` over all rows absorbs the applied
+    inputs and new measurements of every row (eq. 10, 14, 16, 25 and the update law). The
+    observation, ``infos["x_hat"]`` (N, 4), ``"theta_hat"``, ``"theta_std"`` (N, p), ``"error"``
+    (N, 4), ``"pe_level"`` (N,) and ``"tau"`` (N, m) are the single wrapper's, batched (see
+    :mod:`estimators.vector_base`).
+
+    A row that starts a new episode (an autoreset) restarts its estimated model, filters and PE
+    window from its first measurement, and draws its excitation's random part from the env's
+    ``np_random`` (rows in order); its ``theta_hat`` and covariance persist. The dummy
+    transition of a ``NEXT_STEP`` autoreset is not absorbed. ``reset(seed=...)`` or
+    ``reset(options={"reset_estimator": True})`` restarts every row's parameters. With
+    ``training = False`` the estimates are frozen. :meth:`save` / :meth:`load` keep what every
+    row learned.
+
+    Parameters
+    ----------
+    envs : gymnasium.vector.VectorEnv
+        The native ``F16Lateral-v0`` vector env (``gym.make_vec(..., vectorization_mode=
+        "vector_entry_point")``), NEXT_STEP or SAME_STEP autoreset.
+    case, law, excitation, excitation_kwargs, observation, noise_cov, pe_window
+        As :class:`~estimators.CLOEWrapper`.
+    **gains
+        Keyword arguments of :func:`estimators.cases.make_estimator` (not ``record``: the
+        end-of-episode refinement is a single-wrapper feature).
+
+    Raises
+    ------
+    ValueError
+        On an unknown case, law or excitation, invalid gains, ``record`` in ``gains``, or an env
+        that is not the native vector env.
+
+    Notes
+    -----
+    With a gradient law (``"gradient"``, ``"normalized_gradient"``), ``theta_std`` comes from a
+    pseudo-inverse refreshed every 0.5 s of the batch's clocks
+    (:attr:`estimators.cloe.CLOEEstimator.theta_std`), so it may refresh at other steps than a
+    single wrapper's; every other output is row ``i``'s single-wrapper value.
+
+    Examples
+    --------
+    >>> import gymnasium as gym, f16_env
+    >>> envs = gym.make_vec("F16Lateral-v0", num_envs=3, vectorization_mode="vector_entry_point")
+    >>> envs = CLOEVectorWrapper(envs, observation="flat")
+    >>> obs, infos = envs.reset(seed=0)
+    >>> obs.shape, infos["theta_hat"].shape
+    ((3, 30), (3, 22))
+    """
+
+    def __init__(
+        self,
+        envs: VectorEnv,
+        *,
+        case: str = "E",
+        law: str = DEFAULT_LAW,
+        excitation: str | Excitation | None = None,
+        excitation_kwargs: dict | None = None,
+        observation: str = "dict",
+        noise_cov: Any = None,
+        pe_window: float = 5.0,
+        **gains: Any,
+    ) -> None:
+        preset = get_case(case)
+        if "record" in gains:
+            raise ValueError(f"`record` is not a CLOEVectorWrapper option (refinement needs CLOEWrapper), got record={gains['record']!r}")
+        config = vector_env_config(envs)
+        r = noise_floor(config.noise_cov, floor=_NOISE_FLOOR, estimator="CLOE estimator") if noise_cov is None else noise_cov
+        n = envs.num_envs
+        estimator = make_estimator(case, law=law, n_batch=n, dt=config.dt, g_sign=config.g_sign, noise_cov=r, **gains)
+        template = CLOEWrapper._make_excitation(preset.tau_site, preset.tau_dim, excitation, excitation_kwargs)
+        super().__init__(
+            envs, observation=observation, n_params=estimator.n_params, theta_bound=1e3,
+            case=case, law=law, excitation=excitation, excitation_kwargs=excitation_kwargs,
+            noise_cov=noise_cov, pe_window=pe_window, **gains,
+        )  # fmt: skip
+        self.case: Final = case
+        self.law: Final = law
+        self.estimator = estimator
+        self.dt: Final = float(config.dt)
+        self._excitation = template
+        self._tau_rows = ExcitationRows(template, n, config.dt)
+        self._tau_on_input: Final = preset.tau_site == "input"
+        self._limits = np.ascontiguousarray(config.action_limits, dtype=np.float64)
+        p = estimator.n_params
+        self._pe = PEMonitor(n, p, window=pe_window, dt=config.dt, n_out=4, store_regressor=False)
+        self._tau_units = np.zeros((n, 2))  # tau of the next action in action units (_env_actions)
+        self._out = np.zeros((n, 9 + 2 * p + preset.tau_dim))  # [x_hat, theta_hat, theta_std, error, pe_level, tau] per row
+        self._no_skip = np.zeros(n, dtype=bool)
+        # the gradient laws' theta_std is a pseudo-inverse of the information, computed in Python
+        self._std_in_kernel: Final = estimator._law.covariance != "information"
+
+    # -- estimator hooks -----------------------------------------------------------------------
+    @property
+    def x_hat(self) -> np.ndarray:
+        """Denoised states x_hat = y - tau (eq. 25), (N, 4)."""
+        return self.estimator.x_hat
+
+    @property
+    def theta_hat(self) -> np.ndarray:
+        """Parameter estimates, (N, p)."""
+        return self.estimator.theta_hat
+
+    @property
+    def theta_std(self) -> np.ndarray:
+        """Standard errors of ``theta_hat``, (N, p)."""
+        return self.estimator.theta_std
+
+    @property
+    def excitation(self) -> Excitation:
+        """The excitation signal tau (every row's template; each row draws its own random part)."""
+        return self._excitation
+
+    def _steps(self, info: dict) -> np.ndarray:
+        return np.rint(np.asarray(info["time"], dtype=np.float64) / self.dt).astype(np.int64)
+
+    def _reset_rows(self, info: dict, rows: Mask, *, reset_parameters: bool) -> None:
+        self._tau_rows.reset(rows, self.env.np_random)
+        tau = self._tau_rows.at(self._steps(info))
+        self.estimator.reset(info["measurement"], x_d=info["reference"], tau=tau, reset_theta=reset_parameters, rows=rows)
+        if self._tau_on_input:
+            self._tau_units[rows] = tau[rows] / self._limits  # added to the next action (_env_actions)
+        self._pe.reset(rows)
+
+    def _update_rows(self, info: dict, skip: Mask | None) -> None:
+        est = self.estimator
+        tau = self._tau_rows.at(self._steps(info))
+        kept = None if skip is None else est.state[skip].copy()  # the dummy transition's rows
+        est.step(info["measurement"], u=info["applied_action"], x_d=info["reference"], tau=tau, adapt=self.training)
+        if kept is not None:
+            est.state[skip] = kept
+        _window_rows(est.state, self._pe.window_state, self._pe.scale, self._no_skip if skip is None else skip)
+
+    def _env_actions(self, actions: Any) -> Any:
+        """eq. (48): every row's action clipped to [-1, 1] plus its tau (in action units).
+
+        Anything but a finite (N, 2) array is passed on as it is, for the env to raise its own
+        clear error.
+        """
+        if not self._tau_on_input:
+            return actions
+        values = np.asarray(actions, dtype=np.float64) if not isinstance(actions, np.ndarray) or actions.dtype.kind == "f" else actions
+        if values.shape != self._tau_units.shape or values.dtype.kind != "f" or not np.isfinite(values).all():
+            return actions
+        return np.clip(values, -1.0, 1.0) + self._tau_units
+
+    def _observe(self, info: dict, rows: Mask, obs: np.ndarray) -> None:
+        """The observation and the info entries of ``rows``, in one compiled call (eq. 25, 49)."""
+        tau = self._tau_rows.at(self._steps(info))
+        _observe_rows(self.estimator.state, self._pe.window_state, rows, tau, self._limits, self._tau_on_input,
+                      self._high, self._last_finite, self._status, obs, self._out, self._tau_units)  # fmt: skip
+        if not self._std_in_kernel:
+            p = self.n_params
+            self._out[rows, 4 + p : 4 + 2 * p] = self.estimator.theta_std[rows]
+
+    def _estimator_info(self) -> dict[str, np.ndarray]:
+        p, out = self.n_params, self._out
+        return {
+            "theta_std": out[:, 4 + p : 4 + 2 * p].copy(),
+            "error": out[:, 4 + 2 * p : 8 + 2 * p].copy(),
+            "pe_level": out[:, 8 + 2 * p].copy(),
+            "tau": out[:, 9 + 2 * p :].copy(),
+        }
+
+    # -- persistence ---------------------------------------------------------------------------
+    def save(self, path: str | os.PathLike) -> None:
+        """Save what every row learned (``theta_hat``, its covariance, case and law) to an ``.npz`` file."""
+        np.savez(path, case=self.case, law=self.law, **self.estimator.learned_state())
+
+    def load(self, path: str | os.PathLike) -> None:
+        """Load a file written by :meth:`save` (same case, law and number of rows).
+
+        Raises
+        ------
+        ValueError
+            If the file was saved by a wrapper of another case or law, or with other rows.
+        """
+        with np.load(path, allow_pickle=False) as data:
+            if str(data["case"]) != self.case or str(data["law"]) != self.law:
+                raise ValueError(
+                    f"`path` holds case {str(data['case'])!r} / law {str(data['law'])!r}; this wrapper is "
+                    f"case {self.case!r} / law {self.law!r}"
+                )
+            self.estimator.load_learned_state({k: data[k] for k in data.files if k not in ("case", "law")})
+
+
+@numba.njit(cache=True)
+def _window_rows(state, window, scale, skip):
+    """The PE window of eq. (49) of every row but ``skip``; a non-finite regressor is skipped."""
+    for i in range(state.shape[0]):
+        if skip[i]:
+            continue
+        phi = state[i].phi
+        finite = True
+        for k in range(phi.shape[0]):
+            for j in range(phi.shape[1]):
+                if not math.isfinite(phi[k, j]):
+                    finite = False
+        if finite:
+            window_add(window[i], phi, scale)
+
+
+@numba.njit(cache=True)
+def _observe_rows(state, window, rows, tau, limits, tau_on_input, high, last_finite, status, obs, out, tau_units):
+    """:func:`estimators.cloe_wrapper._observe` row by row (without its window update).
+
+    ``out[i]`` is ``[x_hat (4), theta_hat (p), theta_std (p), error (4), pe_level (1), tau (m)]``;
+    ``last_finite[i]`` the row's last finite ``[x_hat, theta_hat]``; ``status[i]`` 0, or 1 (2)
+    when the row's ``x_hat`` (``theta_hat``) was not finite.
+    """
+    for i in range(state.shape[0]):
+        if not rows[i]:
+            continue
+        row = state[i]
+        o = out[i]
+        p = row.theta.shape[0]
+        for j in range(2):  # eq. (48): tau is added to the next action, in action units
+            tau_units[i, j] = tau[i, j] / limits[j] if tau_on_input else 0.0
+        for j in range(4):
+            o[j] = row.y[j] - row.tau_measurement[j]  # (25)
+        for k in range(p):
+            o[4 + k] = row.theta[k]
+        bad_x = bad_theta = False
+        for j in range(4):
+            if not math.isfinite(o[j]):
+                bad_x = True
+        for k in range(p):
+            if not math.isfinite(o[4 + k]):
+                bad_theta = True
+        for k in range(4 + p):  # keep the last finite estimate
+            if (bad_x and k < 4) or (bad_theta and k >= 4):
+                o[k] = last_finite[i, k]
+            last_finite[i, k] = o[k]
+        q = row.P.shape[0]
+        off = q - p
+        for k in range(p):  # sqrt(diag(P_Theta)), capped as CLOEEstimator.theta_std
+            o[4 + p + k] = min(math.sqrt(max(row.P[off + k, off + k], 0.0)), 1e6)
+        for j in range(4):
+            o[4 + 2 * p + j] = row.e[j]
+        o[8 + 2 * p] = window[i].sum
+        for j in range(tau.shape[1]):
+            o[9 + 2 * p + j] = tau[i, j]
+        _pack_observation(o[0:4], row.x_d, o[4 : 4 + p], high, obs[i])
+        status[i] = 1 if bad_x else (2 if bad_theta else 0)
