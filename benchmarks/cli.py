@@ -1,4 +1,4 @@
-"""``f16-cloe bench {accuracy,speed,crb,kalman,cloe,episodes,identification} [args]``: dispatch to the benchmark scripts.
+"""``f16-cloe bench {accuracy,speed,crb,kalman,cloe,episodes,identification,vector-env} [args]``: dispatch to the benchmark scripts.
 
 Each subcommand is the ``main`` of one module; the arguments after the subcommand are passed on
 unchanged (``f16-cloe bench accuracy --help`` shows the benchmark's own options):
@@ -10,7 +10,9 @@ unchanged (``f16-cloe bench accuracy --help`` shows the benchmark's own options)
 - ``cloe``: :mod:`benchmarks.bench_cloe`, the CLOE targets of issue #3 (the estimator core);
 - ``episodes``: :mod:`benchmarks.bench_episodes`, CLOEWrapper over consecutive episodes;
 - ``identification``: :mod:`benchmarks.bench_identification`, issue #3's identification
-  criterion through CLOEWrapper.
+  criterion through CLOEWrapper;
+- ``vector-env``: :mod:`benchmarks.bench_vector_env`, the native vector env's env-steps/s
+  against Gymnasium's CartPole vector env.
 """
 
 from __future__ import annotations
@@ -31,6 +33,7 @@ COMMANDS: Final = {
     "cloe": ("benchmarks.bench_cloe", "the CLOE estimator's targets (issue #3)"),
     "episodes": ("benchmarks.bench_episodes", "CLOEWrapper over consecutive episodes (persisting theta_hat)"),
     "identification": ("benchmarks.bench_identification", "issue #3's identification criterion through CLOEWrapper, 20 seeds"),
+    "vector-env": ("benchmarks.bench_vector_env", "native vector env env-steps/s vs CartPole's vector env, N = 1 ... 16384"),
 }
 
 

@@ -1,6 +1,11 @@
 """The ``f16-cloe`` command line: ``demo``, ``reproduce`` (:mod:`benchmarks.reproduce`), ``bench``
 (:mod:`benchmarks.cli`), ``train`` / ``evaluate`` (:mod:`agents.cli`) and ``rl-study``
-(:mod:`benchmarks.rl_study`)."""
+(:mod:`benchmarks.rl_study`).
+
+It lives in the top layer, ``benchmarks``, because it drives every other one: the environment
+package ``f16_env`` imports neither ``estimators``, ``agents`` nor ``benchmarks``.
+``python -m benchmarks.main_cli`` runs it without the installed ``f16-cloe`` script.
+"""
 
 from __future__ import annotations
 

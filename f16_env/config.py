@@ -12,7 +12,7 @@ from f16_env.dynamics import as_theta_rows
 from f16_env.model import ACTION_LIMITS_DEG, G_SIGN_DEFAULT, N_STATE, THETA_TRUE, check_g_sign
 from f16_env.references import Reference, make_reference
 
-__all__ = ["EnvConfig", "make_config", "noise_covariance", "DEFAULT_ENVELOPE", "DEFAULT_STATE_COST"]
+__all__ = ["EnvConfig", "ReferenceFactory", "make_config", "noise_covariance", "DEFAULT_ENVELOPE", "DEFAULT_STATE_COST"]
 
 # Safe envelope |beta|, |phi| (rad), |p_s|, |r_s| (rad/s): far outside the seed's small-angle
 # flight but inside what the linearised aerodynamics can claim to describe.
@@ -84,6 +84,31 @@ def _positive_vector(name: str, value: Any, size: int, allow_zero: bool = False)
         rule = "non-negative" if allow_zero else "positive"
         raise ValueError(f"`{name}` must be a {rule} finite scalar or {size}-vector, got {value!r}")
     return arr
+
+
+class ReferenceFactory:
+    """Builds a fresh reference per call: ``make_reference(reference, **kwargs)``, or a copy of a
+    :class:`Reference` instance (every sub-environment draws its own randomness).
+
+    A class rather than a closure, so that a config, and the env holding it, pickles.
+
+    Parameters
+    ----------
+    reference : str, callable or Reference
+        As accepted by :func:`f16_env.references.make_reference`.
+    kwargs : dict
+        Parameters of a named reference.
+    """
+
+    def __init__(self, reference: Any, kwargs: dict) -> None:
+        self.reference = reference
+        self.kwargs = dict(kwargs)
+
+    def __call__(self) -> Reference:
+        """A new reference object."""
+        if isinstance(self.reference, Reference):
+            return copy.deepcopy(self.reference)
+        return make_reference(self.reference, **self.kwargs)
 
 
 @dataclass(frozen=True)
@@ -162,10 +187,6 @@ def make_config(
     kwargs = dict(reference_kwargs or {})
     make_reference(reference, **kwargs)  # validate now, not at the first reset
 
-    def factory() -> Reference:
-        # A Reference instance is copied: every sub-environment draws its own randomness.
-        return copy.deepcopy(reference) if isinstance(reference, Reference) else make_reference(reference, **kwargs)
-
     theta_arr = np.array(THETA_TRUE if theta is None else theta, dtype=float)
     if theta_arr.shape != THETA_TRUE.shape or not np.all(np.isfinite(theta_arr)):
         raise ValueError(f"`theta` must be None or a finite vector of 22 parameters (Table II order), got shape {theta_arr.shape}")
@@ -177,7 +198,7 @@ def make_config(
         g_sign=check_g_sign(g_sign),
         theta=theta_arr,
         theta_rows=as_theta_rows(theta_arr, 1),
-        reference_factory=factory,
+        reference_factory=ReferenceFactory(reference, kwargs),
         initial_state_range=_positive_vector("initial_state_range", initial_state_range, N_STATE, allow_zero=True),
         envelope=_positive_vector("envelope", envelope, N_STATE),
         state_cost=_positive_vector("state_cost", state_cost, N_STATE, allow_zero=True),

@@ -52,30 +52,37 @@ def _state_derivative(x, u, theta, g_sign, out):
         _derivative_row(x[i], u[i], theta[0] if shared else theta[i], g_sign, out[i])
 
 
+@numba.njit(cache=True, inline="always")
+def _rk4_row(xi, ui, dt, th, g_sign, out, k1, k2, k3, k4, tmp):
+    """One classical RK4 step of one aircraft, input held: ``out = xi + dt/6 (k1 + 2 k2 + 2 k3 + k4)``.
+
+    ``k1 ... k4`` and ``tmp`` are (4,) scratch arrays, passed in so that a loop over rows
+    allocates them once.
+    """
+    _derivative_row(xi, ui, th, g_sign, k1)
+    for j in range(N_STATE):
+        tmp[j] = xi[j] + 0.5 * dt * k1[j]
+    _derivative_row(tmp, ui, th, g_sign, k2)
+    for j in range(N_STATE):
+        tmp[j] = xi[j] + 0.5 * dt * k2[j]
+    _derivative_row(tmp, ui, th, g_sign, k3)
+    for j in range(N_STATE):
+        tmp[j] = xi[j] + dt * k3[j]
+    _derivative_row(tmp, ui, th, g_sign, k4)
+    for j in range(N_STATE):
+        out[j] = xi[j] + dt / 6.0 * (k1[j] + 2.0 * k2[j] + 2.0 * k3[j] + k4[j])
+
+
 @numba.njit(cache=True)
 def _rk4_step(x, u, dt, theta, g_sign, out):
-    n = x.shape[0]
     shared = theta.shape[0] == 1
     k1 = np.empty(N_STATE)
     k2 = np.empty(N_STATE)
     k3 = np.empty(N_STATE)
     k4 = np.empty(N_STATE)
     tmp = np.empty(N_STATE)
-    for i in range(n):
-        th = theta[0] if shared else theta[i]
-        xi = x[i]
-        _derivative_row(xi, u[i], th, g_sign, k1)
-        for j in range(N_STATE):
-            tmp[j] = xi[j] + 0.5 * dt * k1[j]
-        _derivative_row(tmp, u[i], th, g_sign, k2)
-        for j in range(N_STATE):
-            tmp[j] = xi[j] + 0.5 * dt * k2[j]
-        _derivative_row(tmp, u[i], th, g_sign, k3)
-        for j in range(N_STATE):
-            tmp[j] = xi[j] + dt * k3[j]
-        _derivative_row(tmp, u[i], th, g_sign, k4)
-        for j in range(N_STATE):
-            out[i, j] = xi[j] + dt / 6.0 * (k1[j] + 2.0 * k2[j] + 2.0 * k3[j] + k4[j])
+    for i in range(x.shape[0]):
+        _rk4_row(x[i], u[i], dt, theta[0] if shared else theta[i], g_sign, out[i], k1, k2, k3, k4, tmp)
 
 
 @numba.njit(cache=True, inline="always")

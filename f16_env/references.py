@@ -21,7 +21,9 @@ random     piecewise-constant levels uniform in ``[-amplitude, amplitude]`` (0.8
 constant   ``value`` (a 4-vector, default zeros)
 ========== =============================================================================
 
-Any callable ``t -> 4-vector`` is accepted too (:class:`CallableReference`). Prefiltered
+Any callable ``t -> 4-vector`` is accepted too (:class:`CallableReference`). The envs read a
+reference from a table on their time grid (:class:`ReferenceTable` for one aircraft,
+:class:`ReferenceBatch` for a vector env's rows), never by evaluating it per step. Prefiltered
 references are computed in closed form: the response of the first-order filter to a
 piecewise-constant signal, exact between switches and summed over the switches of the last
 ``40 / bandwidth`` s (older ones contribute below ``e^-40``).
@@ -45,6 +47,8 @@ __all__ = [
     "make_reference",
     "REFERENCE_NAMES",
     "ReferenceTable",
+    "ReferenceBatch",
+    "draws_at_reset",
     "TabulatedSignal",
 ]
 
@@ -424,10 +428,145 @@ class ReferenceTable(TabulatedSignal):
         self.clear()
 
     def _validate(self, k: int, values: np.ndarray) -> None:
-        outside = np.abs(values) > self.envelope
-        if outside.any():
-            step, idx = np.argwhere(outside)[0]
-            raise ValueError(
-                f"the reference leaves the safe envelope at t = {(k + step) * self.dt:.3f} s: "
-                f"entry {idx} = {values[step, idx]:.4g}, envelope {self.envelope[idx]:.4g}"
-            )
+        _check_envelope(values, k, self.dt, self.envelope)
+
+
+def _check_envelope(values: np.ndarray, k: int, dt: float, envelope: np.ndarray) -> None:
+    """Raise ``ValueError`` if the reference tabulated from step ``k`` on leaves ``envelope``."""
+    outside = np.abs(values) > envelope
+    if outside.any():
+        step, idx = np.argwhere(outside)[0]
+        raise ValueError(
+            f"the reference leaves the safe envelope at t = {(k + step) * dt:.3f} s: "
+            f"entry {idx} = {values[step, idx]:.4g}, envelope {envelope[idx]:.4g}"
+        )
+
+
+def draws_at_reset(reference: Reference) -> bool:
+    """Whether ``reference.reset`` may draw randomness (it overrides :meth:`Reference.reset`).
+
+    Parameters
+    ----------
+    reference : Reference
+        The reference.
+
+    Examples
+    --------
+    >>> draws_at_reset(make_reference("random")), draws_at_reset(make_reference("square"))
+    (True, False)
+    """
+    return type(reference).reset is not Reference.reset
+
+
+class ReferenceBatch:
+    """The references of a vector env's ``n`` rows on its time grid, read with one index per step.
+
+    A reference that draws nothing at reset (every named one but ``random``, and callables) is
+    the same function of time for every row, so one table over the grid serves all of them; it
+    grows a ``chunk`` of steps at a time as the oldest row's clock gets there. A reference that
+    draws at reset gets one table per row: each row's next ``chunk_rows`` steps, stacked in one
+    ``(n, chunk_rows, 4)`` array; a row is re-tabulated when it resets or its chunk runs out.
+    Either way :meth:`at` is one fancy index, and the values are bit-identical to a
+    :class:`ReferenceTable` of the same reference (the tabulated signal does not depend on
+    where a chunk starts).
+
+    Parameters
+    ----------
+    factory : callable
+        Builds a fresh reference (one per row if it draws at reset).
+    n : int
+        Number of rows.
+    dt : float
+        Step of the grid, s.
+    envelope : array of shape (4,)
+        The env's safe envelope; a reference outside it raises ``ValueError`` when tabulated.
+    chunk : int
+        Steps tabulated at once.
+    max_table_bytes : int
+        Bound on the per-row tables: ``chunk_rows = min(chunk, max_table_bytes / (32 n))``, at
+        least 64 steps.
+
+    Attributes
+    ----------
+    references : list of Reference
+        One per row, or a single one shared by every row.
+    per_row : bool
+        Whether each row has its own reference and table.
+    """
+
+    def __init__(
+        self,
+        factory: Callable[[], Reference],
+        n: int,
+        dt: float,
+        envelope: np.ndarray,
+        chunk: int = 1000,
+        max_table_bytes: int = 64 * 2**20,
+    ) -> None:
+        first = factory()
+        self.per_row = draws_at_reset(first)
+        self.references = [first] + [factory() for _ in range(n - 1)] if self.per_row else [first]
+        self.n = n
+        self.dt = dt
+        self.envelope = np.asarray(envelope, dtype=float)
+        self.chunk = chunk
+        if self.per_row:
+            self.chunk_rows = int(min(chunk, max(64, max_table_bytes // (32 * n))))
+            self._table = np.zeros((n, self.chunk_rows, 4))
+            self._start = np.zeros(n, dtype=np.int64)
+            self._stale = np.ones(n, dtype=bool)
+        else:
+            self._table = np.zeros((0, 4))
+        self._rows = np.arange(n)
+
+    def reset_rows(self, rows: np.ndarray, rng: np.random.Generator) -> None:
+        """Draw the references of ``rows`` anew from ``rng``, in row order (nothing to draw for a
+        shared reference).
+
+        Parameters
+        ----------
+        rows : int array
+            Rows, in the order they draw.
+        rng : np.random.Generator
+            The env's ``np_random``.
+        """
+        if self.per_row:
+            for i in rows.tolist():
+                self.references[i].reset(rng)
+            self._stale[rows] = True
+
+    def _tabulate(self, reference: Reference, k: int, count: int) -> np.ndarray:
+        values = np.ascontiguousarray(reference((k + np.arange(count)) * self.dt), dtype=np.float64)
+        _check_envelope(values, k, self.dt, self.envelope)
+        return values
+
+    def at(self, steps: np.ndarray, out: np.ndarray) -> np.ndarray:
+        """Write row ``i``'s reference at step ``steps[i]`` into ``out[i]``, for every row.
+
+        Parameters
+        ----------
+        steps : int array (n,)
+            Each row's step index (its clock).
+        out : array (n, 4)
+            Written in place.
+
+        Returns
+        -------
+        array (n, 4)
+            ``out``.
+        """
+        if not self.per_row:
+            while steps.max() >= len(self._table):
+                more = self._tabulate(self.references[0], len(self._table), self.chunk)
+                self._table = np.concatenate([self._table, more])
+            return np.take(self._table, steps, axis=0, out=out)
+        offset = steps - self._start
+        stale = self._stale | (offset < 0) | (offset >= self.chunk_rows)
+        if stale.any():
+            for i in np.flatnonzero(stale):
+                self._table[i] = self._tabulate(self.references[i], int(steps[i]), self.chunk_rows)
+                self._start[i] = steps[i]
+            self._stale[:] = False
+            offset = steps - self._start
+        out[:] = self._table[self._rows, offset]
+        return out

@@ -70,6 +70,24 @@ def plot_episode(fig, times, states, measurements, references, estimates=None, t
         fig.suptitle(title, fontsize=10)
 
 
+def _new_figure(mode: str):
+    """A figure drawn off-screen ("rgb_array") or in a pyplot window ("human")."""
+    import matplotlib
+
+    if mode == "rgb_array":
+        from matplotlib.backends.backend_agg import FigureCanvasAgg
+        from matplotlib.figure import Figure
+
+        fig = Figure(figsize=(8, 4.8), dpi=80)
+        FigureCanvasAgg(fig)
+        return fig
+    import matplotlib.pyplot as plt
+
+    if matplotlib.get_backend().lower() != "agg":
+        plt.ion()
+    return plt.figure(figsize=(8, 4.8), dpi=80)
+
+
 class Renderer:
     """Keeps the recent history of one env and draws it.
 
@@ -82,26 +100,19 @@ class Renderer:
     """
 
     def __init__(self, mode: str, fps: int) -> None:
-        import matplotlib
-
-        if mode == "rgb_array":
-            from matplotlib.figure import Figure
-            from matplotlib.backends.backend_agg import FigureCanvasAgg
-
-            self.fig = Figure(figsize=(8, 4.8), dpi=80)
-            FigureCanvasAgg(self.fig)
-        else:
-            import matplotlib.pyplot as plt
-
-            if matplotlib.get_backend().lower() == "agg":
-                self.fig = plt.figure(figsize=(8, 4.8), dpi=80)
-            else:
-                plt.ion()
-                self.fig = plt.figure(figsize=(8, 4.8), dpi=80)
         self.mode = mode
         self.fps = fps
+        self.fig = _new_figure(mode)
         self._last_draw = -np.inf
         self.clear()
+
+    def __getstate__(self) -> dict:
+        # A figure does not survive pickling with its canvas: a restored renderer draws a new one.
+        return {key: value for key, value in self.__dict__.items() if key != "fig"}
+
+    def __setstate__(self, state: dict) -> None:
+        self.__dict__.update(state)
+        self.fig = _new_figure(self.mode)
 
     def clear(self) -> None:
         """Forget the history (called at reset)."""

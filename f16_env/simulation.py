@@ -2,7 +2,9 @@
 
 One fused, batch-first numba kernel clips and scales the action, computes the reward
 ``exp(-cost)`` from the pre-step state, integrates the aircraft over the step (RK4, input
-held), adds the sensor noise and checks the safe envelope. The single env is a batch of one over it.
+held), adds the sensor noise and checks the safe envelope. The single env is a batch of one over it;
+a vector env of :data:`PARALLEL_MIN_ROWS` aircraft or more is split into one block of rows per
+numba thread (the rows are independent, so the numbers are the same either way).
 """
 
 from __future__ import annotations
@@ -12,14 +14,31 @@ from typing import Final
 import numba
 import numpy as np
 
-from f16_env.dynamics import _rk4_step
+from f16_env.dynamics import _rk4_row
 from f16_env.model import N_INPUT, N_STATE
 
-__all__ = ["STATUS_OK", "STATUS_ENVELOPE", "STATUS_DIVERGED", "batch_step", "check_actions", "termination_reason"]
+__all__ = [
+    "STATUS_OK",
+    "STATUS_ENVELOPE",
+    "STATUS_DIVERGED",
+    "PARALLEL_MIN_ROWS",
+    "batch_step",
+    "check_actions",
+    "KernelChooser",
+    "observe",
+    "start_rows",
+    "termination_reason",
+    "termination_reasons",
+]
 
 STATUS_OK: Final = 0
 STATUS_ENVELOPE: Final = 1
 STATUS_DIVERGED: Final = 2
+# Batches of at least this many aircraft may be stepped on all of numba's threads (below it, the
+# threads' start-up costs more than they save; measured on 2 cores); the vector env lets a
+# KernelChooser decide by measured time. Set NUMBA_NUM_THREADS=1 (or numba.set_num_threads(1))
+# where processes share the cores anyway: SubprocVecEnv, Ray workers, pytest-xdist.
+PARALLEL_MIN_ROWS: Final = 128
 
 
 @numba.njit(cache=True)
@@ -32,12 +51,19 @@ def _first_bad_action(actions):
 
 
 @numba.njit(cache=True)
-def _batch_step(
-    x, actions, limits, dt, theta, g_sign, chol, std_normal, x_ref, q_cost, r_cost, envelope,
+def _step_rows(
+    lo, hi, x, actions, limits, dt, theta, g_sign, chol, std_normal, x_ref, q_cost, r_cost, envelope,
     u_out, z_out, reward_out, status_out, x_next,
 ):  # fmt: skip
-    n = x.shape[0]
-    for i in range(n):
+    """Rows ``lo <= i < hi`` of :func:`batch_step`, one aircraft after the other."""
+    shared = theta.shape[0] == 1
+    k1 = np.empty(N_STATE)
+    k2 = np.empty(N_STATE)
+    k3 = np.empty(N_STATE)
+    k4 = np.empty(N_STATE)
+    tmp = np.empty(N_STATE)
+    for i in range(lo, hi):
+        # Reward exp(-cost) from the pre-step state and the clipped action.
         cost = 0.0
         for j in range(N_INPUT):
             a = min(1.0, max(-1.0, actions[i, j]))
@@ -49,8 +75,7 @@ def _batch_step(
         # Bounded in (0, 1]: every step inside the envelope earns a positive reward, so leaving
         # the envelope (which ends the episode) never pays; lower cost still means more reward.
         reward_out[i] = np.exp(-cost)
-    _rk4_step(x, u_out, dt, theta, g_sign, x_next)
-    for i in range(n):
+        _rk4_row(x[i], u_out[i], dt, theta[0] if shared else theta[i], g_sign, x_next[i], k1, k2, k3, k4, tmp)
         status = STATUS_OK
         for j in range(N_STATE):
             if not np.isfinite(x_next[i, j]):
@@ -63,11 +88,109 @@ def _batch_step(
             if abs(x_next[i, j]) > envelope[j]:
                 status = STATUS_ENVELOPE
         status_out[i] = status
+        # Measurement z = x + L w, w ~ N(0, I), L the lower Cholesky factor of R.
         for j in range(N_STATE):
             acc = x[i, j]
-            for k in range(j + 1):  # chol is lower-triangular
+            for k in range(j + 1):
                 acc += chol[j, k] * std_normal[i, k]
             z_out[i, j] = acc
+
+
+@numba.njit(cache=True)
+def _batch_step(
+    x, actions, limits, dt, theta, g_sign, chol, std_normal, x_ref, q_cost, r_cost, envelope,
+    u_out, z_out, reward_out, status_out, x_next,
+):  # fmt: skip
+    _step_rows(
+        0, x.shape[0], x, actions, limits, dt, theta, g_sign, chol, std_normal, x_ref, q_cost, r_cost,
+        envelope, u_out, z_out, reward_out, status_out, x_next,
+    )  # fmt: skip
+
+
+@numba.njit(cache=True, parallel=True)
+def _batch_step_parallel(
+    x, actions, limits, dt, theta, g_sign, chol, std_normal, x_ref, q_cost, r_cost, envelope,
+    u_out, z_out, reward_out, status_out, x_next, n_blocks,
+):  # fmt: skip
+    # The rows are independent: one contiguous block of rows per thread.
+    n = x.shape[0]
+    for b in numba.prange(n_blocks):
+        _step_rows(
+            b * n // n_blocks, (b + 1) * n // n_blocks, x, actions, limits, dt, theta, g_sign, chol, std_normal,
+            x_ref, q_cost, r_cost, envelope, u_out, z_out, reward_out, status_out, x_next,
+        )  # fmt: skip
+
+
+@numba.njit(cache=True)
+def _observe(z, x_ref):
+    n = z.shape[0]
+    obs = np.empty((n, 2 * N_STATE), dtype=np.float32)
+    for i in range(n):
+        for j in range(N_STATE):
+            obs[i, j] = z[i, j]
+            obs[i, N_STATE + j] = x_ref[i, j]
+    return obs
+
+
+def observe(z: np.ndarray, x_ref: np.ndarray) -> np.ndarray:
+    """The observations ``[z, x_ref]`` of a batch, a new float32 array (n, 8).
+
+    Parameters
+    ----------
+    z : array (n, 4)
+        Measurements.
+    x_ref : array (n, 4)
+        References at the same time.
+
+    Returns
+    -------
+    float32 array (n, 8)
+        (numpy's strided float64 -> float32 casts cost several times this loop.)
+    """
+    return _observe(z, x_ref)
+
+
+@numba.njit(cache=True)
+def _start_rows(rows, x0, chol, std_normal, x, z, u, steps):
+    for k in range(rows.shape[0]):
+        i = rows[k]
+        for j in range(N_STATE):
+            x[i, j] = x0[k, j]
+        # First measurement z = x + L w, as in the step.
+        for j in range(N_STATE):
+            acc = x[i, j]
+            for m in range(j + 1):
+                acc += chol[j, m] * std_normal[k, m]
+            z[i, j] = acc
+        for j in range(N_INPUT):
+            u[i, j] = 0.0
+        steps[i] = 0
+
+
+def start_rows(
+    rows: np.ndarray, x0: np.ndarray, *, chol: np.ndarray, std_normal: np.ndarray,
+    x: np.ndarray, z: np.ndarray, u: np.ndarray, steps: np.ndarray,
+) -> None:  # fmt: skip
+    """Start new episodes on some rows of a batch, in place: state, first measurement, clock.
+
+    Parameters
+    ----------
+    rows : int array (k,)
+        The rows.
+    x0 : array (k, 4)
+        Their initial states.
+    chol : array (4, 4)
+        Lower Cholesky factor of the noise covariance R.
+    std_normal : array (k, 4)
+        Standard normal draws of their first measurement noise.
+    x, z : arrays (n, 4)
+        State and measurement of the batch; rows ``rows`` are overwritten.
+    u : array (n, 2)
+        Applied input; rows ``rows`` are zeroed.
+    steps : int array (n,)
+        Step counters; rows ``rows`` are zeroed.
+    """
+    _start_rows(np.ascontiguousarray(rows, dtype=np.int64), np.ascontiguousarray(x0, dtype=np.float64), chol, std_normal, x, z, u, steps)
 
 
 def check_actions(actions: np.ndarray, n_batch: int) -> np.ndarray:
@@ -119,6 +242,7 @@ def batch_step(
     reward_out: np.ndarray,
     status_out: np.ndarray,
     work: np.ndarray,
+    parallel: bool | None = None,
 ) -> None:
     """Advance a batch of aircraft by one control step, in place.
 
@@ -148,11 +272,101 @@ def batch_step(
         Safe envelope, |x_i| <= envelope_i.
     u_out, z_out, reward_out, status_out, work
         Outputs: applied input (deg), measurement, reward, status (``STATUS_*``); scratch (n, 4).
+    parallel : bool, optional
+        Split the rows over numba's threads; default: from :data:`PARALLEL_MIN_ROWS` rows on (see
+        :class:`KernelChooser`). The numbers are the same either way.
     """
-    _batch_step(
-        x, actions, limits, dt, theta, g_sign, chol, std_normal, x_ref, q_cost, r_cost, envelope,
-        u_out, z_out, reward_out, status_out, work,
-    )  # fmt: skip
+    if parallel is None:
+        parallel = x.shape[0] >= PARALLEL_MIN_ROWS
+    n_threads = numba.get_num_threads() if parallel else 1
+    if n_threads > 1:
+        _batch_step_parallel(
+            x, actions, limits, dt, theta, g_sign, chol, std_normal, x_ref, q_cost, r_cost, envelope,
+            u_out, z_out, reward_out, status_out, work, n_threads,
+        )  # fmt: skip
+    else:
+        _batch_step(
+            x, actions, limits, dt, theta, g_sign, chol, std_normal, x_ref, q_cost, r_cost, envelope,
+            u_out, z_out, reward_out, status_out, work,
+        )  # fmt: skip
+
+
+class KernelChooser:
+    """Chooses, call by call, between the serial and the parallel step by their measured time
+    (the vector env times its whole step, which the threads' spinning slows too).
+
+    On idle cores the parallel step of a few thousand aircraft is about 1.8x faster (2 cores);
+    but its threads wait for each other at the end of every step, so one core busy with another
+    process makes it many times slower than the serial step (measured on 2 shared cores: 7 ms
+    against 0.27 ms at 1024 aircraft). The rows are independent, so both give the same numbers
+    and the choice only affects speed. Each kernel first runs ``burst`` calls; then the one with
+    the lower running mean time per call runs, and every ``probe_every`` calls the other one runs
+    ``burst`` calls (its time is that of the last of them: threads awake, the load now).
+
+    Parameters
+    ----------
+    probe_every : int
+        Calls between two tries of the kernel not currently chosen.
+    burst : int
+        Calls per try.
+
+    Examples
+    --------
+    >>> chooser = KernelChooser(probe_every=100, burst=2)
+    >>> chooser.choose(16)  # below PARALLEL_MIN_ROWS: always serial
+    False
+    >>> picks = []
+    >>> for _ in range(6):
+    ...     parallel = chooser.choose(1024)
+    ...     chooser.record(parallel, 1e-4 if parallel else 3e-4)
+    ...     picks.append(parallel)
+    >>> picks  # each tried twice, then the faster one
+    [False, False, True, True, True, True]
+    """
+
+    def __init__(self, probe_every: int = 200, burst: int = 3) -> None:
+        self.probe_every = int(probe_every)
+        self.burst = int(burst)
+        self.seconds = {False: 0.0, True: 0.0}  # time per call of each kernel
+        self.calls = 0
+        self._probing = False
+
+    def choose(self, n_rows: int) -> bool:
+        """Whether the next step of ``n_rows`` aircraft runs in parallel.
+
+        Parameters
+        ----------
+        n_rows : int
+            Batch size.
+
+        Returns
+        -------
+        bool
+            True for the parallel kernel.
+        """
+        if n_rows < PARALLEL_MIN_ROWS:
+            return False
+        phase = self.calls % self.probe_every
+        self.calls += 1
+        if self.calls <= 2 * self.burst:  # the start: a burst of each
+            self._probing = True
+            return self.calls > self.burst
+        faster = self.seconds[True] <= self.seconds[False]
+        self._probing = phase < self.burst
+        return (not faster) if self._probing else faster
+
+    def record(self, parallel: bool, seconds: float) -> None:
+        """Fold the measured time of one call into that kernel's time.
+
+        Parameters
+        ----------
+        parallel : bool
+            Which kernel ran.
+        seconds : float
+            Its wall time.
+        """
+        old = self.seconds[parallel]
+        self.seconds[parallel] = seconds if self._probing or old == 0.0 else 0.7 * old + 0.3 * seconds
 
 
 def termination_reason(status: int, x: np.ndarray, envelope: np.ndarray, names: tuple[str, ...]) -> str:
@@ -169,7 +383,35 @@ def termination_reason(status: int, x: np.ndarray, envelope: np.ndarray, names: 
     names : tuple of str
         State names.
     """
-    if status == STATUS_DIVERGED:
-        return "diverged: the integration produced a non-finite state"
-    over = [f"|{names[j]}| = {abs(x[j]):.3g} > {envelope[j]:.3g}" for j in range(len(x)) if abs(x[j]) > envelope[j]]
-    return "left the safe envelope: " + ", ".join(over)
+    return termination_reasons(np.array([status]), np.reshape(x, (1, -1)), envelope, names)[0]
+
+
+def termination_reasons(status: np.ndarray, x: np.ndarray, envelope: np.ndarray, names: tuple[str, ...]) -> list[str]:
+    """:func:`termination_reason` of several aircraft (the rows of a vector env that ended).
+
+    Parameters
+    ----------
+    status : int array (k,)
+        ``STATUS_ENVELOPE`` or ``STATUS_DIVERGED`` of each aircraft.
+    x : array (k, 4)
+        Their states.
+    envelope : array (4,)
+        The safe envelope.
+    names : tuple of str
+        State names.
+
+    Returns
+    -------
+    list of str
+        One reason per aircraft.
+    """
+    bound = np.asarray(envelope, dtype=float).tolist()
+    reasons = []
+    # Python floats: a row costs a few string formats, not a few dozen numpy scalar operations.
+    for code, size in zip(np.asarray(status).tolist(), np.abs(x).tolist()):
+        if code == STATUS_DIVERGED:
+            reasons.append("diverged: the integration produced a non-finite state")
+            continue
+        over = [f"|{names[j]}| = {size[j]:.3g} > {bound[j]:.3g}" for j in range(len(size)) if size[j] > bound[j]]
+        reasons.append("left the safe envelope: " + ", ".join(over))
+    return reasons

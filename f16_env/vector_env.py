@@ -2,11 +2,18 @@
 
 ``gym.make_vec("F16Lateral-v0", num_envs=N, vectorization_mode="vector_entry_point")`` builds it.
 The physics is the single env's (:func:`f16_env.simulation.batch_step`); the state is batch-first
-``(num_envs, 4)`` and never transposed.
+``(num_envs, 4)`` and never transposed. A step is one compiled call over every row (on all of
+numba's threads from :data:`f16_env.simulation.PARALLEL_MIN_ROWS` rows on, unless the serial
+step is measured faster, as on cores busy with other processes: see
+:class:`f16_env.simulation.KernelChooser`; set ``NUMBA_NUM_THREADS=1`` where several processes
+share the cores anyway), one draw of the noise, and one index into the tabulated references
+(:class:`f16_env.references.ReferenceBatch`). No step loops over the rows in Python; only rows
+that end do (their reset, their termination reason).
 """
 
 from __future__ import annotations
 
+import time
 from typing import Any
 
 import gymnasium as gym
@@ -19,8 +26,8 @@ from gymnasium.vector.utils import batch_space
 from f16_env.config import make_config
 from f16_env.env import MAX_EPISODE_STEPS, _RESET_OPTIONS, observation_bounds
 from f16_env.model import N_INPUT, N_STATE, N_THETA, STATE_NAMES
-from f16_env.references import ReferenceTable
-from f16_env.simulation import STATUS_OK, batch_step, check_actions, termination_reason
+from f16_env.references import ReferenceBatch
+from f16_env.simulation import STATUS_OK, KernelChooser, batch_step, check_actions, observe, start_rows, termination_reasons
 
 __all__ = ["F16LateralVectorEnv"]
 
@@ -28,8 +35,23 @@ __all__ = ["F16LateralVectorEnv"]
 class F16LateralVectorEnv(VectorEnv):
     """``num_envs`` independent F-16s; see :class:`f16_env.env.F16LateralEnv` for the model.
 
-    Autoreset is ``NEXT_STEP`` (Gymnasium's default): the step after a sub-environment ends
-    resets it, ignores its action and returns its first observation with reward 0.
+    Autoreset follows Gymnasium's modes (https://farama.org/Vector-Autoreset-Mode):
+
+    - ``NEXT_STEP`` (the default): the step after a sub-environment ends resets it, ignores its
+      action and returns its first observation, with reward 0 and both flags False.
+    - ``SAME_STEP`` (what SB3 expects): a sub-environment that ends is reset within the same
+      step. The step returns its first observation; the last observation of the episode is in
+      ``info["final_obs"]`` (an object array, one (8,) float32 array per ended row, None for the
+      others) and the last step's info in ``info["final_info"]`` (the info dict with every row's
+      value, ``info["final_info"]["_key"]`` True for the ended rows). Masks
+      ``info["_final_obs"]`` and ``info["_final_info"]`` mark the ended rows.
+
+    Randomness comes from one ``np_random``: each step draws the sensor noise of every row,
+    ``standard_normal((num_envs, 4))``, as the single env draws ``(1, 4)``. The rows reset in
+    one step draw, in row order, their initial states (``uniform``, shape (k, 4)), then their
+    first measurement noise (``standard_normal``, (k, 4)), then a ``random`` reference's levels.
+
+    Every array in ``info`` is a fresh array each step.
 
     Parameters
     ----------
@@ -37,6 +59,9 @@ class F16LateralVectorEnv(VectorEnv):
         Number of aircraft.
     max_episode_steps : int
         Truncation length (the vector env owns truncation; default 10000 = 100 s).
+    autoreset_mode : AutoresetMode or str
+        ``AutoresetMode.NEXT_STEP`` (default) or ``AutoresetMode.SAME_STEP``, or their values
+        ``"NextStep"`` / ``"SameStep"``; ``metadata["autoreset_mode"]`` gives the instance's mode.
     render_mode : None
         Rendering is offered by the single env only.
     theta : array of shape (22,) or (num_envs, 22), optional
@@ -52,6 +77,7 @@ class F16LateralVectorEnv(VectorEnv):
         num_envs: int = 1,
         *,
         max_episode_steps: int = MAX_EPISODE_STEPS,
+        autoreset_mode: AutoresetMode | str = AutoresetMode.NEXT_STEP,
         render_mode: str | None = None,
         theta: npt.ArrayLike | None = None,
         **kwargs: Any,
@@ -62,6 +88,7 @@ class F16LateralVectorEnv(VectorEnv):
             raise ValueError(f"`max_episode_steps` must be a positive integer, got {max_episode_steps!r}")
         if render_mode is not None:
             raise ValueError(f"`render_mode` is not supported by the vector env (use the single env), got {render_mode!r}")
+        self.autoreset_mode = _autoreset_mode(autoreset_mode)
         theta_rows = None
         if theta is not None and np.ndim(theta) == 2:
             theta_rows = np.ascontiguousarray(theta, dtype=np.float64)
@@ -73,13 +100,14 @@ class F16LateralVectorEnv(VectorEnv):
         self.num_envs = int(num_envs)
         self.max_episode_steps = int(max_episode_steps)
         self.render_mode = None
+        self.metadata = {**type(self).metadata, "autoreset_mode": self.autoreset_mode}
         high = observation_bounds(self.config)
         self.single_observation_space = spaces.Box(-high, high, dtype=np.float32)
         self.single_action_space = spaces.Box(-1.0, 1.0, (N_INPUT,), dtype=np.float32)
         self.observation_space = batch_space(self.single_observation_space, self.num_envs)
         self.action_space = batch_space(self.single_action_space, self.num_envs)
         n = self.num_envs
-        self._tables = [ReferenceTable(self.config.reference_factory(), self.config.dt, self.config.envelope) for _ in range(n)]
+        self._references = ReferenceBatch(self.config.reference_factory, n, self.config.dt, self.config.envelope)
         self._x = np.zeros((n, N_STATE))
         self._z = np.zeros((n, N_STATE))
         self._u = np.zeros((n, N_INPUT))
@@ -89,6 +117,7 @@ class F16LateralVectorEnv(VectorEnv):
         self._work = np.zeros((n, N_STATE))
         self._steps = np.zeros(n, dtype=np.int64)
         self._autoreset = np.zeros(n, dtype=bool)
+        self._kernel = KernelChooser()  # serial or parallel step, whichever is faster here
 
     @property
     def dt(self) -> float:
@@ -96,16 +125,33 @@ class F16LateralVectorEnv(VectorEnv):
         return self.config.dt
 
     def _reset_rows(self, rows: np.ndarray, x0: np.ndarray | None) -> None:
-        span = self.config.initial_state_range
-        for i in rows:
-            self._x[i] = self.np_random.uniform(-span, span) if x0 is None else x0[i]
-            self._z[i] = self._x[i] + self.config.noise_chol @ self.np_random.standard_normal(N_STATE)
-            self._u[i] = 0.0
-            self._steps[i] = 0
-            self._tables[i].reset(self.np_random)
+        """Start new episodes on ``rows`` (sorted indices); ``x0`` (num_envs, 4) or None to draw."""
+        if x0 is None:
+            low, high = -self.config.initial_state_range, self.config.initial_state_range
+            # uniform(low, high, (k, 4)), the same numbers without its broadcasting overhead
+            start = low + (high - low) * self.np_random.random((len(rows), N_STATE))
+        else:
+            start = x0[rows]
+        std_normal = self.np_random.standard_normal((len(rows), N_STATE))
+        start_rows(rows, start, chol=self.config.noise_chol, std_normal=std_normal, x=self._x, z=self._z, u=self._u, steps=self._steps)
+        self._references.reset_rows(rows, self.np_random)
 
     def reset(self, *, seed: int | list[int] | None = None, options: dict | None = None) -> tuple[np.ndarray, dict]:
-        """Reset every aircraft; ``options={"x0": (4,) or (num_envs, 4)}`` sets initial states."""
+        """Reset every aircraft; ``options={"x0": (4,) or (num_envs, 4)}`` sets initial states.
+
+        Parameters
+        ----------
+        seed : int, optional
+            Seed of the env's single generator.
+        options : dict, optional
+            ``{"x0": ...}``; any other key raises ``ValueError``.
+
+        Returns
+        -------
+        obs : float32 array (num_envs, 8)
+        info : dict
+            See :class:`f16_env.env.F16LateralEnv` (every entry batched, with its ``_key`` mask).
+        """
         if isinstance(seed, (list, tuple)):
             raise ValueError("`seed` must be an int or None: the vector env has one generator for all aircraft")
         super().reset(seed=seed)
@@ -120,53 +166,81 @@ class F16LateralVectorEnv(VectorEnv):
                 raise ValueError(f"`options['x0']` must be finite with shape (4,) or ({self.num_envs}, 4), got {np.shape(options['x0'])}")
         self._reset_rows(np.arange(self.num_envs), x0)
         self._autoreset[:] = False
-        self._refresh_reference()
-        return self._observation(), self._info(np.zeros(self.num_envs, dtype=bool))
+        self._references.at(self._steps, out=self._x_ref)
+        return self._observation(), self._info()
 
     def step(self, actions: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, dict]:
-        """Step every aircraft; sub-environments that ended on the last step are reset instead."""
+        """Step every aircraft; see the class docstring for what happens to ended rows.
+
+        Parameters
+        ----------
+        actions : array (num_envs, 2)
+            Normalised actions in [-1, 1] (clipped); NaN or infinite entries raise ``ValueError``.
+
+        Returns
+        -------
+        obs : float32 array (num_envs, 8)
+        rewards : float64 array (num_envs,)
+        terminated, truncated : bool arrays (num_envs,)
+        info : dict
+        """
         actions = check_actions(actions, self.num_envs) if self.num_envs > 1 else check_actions(np.reshape(actions, (-1,)), 1)
+        start = time.perf_counter()
+        parallel = self._kernel.choose(self.num_envs)
         cfg = self.config
-        was_done = self._autoreset.copy()
+        std_normal = self.np_random.standard_normal((self.num_envs, N_STATE))
         batch_step(
             self._x, actions, limits=cfg.action_limits, dt=cfg.dt, theta=self.theta_rows, g_sign=cfg.g_sign,
-            chol=cfg.noise_chol, std_normal=self.np_random.standard_normal((self.num_envs, N_STATE)),
-            x_ref=self._x_ref, q_cost=cfg.state_cost, r_cost=cfg.action_cost, envelope=cfg.envelope,
-            u_out=self._u, z_out=self._z, reward_out=self._reward, status_out=self._status, work=self._work,
+            chol=cfg.noise_chol, std_normal=std_normal, x_ref=self._x_ref, q_cost=cfg.state_cost,
+            r_cost=cfg.action_cost, envelope=cfg.envelope, u_out=self._u, z_out=self._z, reward_out=self._reward,
+            status_out=self._status, work=self._work, parallel=parallel,
         )  # fmt: skip
         self._steps += 1
         terminated = self._status != STATUS_OK
         truncated = (self._steps >= self.max_episode_steps) & ~terminated
-        reasons = {
-            i: termination_reason(int(self._status[i]), self._x[i], cfg.envelope, STATE_NAMES)
-            for i in np.flatnonzero(terminated & ~was_done)
-        }
-        if was_done.any():
-            # NEXT_STEP autoreset: these rows start over; their simulated step is discarded.
+        was_done = self._autoreset
+        if self.autoreset_mode == AutoresetMode.NEXT_STEP and was_done.any():
+            # These rows ended on the last step: they start over, their simulated step is discarded.
             self._reset_rows(np.flatnonzero(was_done), None)
             self._reward[was_done] = 0.0
             terminated[was_done] = False
             truncated[was_done] = False
-        self._autoreset = terminated | truncated
-        self._refresh_reference()
-        info = self._info(terminated)
-        if reasons:
-            info["termination_reason"] = np.array([reasons.get(i, "") for i in range(self.num_envs)], dtype=object)
-            info["_termination_reason"] = np.isin(np.arange(self.num_envs), list(reasons))
-        return self._observation(), self._reward.copy(), terminated, truncated, info
+        ended = terminated | truncated
+        self._references.at(self._steps, out=self._x_ref)
+        reasons = self._termination_reasons(terminated)
+        if self.autoreset_mode == AutoresetMode.SAME_STEP and ended.any():
+            # The episodes of these rows end here: their last observation and info go into
+            # info["final_obs"] / info["final_info"], and they start over within this step.
+            final_obs, final_info = self._observation(), self._info(reasons)
+            rows = np.flatnonzero(ended)
+            self._reset_rows(rows, None)
+            self._references.at(self._steps, out=self._x_ref)
+            info = self._info()
+            info["final_obs"] = np.full(self.num_envs, None, dtype=object)
+            for i in rows:
+                info["final_obs"][i] = final_obs[i]
+            for key in [k for k in final_info if not k.startswith("_")]:
+                final_info["_" + key] = final_info["_" + key] & ended
+            info["final_info"] = final_info
+            info["_final_obs"] = ended
+            info["_final_info"] = ended.copy()
+        else:
+            self._autoreset = ended
+            info = self._info(reasons)
+        obs = self._observation()
+        # The whole step is timed: threads spinning after the kernel slow the rest of it too.
+        self._kernel.record(parallel, time.perf_counter() - start)
+        return obs, self._reward.copy(), terminated, truncated, info
 
-    def _refresh_reference(self) -> None:
-        for i, table in enumerate(self._tables):
-            self._x_ref[i] = table.at(int(self._steps[i]))
+    def _termination_reasons(self, terminated: np.ndarray) -> tuple[np.ndarray, list[str]]:
+        """The rows that terminated and, for each, :func:`~f16_env.simulation.termination_reason`."""
+        rows = np.flatnonzero(terminated)
+        return rows, termination_reasons(self._status[rows], self._x[rows], self.config.envelope, STATE_NAMES)
 
     def _observation(self) -> np.ndarray:
-        obs = np.empty((self.num_envs, 2 * N_STATE), dtype=np.float32)
-        obs[:, :N_STATE] = self._z
-        obs[:, N_STATE:] = self._x_ref
-        return obs
+        return observe(self._z, self._x_ref)
 
-    def _info(self, _terminated: np.ndarray) -> dict[str, Any]:
-        mask = np.ones(self.num_envs, dtype=bool)
+    def _info(self, reasons: tuple[np.ndarray, list[str]] | None = None) -> dict[str, Any]:
         info: dict[str, Any] = {
             "state": self._x.copy(),
             "measurement": self._z.copy(),
@@ -175,5 +249,24 @@ class F16LateralVectorEnv(VectorEnv):
             "time": self._steps * self.config.dt,
         }
         for key in list(info):
-            info["_" + key] = mask
+            info["_" + key] = np.ones(self.num_envs, dtype=bool)
+        if reasons is not None and len(reasons[0]):
+            rows, texts = reasons
+            info["termination_reason"] = np.empty(self.num_envs, dtype=object)
+            info["termination_reason"][:] = ""
+            info["termination_reason"][rows] = texts
+            info["_termination_reason"] = np.zeros(self.num_envs, dtype=bool)
+            info["_termination_reason"][rows] = True
         return info
+
+
+def _autoreset_mode(mode: AutoresetMode | str) -> AutoresetMode:
+    """``mode`` as an :class:`AutoresetMode`; only ``NEXT_STEP`` and ``SAME_STEP`` are offered."""
+    allowed = (AutoresetMode.NEXT_STEP, AutoresetMode.SAME_STEP)
+    try:
+        value = AutoresetMode(mode)
+    except ValueError:
+        value = None
+    if value not in allowed:
+        raise ValueError(f"`autoreset_mode` must be one of {[m.value for m in allowed]} (or the AutoresetMode), got {mode!r}")
+    return value

@@ -82,7 +82,7 @@ def test_cli_passes_help_and_exit_codes(capsys):
 
 
 def test_f16_cloe_console_script_reaches_bench(capsys):
-    from f16_env.cli import main
+    from benchmarks.main_cli import main
 
     assert main(["bench", "accuracy", "--help"]) == 0
     assert "--quick" in capsys.readouterr().out

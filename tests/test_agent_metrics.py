@@ -3,7 +3,7 @@ import numpy as np
 import pytest
 
 from agents.metrics import settled_mask, summarise, tracking_metrics
-from f16_env.cli import fly_lqr_episode
+from benchmarks.main_cli import fly_lqr_episode
 
 
 def test_settled_mask_on_a_square_wave_and_other_references():

@@ -5,7 +5,7 @@ import sys
 import numpy as np
 import pytest
 
-from f16_env.cli import fly_lqr_episode, main
+from benchmarks.main_cli import fly_lqr_episode, main
 
 
 def test_demo_writes_a_figure(tmp_path, capsys):
@@ -24,7 +24,7 @@ def test_fly_lqr_episode_logs_everything():
 
 
 def test_console_script_help():
-    result = subprocess.run([sys.executable, "-m", "f16_env.cli", "--help"], capture_output=True, text=True, check=True)
+    result = subprocess.run([sys.executable, "-m", "benchmarks.main_cli", "--help"], capture_output=True, text=True, check=True)
     assert "demo" in result.stdout and "reproduce" in result.stdout
 
 

@@ -64,3 +64,37 @@ def test_errors():
         make_reference("constant", value=[1, 2])
     with pytest.raises(ValueError, match="`bandwidth`"):
         make_reference("step", bandwidth=-3)
+
+
+@pytest.mark.parametrize("name", ["square", "random", "sine"])
+def test_reference_batch_equals_one_table_per_row(name):
+    from f16_env.config import ReferenceFactory
+    from f16_env.references import ReferenceBatch
+
+    envelope = np.array([1, 3, 10, 10.0])
+    factory = ReferenceFactory(name, {})
+    batch = ReferenceBatch(factory, 3, 0.01, envelope, chunk=64, max_table_bytes=0)
+    assert batch.per_row == (name == "random") and (not batch.per_row or batch.chunk_rows == 64)
+    tables = [ReferenceTable(factory(), 0.01, envelope, chunk=64) for _ in range(3)]
+    rng_batch, rng_tables = np.random.default_rng(0), np.random.default_rng(0)
+    steps = np.array([0, 10, 200])
+    out = np.zeros((3, 4))
+    for k in range(300):
+        if k in (100, 170):  # rows restart their clocks and references, in row order
+            steps[[0, 2]] = 0
+            batch.reset_rows(np.array([0, 2]), rng_batch)
+            for i in (0, 2):
+                tables[i].reset(rng_tables)
+        batch.at(steps, out=out)
+        for i, table in enumerate(tables):
+            np.testing.assert_array_equal(out[i], table.at(int(steps[i])))
+        steps += 1
+
+
+def test_reference_batch_outside_the_envelope_raises():
+    from f16_env.config import ReferenceFactory
+    from f16_env.references import ReferenceBatch
+
+    batch = ReferenceBatch(ReferenceFactory("step", {"amplitude": 2.0}), 2, 0.01, np.array([1, 1, 10, 10.0]))
+    with pytest.raises(ValueError, match="leaves the safe envelope"):
+        batch.at(np.array([0, 500]), out=np.zeros((2, 4)))

@@ -178,7 +178,7 @@ def test_warm_evaluation_loads_the_estimator_state(tmp_path):
 
 
 def test_cli_train_and_evaluate(tmp_path, capsys):
-    from f16_env.cli import main
+    from benchmarks.main_cli import main
 
     out = tmp_path / "run"
     assert main(["train", "--algo", "ppo", "--obs", "oracle", "--timesteps", "128", "--out", str(out),

@@ -97,3 +97,167 @@ def test_reference_instance_is_copied_per_sub_env():
         _, _, _, _, info = vec.step(np.zeros((3, 2)))
     roll = info["reference"][:, 1]
     assert len(set(np.round(roll, 9))) == 3  # three independent draws, not one shared object
+
+
+def test_parallel_kernel_equals_the_serial_one():
+    from f16_env import simulation
+    from f16_env.config import make_config
+
+    n = 3 * simulation.PARALLEL_MIN_ROWS + 1
+    cfg = make_config()
+    rng = np.random.default_rng(0)
+    x0, actions, noise, x_ref = rng.normal(size=(n, 4)) * 0.1, rng.uniform(-1, 1, (n, 2)), rng.normal(size=(n, 4)), rng.normal(size=(n, 4)) * 0.1
+    outputs = []
+    for kernel in (simulation.batch_step, simulation._batch_step):
+        x, u, z, reward, status = x0.copy(), np.zeros((n, 2)), np.zeros((n, 4)), np.zeros(n), np.zeros(n, dtype=np.int64)
+        args = (x, actions, cfg.action_limits, cfg.dt, cfg.theta_rows, cfg.g_sign, cfg.noise_chol, noise, x_ref,
+                cfg.state_cost, cfg.action_cost, cfg.envelope, u, z, reward, status, np.zeros((n, 4)))  # fmt: skip
+        if kernel is simulation.batch_step:
+            names = ("limits", "dt", "theta", "g_sign", "chol", "std_normal", "x_ref", "q_cost", "r_cost", "envelope",
+                     "u_out", "z_out", "reward_out", "status_out", "work")  # fmt: skip
+            kernel(x, actions, **dict(zip(names, args[2:])))
+        else:
+            kernel(*args)
+        outputs.append((x, u, z, reward, status))
+    for parallel, serial in zip(*outputs):
+        np.testing.assert_array_equal(parallel, serial)
+
+
+def test_info_arrays_are_fresh_every_step():
+    vec = F16LateralVectorEnv(4)
+    obs, info = vec.reset(seed=0)
+    kept = {k: v.copy() for k, v in info.items()}
+    kept_obs = obs.copy()
+    _, rewards, _, _, info2 = vec.step(np.full((4, 2), 0.2))
+    kept_rewards = rewards.copy()
+    vec.step(np.full((4, 2), -0.2))
+    for key, value in kept.items():
+        np.testing.assert_array_equal(info[key], value, err_msg=key)
+    np.testing.assert_array_equal(obs, kept_obs)
+    np.testing.assert_array_equal(rewards, kept_rewards)
+    assert not np.shares_memory(info2["state"], vec.step(np.zeros((4, 2)))[4]["state"])
+    # Gymnasium's own criterion (check_env's check_returned_data_not_reused), in both modes
+    from itertools import combinations
+
+    from gymnasium.utils.env_checker import data_shares_objects
+
+    for mode in ("NextStep", "SameStep"):
+        vec = F16LateralVectorEnv(3, max_episode_steps=2, autoreset_mode=mode)
+        calls = [vec.reset(seed=0)] + [vec.step(np.zeros((3, 2)))[::4] for _ in range(3)]  # (obs, info)
+        assert "final_info" in calls[2][1] if mode == "SameStep" else True
+        for a, b in combinations(calls, 2):
+            assert not data_shares_objects(a, b), mode
+
+
+@pytest.mark.parametrize("mode", [gym.vector.AutoresetMode.SAME_STEP, "SameStep", gym.vector.AutoresetMode.NEXT_STEP, "NextStep"])
+def test_make_vec_passes_the_autoreset_mode(mode):
+    envs = gym.make_vec("F16Lateral-v0", num_envs=2, vectorization_mode="vector_entry_point", autoreset_mode=mode)
+    assert envs.metadata["autoreset_mode"] == gym.vector.AutoresetMode(mode)
+    assert F16LateralVectorEnv.metadata["autoreset_mode"] == gym.vector.AutoresetMode.NEXT_STEP  # the class default
+
+
+def test_unsupported_autoreset_mode_is_an_error():
+    for mode in ("Disabled", "same_step"):
+        with pytest.raises(ValueError, match=r"`autoreset_mode` must be one of \['NextStep', 'SameStep'\]"):
+            F16LateralVectorEnv(2, autoreset_mode=mode)
+
+
+def test_same_step_final_obs_and_info_are_what_next_step_returns():
+    """Both modes agree up to the end of the first episodes (the resets then draw at other times)."""
+    kwargs = dict(num_envs=3, max_episode_steps=40, reference="random")
+    nxt = F16LateralVectorEnv(**kwargs)
+    same = F16LateralVectorEnv(**kwargs, autoreset_mode="SameStep")
+    for env in (nxt, same):
+        env.reset(seed=7)
+    actions = np.random.default_rng(0).uniform(-1, 1, (40, 3, 2))
+    for k in range(40):
+        a = nxt.step(actions[k])
+        b = same.step(actions[k])
+    obs, rewards, terminated, truncated, info = a
+    assert truncated.all() and not terminated.any()
+    s_obs, s_rewards, s_terminated, s_truncated, s_info = b
+    np.testing.assert_array_equal(s_rewards, rewards)
+    np.testing.assert_array_equal(s_truncated, truncated)
+    np.testing.assert_array_equal(s_terminated, terminated)
+    assert s_info["_final_obs"].all() and s_info["_final_info"].all()
+    for i in range(3):
+        np.testing.assert_array_equal(s_info["final_obs"][i], obs[i])
+    final = s_info["final_info"]
+    assert set(final) == set(info)
+    for key in ("state", "measurement", "reference", "applied_action", "time"):
+        np.testing.assert_array_equal(final[key], info[key], err_msg=key)
+        assert final["_" + key].all()
+    # the returned observation and info are the new episodes' first
+    np.testing.assert_array_equal(s_info["time"], np.zeros(3))
+    np.testing.assert_array_equal(s_obs[:, :4], s_info["measurement"].astype(np.float32))
+    assert same.observation_space.contains(s_obs)
+    # no dummy step follows: the next step is the new episodes' first
+    _, r, te, tr, s_info = same.step(actions[0])
+    np.testing.assert_allclose(s_info["time"], 0.01)
+    assert "final_obs" not in s_info and not (te | tr).any() and (r > 0).all()
+
+
+def test_same_step_masks_only_the_ended_rows_and_reports_why():
+    vec = F16LateralVectorEnv(2, g_sign=f16_env.G_SIGN_LITERAL, noise_cov=0.0, autoreset_mode="SameStep")
+    _, info = vec.reset(seed=0, options={"x0": np.array([[0.05, 0, 0, 0], [0.0, 0, 0, 0]])})
+    from agents.lqr import LQRPolicy
+
+    policy = LQRPolicy()
+    for _ in range(2000):
+        actions = policy(info["state"], info["reference"])
+        actions[1] = 0.0  # row 1 flies open-loop and stays inside the envelope for a while
+        _, _, terminated, truncated, info = vec.step(actions)
+        if terminated.any():
+            break
+    assert terminated.tolist() == [True, False] and not truncated.any()
+    assert info["_final_obs"].tolist() == [True, False] and info["final_obs"][1] is None
+    final = info["final_info"]
+    assert final["_state"].tolist() == [True, False]
+    assert "safe envelope" in final["termination_reason"][0] and final["_termination_reason"].tolist() == [True, False]
+    assert "termination_reason" not in info  # the reset row's info is its new episode's
+    assert info["time"][0] == 0.0 and info["time"][1] > 0
+
+
+def test_seeded_same_step_runs_repeat():
+    def run():
+        vec = F16LateralVectorEnv(4, reference="random", max_episode_steps=20, autoreset_mode="SameStep")
+        out = [vec.reset(seed=5)[0]]
+        for _ in range(50):
+            obs, _, _, _, info = vec.step(np.full((4, 2), 0.1))
+            out.append(obs)
+            if "final_obs" in info:
+                out.append(np.stack(list(info["final_obs"])))
+        return np.array(out)
+
+    np.testing.assert_array_equal(run(), run())
+
+
+def test_kernel_chooser_takes_the_faster_kernel_and_probes_the_other():
+    from f16_env.simulation import PARALLEL_MIN_ROWS, KernelChooser
+
+    chooser = KernelChooser(probe_every=10)
+    assert not chooser.choose(PARALLEL_MIN_ROWS - 1) and chooser.calls == 0
+    n = PARALLEL_MIN_ROWS
+    picks = []
+    for _ in range(40):
+        parallel = chooser.choose(n)
+        picks.append(parallel)
+        chooser.record(parallel, 8e-3 if parallel else 2e-4)  # threads stalled by a busy core
+    assert picks[:6] == [False] * 3 + [True] * 3  # a burst of each
+    assert picks[6:10] == [False] * 4 and sum(picks) == 3 + 3 * 3  # then serial, but for a burst of parallel every 10 calls
+    picks = []
+    for _ in range(20):
+        parallel = chooser.choose(n)
+        picks.append(parallel)
+        chooser.record(parallel, 1e-4 if parallel else 2e-4)  # the cores are free again
+    assert picks[-7:] == [True] * 7  # the next burst found parallel faster and kept it
+
+
+def test_vector_env_uses_the_serial_kernel_when_it_is_faster():
+    vec = F16LateralVectorEnv(256)
+    vec.reset(seed=0)
+    vec._kernel.seconds = {False: 1e-9, True: 1.0}  # as if the threads had stalled
+    vec._kernel.calls = calls = 100  # past the first bursts, between two probes
+    for _ in range(5):
+        vec.step(np.zeros((256, 2)))
+    assert vec._kernel.calls == calls + 5 and vec._kernel.seconds[True] == 1.0  # parallel not run
