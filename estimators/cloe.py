@@ -41,6 +41,7 @@ References
 from __future__ import annotations
 
 import math
+import time
 from typing import Final
 
 import numpy as np
@@ -51,17 +52,15 @@ from estimators.cloe_state import config_dtype, state_dtype
 from estimators.laws import refine_output_error
 from f16_env.config import noise_covariance
 from f16_env.model import K_SEED, N_STATE
+from f16_env.simulation import PARALLEL_MIN_ROWS, KernelChooser
 
-__all__ = ["CLOEEstimator", "INPUT_SOURCES", "PARALLEL_MIN_ROWS", "REFINE_PRIOR_STD", "TAU_SITES"]
+__all__ = ["CLOEEstimator", "INPUT_SOURCES", "REFINE_PRIOR_STD", "TAU_SITES"]
 
 Array = npt.NDArray[np.float64]
 
 _SNAPSHOT_STEPS: Final = 500  # steps between the recorded theta_hat snapshots (refine's fallback starts)
 REFINE_PRIOR_STD: Final = 30.0  # std of refine()'s weak prior N(theta0, std^2 I), parameter units
 TAU_SITES: Final = ("measurement", "input")
-# Batches from this size on run their rows on all cores (numba prange; NUMBA_NUM_THREADS sets how
-# many: 1 for one process per core). Measured in BENCHMARKS.md §10.
-PARALLEL_MIN_ROWS: Final = 256
 
 
 def _simulate_ok(x0: Array, u: Array, dt: float, theta: Array, g_sign: float, out: Array) -> bool:
@@ -153,8 +152,11 @@ class CLOEEstimator:
         :meth:`refine` (case-E setting: physical basis, ``input_source="applied"``).
     parallel : bool, optional
         Spread the rows over the cores (numba ``prange``; ``NUMBA_NUM_THREADS`` sets how many,
-        e.g. 1 when one process runs per core). Default: from ``PARALLEL_MIN_ROWS`` rows on.
-        The rows are independent: the estimates do not depend on it.
+        e.g. 1 when one process runs per core). Default: from
+        :data:`f16_env.simulation.PARALLEL_MIN_ROWS` rows on, whenever the parallel step is
+        measured to be faster than the serial one (:class:`f16_env.simulation.KernelChooser`, as
+        the vector env does: threads that wait for a busy core make it many times slower). The
+        rows are independent: the estimates do not depend on it.
 
     Attributes
     ----------
@@ -291,10 +293,9 @@ class CLOEEstimator:
         self._std_cache: Array | None = None
         self._std_time = np.zeros(n)
         self._tau_in = tau_site == "input"
-        # rows spread over the cores for large batches (a parallel launch costs more than a small batch)
-        self.parallel = self.n_batch >= PARALLEL_MIN_ROWS if parallel is None else bool(parallel)
-        self._law_step = self._law.parallel_step if self.parallel and self._law.parallel_step is not None else self._law.step
-        self._prediction = self._basis_kernels.prediction_parallel if self.parallel else self._basis_kernels.prediction
+        # rows over the cores: fixed, or chosen step by step by measured time (large batches only)
+        self.parallel = parallel if parallel is None else bool(parallel)
+        self._chooser = KernelChooser() if parallel is None and self.n_batch >= PARALLEL_MIN_ROWS else None
         self.reset_theta()
 
     # ------------------------------------------------------------------ settings
@@ -485,6 +486,15 @@ class CLOEEstimator:
 
     def _advance(self, z_next: Array, u: Array, x_d: Array, tau: Array, adapt: bool) -> None:
         """The three compiled stages of one step, on validated (n_batch, .) float64 arrays."""
+        if self._chooser is None:
+            self._stages(z_next, u, x_d, tau, adapt, bool(self.parallel))
+            return
+        parallel = self._chooser.choose(self.n_batch)
+        start = time.perf_counter()
+        self._stages(z_next, u, x_d, tau, adapt, parallel)
+        self._chooser.record(parallel, time.perf_counter() - start)
+
+    def _stages(self, z_next: Array, u: Array, x_d: Array, tau: Array, adapt: bool, parallel: bool) -> None:
         state, config = self.state, self.config
         tau_input, tau_measurement = (tau, self._zeros[N_STATE]) if self._tau_in else (self._zeros[2], tau)
         s = u  # s_k: the applied input, or the input source's
@@ -492,10 +502,12 @@ class CLOEEstimator:
             s = self._s
             self._source.kernel(config, state, u, s)
         if self._law.regressor == "sensitivity":  # y^-_{k+1}, Phi, M, G
-            self._prediction(config, state, s, self._source.follows_model)
+            prediction = self._basis_kernels.prediction_parallel if parallel else self._basis_kernels.prediction
+            prediction(config, state, s, self._source.follows_model)
         else:  # Phi
             self._basis_kernels.regressor(config, state, s)
-        self._law_step(config, state, self.reset_times, z_next, tau_measurement, x_d, tau_input, adapt)
+        law_step = self._law.parallel_step if parallel and self._law.parallel_step is not None else self._law.step
+        law_step(config, state, self.reset_times, z_next, tau_measurement, x_d, tau_input, adapt)
 
     def _append(self, z: Array, u: Array | None) -> None:
         if self._rec_n >= self._rec_z.shape[0]:

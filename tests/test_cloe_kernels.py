@@ -133,7 +133,7 @@ def test_estimator_pickles_and_continues_bit_identically(case, law):
 def test_rows_on_all_cores_give_the_serial_numbers(case, law):
     rng = np.random.default_rng(4)
     runs = [make_estimator(case, law=law, n_batch=8, parallel=flag) for flag in (False, True)]
-    assert [e.parallel for e in runs] == [False, True]
+    assert [e.parallel for e in runs] == [False, True] and make_estimator(case, law=law, n_batch=8).parallel is None
     z0 = rng.normal(0, 0.1, (8, 4))
     for est in runs:
         est.reset(z0)
@@ -144,3 +144,19 @@ def test_rows_on_all_cores_give_the_serial_numbers(case, law):
     np.testing.assert_array_equal(runs[1].x_hat, runs[0].x_hat)
     np.testing.assert_array_equal(runs[1].theta_hat, runs[0].theta_hat)
     np.testing.assert_array_equal(runs[1].covariance, runs[0].covariance)
+
+
+def test_a_large_batch_chooses_its_kernels_by_time_and_keeps_the_serial_numbers():
+    rng = np.random.default_rng(5)
+    auto, serial = (make_estimator("E", n_batch=128, parallel=flag) for flag in (None, False))
+    assert auto._chooser is not None and serial._chooser is None
+    z0 = rng.normal(0, 0.1, (128, 4))
+    auto.reset(z0)
+    serial.reset(z0)
+    for _ in range(12):  # both kernels are tried in the first steps
+        z, u = rng.normal(0, 0.1, (128, 4)), rng.normal(0, 2.0, (128, 2))
+        auto.step(z, u=u)
+        serial.step(z, u=u)
+    assert auto._chooser.seconds[True] > 0 and auto._chooser.seconds[False] > 0
+    np.testing.assert_array_equal(auto.theta_hat, serial.theta_hat)
+    np.testing.assert_array_equal(auto.covariance, serial.covariance)
