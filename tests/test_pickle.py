@@ -95,9 +95,11 @@ def test_vector_env_restored_mid_episode_continues_bit_identically(how, autorese
 
 
 def _wrappers():
-    from estimators import EKFWrapper, LowPassWrapper, RawMeasurementWrapper, TrueStateWrapper
+    from estimators import CLOEEKFWrapper, CLOEWrapper, EKFWrapper, LowPassWrapper, RawMeasurementWrapper, TrueStateWrapper
 
     return {
+        "CLOEWrapper(E)": lambda env: CLOEWrapper(env, case="E"),
+        "CLOEEKFWrapper(E)": lambda env: CLOEEKFWrapper(env, case="E"),
         "EKFWrapper(true)": lambda env: EKFWrapper(env, model="true"),
         "EKFWrapper(joint)": lambda env: EKFWrapper(env, model="joint"),
         "LowPassWrapper": lambda env: LowPassWrapper(env),
@@ -109,7 +111,7 @@ def _wrappers():
 
 @pytest.mark.parametrize("how", RESTORERS)
 @pytest.mark.parametrize("name", list(_wrappers()))
-def test_baseline_wrappers_restored_mid_episode_continue_bit_identically(name, how):
+def test_wrappers_restored_mid_episode_continue_bit_identically(name, how):
     env = _wrappers()[name](gym.make("F16Lateral-v0", max_episode_steps=150))
     env.reset(seed=0)
     rng = np.random.default_rng(2)
@@ -119,19 +121,3 @@ def test_baseline_wrappers_restored_mid_episode_continue_bit_identically(name, h
     expected = run_single(env, rng, 200)
     rng.bit_generator.state = state
     assert_same(run_single(clone, rng, 200), expected)
-
-
-@pytest.mark.parametrize("how", RESTORERS)
-def test_cloe_ekf_wrapper_restored_mid_episode_continues_bit_identically(how):
-    # CLOEEKFWrapper holds a CLOEWrapper: this passes once the CLOE core's state pickles.
-    from estimators import CLOEEKFWrapper
-
-    env = CLOEEKFWrapper(gym.make("F16Lateral-v0"), case="E")
-    env.reset(seed=0)
-    rng = np.random.default_rng(2)
-    run_single(env, rng, 60)
-    clone = RESTORERS[how](env)
-    state = rng.bit_generator.state
-    expected = run_single(env, rng, 50)
-    rng.bit_generator.state = state
-    assert_same(run_single(clone, rng, 50), expected)
