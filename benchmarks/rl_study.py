@@ -141,9 +141,13 @@ def plan(budget: str) -> list[RunSpec]:
     return runs
 
 
+_THREAD_VARIABLES: Final = ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS", "NUMBA_NUM_THREADS")
+
+
 def _single_threaded() -> None:
-    """One torch, BLAS and numba thread per worker: the study's parallelism is its processes."""
-    for var in ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS", "NUMBA_NUM_THREADS"):
+    """One torch, BLAS and numba thread per worker (the pool's initializer): the study's
+    parallelism is its processes."""
+    for var in _THREAD_VARIABLES:
         os.environ[var] = "1"
     try:
         import torch
@@ -183,7 +187,6 @@ def run_task(spec: RunSpec, out: str, budget: str, reevaluate: bool = False) -> 
     -------
     dict
     """
-    _single_threaded()
     b = BUDGETS[budget]
     if spec.algo == "lqr":
         from agents.evaluation import EVAL_SEED_BASE, evaluate_policy
@@ -490,7 +493,11 @@ def run_study(
     if todo:
         import multiprocessing
 
-        _single_threaded()  # in the parent too, before the pool: the workers inherit the variables
+        # The workers start with one thread each: they inherit these variables (a spawned worker
+        # may import numba before its initializer runs). The parent's own are restored after the
+        # pool: numba refuses a changed NUMBA_NUM_THREADS once its threads run.
+        saved = {var: os.environ.get(var) for var in _THREAD_VARIABLES}
+        os.environ.update({var: "1" for var in _THREAD_VARIABLES})
         pool = ProcessPoolExecutor(max_workers=workers, mp_context=multiprocessing.get_context("spawn"),
                                    initializer=_single_threaded)  # fmt: skip
         try:
@@ -507,6 +514,11 @@ def run_study(
                     bar.update(1)
         finally:
             pool.shutdown(wait=True, cancel_futures=True)
+            for var, value in saved.items():
+                if value is None:
+                    os.environ.pop(var, None)
+                else:
+                    os.environ[var] = value
     if bar is not None:
         bar.close()
     rows = read_results(results)
