@@ -1,4 +1,4 @@
-"""``f16-cloe bench {accuracy,speed,crb,kalman,cloe,episodes,identification,vector-env} [args]``: dispatch to the benchmark scripts.
+"""``f16-cloe bench {accuracy,speed,crb,kalman,cloe,episodes,identification,vector-env,vector-estimators} [args]``: dispatch to the benchmark scripts.
 
 Each subcommand is the ``main`` of one module; the arguments after the subcommand are passed on
 unchanged (``f16-cloe bench accuracy --help`` shows the benchmark's own options):
@@ -12,7 +12,9 @@ unchanged (``f16-cloe bench accuracy --help`` shows the benchmark's own options)
 - ``identification``: :mod:`benchmarks.bench_identification`, issue #3's identification
   criterion through CLOEWrapper;
 - ``vector-env``: :mod:`benchmarks.bench_vector_env`, the native vector env's env-steps/s
-  against Gymnasium's CartPole vector env.
+  against Gymnasium's CartPole vector env;
+- ``vector-estimators``: :mod:`benchmarks.bench_vector_estimators`, the vector estimator
+  wrappers' throughput and scaling.
 """
 
 from __future__ import annotations
@@ -34,6 +36,7 @@ COMMANDS: Final = {
     "episodes": ("benchmarks.bench_episodes", "CLOEWrapper over consecutive episodes (persisting theta_hat)"),
     "identification": ("benchmarks.bench_identification", "issue #3's identification criterion through CLOEWrapper, 20 seeds"),
     "vector-env": ("benchmarks.bench_vector_env", "native vector env env-steps/s vs CartPole's vector env, N = 1 ... 16384"),
+    "vector-estimators": ("benchmarks.bench_vector_estimators", "vector CLOE/EKF wrappers: overhead, SyncVectorEnv ratio, scaling"),
 }
 
 

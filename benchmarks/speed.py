@@ -36,12 +36,10 @@ def _python_only_cloe(env: gym.Env) -> gym.Env:
     What remains is the wrapper's Python and its compiled observation (PE window, packing): the
     share of the wrapped step's cost that no estimator law can remove.
     """
-    from estimators.cloe_wrapper import CLOEWrapper, _one_row
+    from estimators.cloe_wrapper import CLOEWrapper
 
     class PythonOnly(CLOEWrapper):
         def _estimate(self, info):  # type: ignore[no-untyped-def]
-            for key, size in (("measurement", 4), ("applied_action", 2), ("reference", 4)):
-                _one_row(info, key, size)
             return self._observe(info, self._tau_at(info)[None], update_window=True)
 
     return PythonOnly(env, case="E")

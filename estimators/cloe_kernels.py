@@ -73,6 +73,7 @@ __all__ = [
     "BASES",
     "LAWS",
     "register_law",
+    "FUSED_STEPS",
     "filter_law_rows",
     "no_end_of_step",
 ]
@@ -621,6 +622,24 @@ def rpem_step_parallel(config, state, reset_times, z_next, tau_measurement_next,
     """:func:`rpem_row` for every row, rows spread over the cores (``prange``)."""
     for i in numba.prange(state.shape[0]):  # rows by index: a parfor cannot hand a record to its workers
         _rpem_row_of(config, state, i, reset_times, z_next, tau_measurement_next, x_d_next, tau_input_next, adapt)
+
+
+# ---- stages 2 and 3 in one call, for the configuration most steps run ----------------------
+@numba.njit(cache=True)
+def physical_rpem_step(config, state, s, follows_model, reset_times, z_next, tau_measurement_next, x_d_next, tau_input_next, adapt):
+    """:func:`physical_prediction` then :func:`rpem_step` (cases A and E with the default law) in
+    one compiled call: a call from Python costs about as much as a row's arithmetic, and a
+    single env pays it every step (:data:`FUSED_STEPS`)."""
+    cfg = config[0]
+    for i in range(state.shape[0]):
+        row = state[i]
+        prediction_row(physical_regressor_row, physical_model_rhs, physical_model_jacobian, cfg, row, s[i], follows_model)
+        rpem_row(cfg, row, reset_times, z_next[i], tau_measurement_next[i], x_d_next[i], tau_input_next[i], adapt)
+
+
+# (basis, law) -> the two stages fused; the estimator uses it for small batches. A pair without
+# an entry runs its stages one call each: the same numbers.
+FUSED_STEPS: Final = {("physical", "rpem"): physical_rpem_step}
 
 
 @dataclass(frozen=True)

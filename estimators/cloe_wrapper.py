@@ -234,7 +234,10 @@ class CLOEWrapper(EstimatorWrapper):
     def _estimate(self, info: dict) -> tuple[Any, int]:
         """Absorb one env step and build the observation; returns it and the divergence status."""
         est = self.estimator
-        z, u, x_d = (_one_row(info, key, size) for key, size in (("measurement", 4), ("applied_action", 2), ("reference", 4)))
+        z, u, x_d = info["measurement"], info["applied_action"], info["reference"]
+        if not (_is_row(z, 4) and _is_row(u, 2) and _is_row(x_d, 4)):  # not the env's own arrays
+            z, u, x_d = (_as_row(info, key, size) for key, size in (("measurement", 4), ("applied_action", 2), ("reference", 4)))
+        z, u, x_d = z[None], u[None], x_d[None]
         tau = self._tau_at(info)[None]
         est._advance(z, u, x_d, tau, self.training)  # the estimator's step (validated above)
         if est.record:
@@ -325,13 +328,17 @@ class CLOEWrapper(EstimatorWrapper):
 _NO_UNITS: Final = np.zeros(2)  # where tau is not on the input: written, never read
 
 
-def _one_row(info: dict, key: str, size: int) -> np.ndarray:
-    """``info[key]`` as a (1, size) float64 batch (a view for the env's own arrays)."""
-    value = info[key]
-    arr = value if type(value) is np.ndarray and value.dtype == np.float64 else np.asarray(value, dtype=np.float64)
+def _is_row(value: Any, size: int) -> bool:
+    """Whether ``value`` is already a float64 array of ``size`` entries (the env's own info arrays)."""
+    return type(value) is np.ndarray and value.dtype == np.float64 and value.shape == (size,)
+
+
+def _as_row(info: dict, key: str, size: int) -> np.ndarray:
+    """``info[key]`` as a float64 array of ``size`` entries, or a ValueError naming the key."""
+    arr = np.asarray(info[key], dtype=np.float64)
     if arr.shape != (size,):
         raise ValueError(f"info[{key!r}] must have {size} entries, got shape {arr.shape}")
-    return arr[None]
+    return arr
 
 
 @numba.njit(cache=True)
