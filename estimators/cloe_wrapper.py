@@ -11,6 +11,7 @@ import numba
 import numpy as np
 
 from estimators.cases import DEFAULT_LAW, get_case, make_estimator
+from estimators.cloe_kernels import physical_rpem_step
 from estimators.excitation import Excitation, get_excitation
 from estimators.pe_monitor import PEMonitor, window_add
 from estimators.wrapper_base import EstimatorWrapper, _divergence_reason, _pack_observation, env_noise_covariance
@@ -149,6 +150,8 @@ class CLOEWrapper(EstimatorWrapper):
         self._out_slices = (slice(0, 4), slice(4, 4 + p), slice(4 + p, 4 + 2 * p), slice(4 + 2 * p, 8 + 2 * p), 8 + 2 * p, slice(9 + 2 * p, None))
         # the gradient laws' theta_std is a pseudo-inverse of the information, computed in Python
         self._std_in_kernel: Final = estimator._law.covariance != "information"
+        # case E with the default law, the configuration most steps run: one compiled call a step
+        self._one_call: Final = estimator._fused is physical_rpem_step and estimator._source.kernel is None and estimator._chooser is None
 
     @staticmethod
     def _make_excitation(tau_site: str, dim: int, excitation: Any, kwargs: dict | None) -> Excitation:
@@ -238,6 +241,23 @@ class CLOEWrapper(EstimatorWrapper):
         if not (_is_row(z, 4) and _is_row(u, 2) and _is_row(x_d, 4)):  # not the env's own arrays
             z, u, x_d = (_as_row(info, key, size) for key, size in (("measurement", 4), ("applied_action", 2), ("reference", 4)))
         z, u, x_d = z[None], u[None], x_d[None]
+        if self._one_call:  # case E, default law: the step and the observation in one compiled call
+            obs, out = np.empty(self._n_obs, dtype=np.float32), np.empty(self._n_out)
+            table = self._tau_table
+            for _ in range(2):  # -1: tau's table does not reach this step (nothing changed): tabulate it
+                status = _case_e_rpem_step(
+                    est.config, est.state, est.reset_times, z, u, x_d, float(info["time"]), table._values, table._start,
+                    table.dt, self.training, self._pe.window_state, self._pe.scale, self._limits, self._tau_units,
+                    self._high, self._last_finite, obs, out,
+                )  # fmt: skip
+                if status >= 0:
+                    break
+                self._tau_at(info)
+            else:
+                raise RuntimeError(f"the excitation table does not reach t = {info['time']} s (info['time'])")
+            if est.record:
+                est._append(z, u)
+            return self._publish(info, obs, out), status
         tau = self._tau_at(info)[None]
         est._advance(z, u, x_d, tau, self.training)  # the estimator's step (validated above)
         if est.record:
@@ -339,6 +359,21 @@ def _as_row(info: dict, key: str, size: int) -> np.ndarray:
     if arr.shape != (size,):
         raise ValueError(f"info[{key!r}] must have {size} entries, got shape {arr.shape}")
     return arr
+
+
+@numba.njit(cache=True)
+def _case_e_rpem_step(config, state, reset_times, z, u, x_d, time, tau_table, table_start, dt, adapt, window, scale, limits, tau_units, high, last_finite, obs, out):
+    """Case E's estimator step (:func:`estimators.cloe_kernels.physical_rpem_step`, the applied
+    input as the basis input, tau on the input, read from its table at ``time``) and
+    :func:`_observe`, in one call: a compiled call from Python costs about what the step's
+    arithmetic does, and a single env pays it at every step. Returns :func:`_observe`'s status,
+    or -1 (nothing changed) when the table (from step ``table_start``) does not reach ``time``."""
+    k = int(math.floor(time / dt + 0.5)) - table_start  # the step index, as round(time / dt)
+    if not 0 <= k < tau_table.shape[0]:
+        return -1
+    tau = tau_table[k : k + 1]
+    physical_rpem_step(config, state, u, False, reset_times, z, np.zeros((1, 4)), x_d, tau, adapt)
+    return _observe(state, window, scale, True, tau[0], limits, tau_units, high, last_finite, obs, out)
 
 
 @numba.njit(cache=True)
