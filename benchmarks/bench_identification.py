@@ -34,11 +34,15 @@ cost (a search failure: ``exp(gap / 2)`` is the likelihood ratio).
 Usage::
 
     python -m benchmarks.bench_identification [--seeds 20] [--seconds 100] [--noise 0.1] [--quick]
+    python -m benchmarks.bench_identification --grid [--quick] [--out DIR] [--workers N] [--seeds K]
+
+``--grid`` runs issue #11's grid instead (:mod:`benchmarks.identification_grid`).
 """
 
 from __future__ import annotations
 
 import argparse
+import sys
 import time
 from typing import Any, Final, Sequence
 
@@ -445,14 +449,24 @@ def main(argv: list[str] | None = None) -> None:
     ----------
     argv : list of str, optional
         ``[--seeds N] [--seconds S] [--noise R] [--quick]`` (default ``sys.argv[1:]``);
-        ``--quick`` is 2 seeds of 20 s.
+        ``--quick`` is 2 seeds of 20 s. With ``--grid`` the arguments go to
+        :func:`benchmarks.identification_grid.main` instead (issue #11's grid: references x
+        noise levels x seeds, scored at 50 and 100 s; ``--quick``, ``--out DIR``, ``--workers N``,
+        ``--seeds K``).
     """
+    args_in = sys.argv[1:] if argv is None else list(argv)
+    if "--grid" in args_in:
+        from benchmarks import identification_grid
+
+        identification_grid.main(args_in)
+        return
     ap = argparse.ArgumentParser(description=(__doc__ or "").split("\n")[0])
+    ap.add_argument("--grid", action="store_true", help="issue #11's grid benchmark (see `--grid --help`)")
     ap.add_argument("--seeds", type=int, default=20, help="number of seeds (0 .. N-1), default 20")
     ap.add_argument("--seconds", type=float, default=100.0, help="episode length in s, default 100")
     ap.add_argument("--noise", type=float, default=NOISE_COV, help=f"R = NOISE I of the env, default {NOISE_COV}")
     ap.add_argument("--quick", action="store_true", help="2 seeds of 20 s")
-    args = ap.parse_args(argv)
+    args = ap.parse_args(args_in)
     n_seeds, seconds = (2, 20.0) if args.quick else (args.seeds, args.seconds)
     if n_seeds < 1 or not seconds > 0 or not args.noise > 0:
         ap.error(f"--seeds must be >= 1, --seconds and --noise > 0, got {n_seeds}, {seconds} and {args.noise}")

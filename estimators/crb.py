@@ -9,6 +9,9 @@ Contents
   per step, :meth:`~CRBAccumulator.crb_std` and :meth:`~CRBAccumulator.relative_crb_pct` at any time.
 - :func:`covariance_from_root` -- the (pseudo-)inverse of a Fisher matrix, from its square root,
   in relative coordinates.
+- :func:`identifiable_directions` -- the eigen-decomposition of a flight's relative Fisher
+  information of the model parameters (initial state marginalised): which combinations of the
+  parameters the data determine, and how well.
 - :class:`CRBResult`, :func:`check_noise_cov`.
 
 The measurement model is the environment's: ``z_k = x_k(Theta) + omega_k``, ``omega_k ~ N(0, R)``,
@@ -61,6 +64,7 @@ __all__ = [
     "cramer_rao_bound",
     "output_sensitivities",
     "covariance_from_root",
+    "identifiable_directions",
     "check_noise_cov",
 ]
 
@@ -421,6 +425,74 @@ def cramer_rao_bound(
         weak_directions=weak,
         n_samples=int(sens.shape[0]),
     )
+
+
+def identifiable_directions(
+    fisher: npt.ArrayLike,
+    theta: npt.ArrayLike = THETA_TRUE,
+    *,
+    rcond: float = 1e-13,
+) -> tuple[np.ndarray, np.ndarray]:
+    """Identifiable directions of the model parameters: eigenvectors of the relative Fisher information.
+
+    ``fisher`` is the information of ``[Theta (p), nuisance (q - p)]`` (e.g.
+    :attr:`CRBResult.fisher` with the initial state estimated, q = 26). The nuisance block is
+    marginalised by the Schur complement and the rest scaled by ``D = diag(|Theta_i|)``:
+
+    .. math::  \\mathcal I_\\Theta = I_{pp} - I_{pn} I_{nn}^{-1} I_{np}, \\qquad
+               D \\mathcal I_\\Theta D = V \\operatorname{diag}(\\lambda) V^\\top,       (1)
+
+    so that direction ``v_k`` (a unit vector of relative errors ``(theta_hat - Theta) / |Theta|``)
+    has the relative CRB 1-sigma ``1 / sqrt(lambda_k)``: ``inv(I_Theta)`` is the parameter block
+    of ``inv(fisher)``, and along ``v_k`` the CRB is diagonal. Eigenvalues below ``rcond`` times
+    the largest are taken as 0 (``inf`` sigma): on this model the relative spectrum spans ~14
+    decades, so the weakest directions are at the edge of double precision, while those under
+    30 % (``lambda > 11``) are exact to rounding.
+
+    Parameters
+    ----------
+    fisher : array_like of shape (q, q)
+        Symmetric Fisher information, q >= p (the first p rows and columns are ``Theta``).
+    theta : array_like of shape (p,)
+        The parameters of the scaling (``THETA_TRUE``); a zero entry is scaled by 1.
+    rcond : float, default 1e-13
+        Relative eigenvalue cut-off.
+
+    Returns
+    -------
+    rel_std : ndarray of shape (p,)
+        Relative CRB 1-sigma of each direction (a fraction; ``inf`` where unidentified), ascending.
+    directions : ndarray of shape (p, p)
+        The matching unit directions, columns, in relative coordinates.
+
+    Raises
+    ------
+    ValueError
+        If ``fisher`` is not square with at least ``p`` rows, or not finite.
+
+    Examples
+    --------
+    >>> import numpy as np
+    >>> s, v = identifiable_directions(np.diag([1e4, 4.0, 0.0]), [1.0, 1.0], rcond=1e-13)
+    >>> s.round(3).tolist(), np.abs(v[:, 0]).tolist()
+    ([0.01, 0.5], [1.0, 0.0])
+    """
+    F = np.asarray(fisher, dtype=np.float64)
+    th = np.asarray(theta, dtype=np.float64)
+    p = th.shape[0]
+    if th.ndim != 1 or F.ndim != 2 or F.shape[0] != F.shape[1] or F.shape[0] < p or not np.all(np.isfinite(F)):
+        raise ValueError(f"`fisher` must be a finite square array of at least ({p}, {p}) like `theta`, got shape {F.shape}")
+    F = 0.5 * (F + F.T)
+    marginal = F[:p, :p]
+    if F.shape[0] > p:  # (1): the information left on Theta once the nuisance is estimated too
+        marginal = marginal - F[:p, p:] @ np.linalg.pinv(F[p:, p:], hermitian=True) @ F[p:, :p]
+    scale = np.abs(th)
+    scale[scale == 0.0] = 1.0
+    lam, v = np.linalg.eigh(scale[:, None] * marginal * scale[None, :])  # (1), ascending
+    lam, v = lam[::-1], v[:, ::-1]  # largest information (smallest sigma) first
+    keep = lam > rcond * max(lam[0], 0.0)
+    rel_std = np.where(keep, 1.0 / np.sqrt(np.where(keep, lam, 1.0)), np.inf)
+    return rel_std, v
 
 
 class CRBAccumulator:

@@ -1,0 +1,239 @@
+"""Tests of the identification grid (issue #11): the scoring functions on hand-made cases with a
+known answer, the identifiable directions against the inverse of the Fisher matrix, the CRB's data
+alignment, the per-cell aggregation, and the ``--quick`` grid (CSV, report, resume)."""
+
+import re
+
+import numpy as np
+import pytest
+
+from benchmarks import bench_identification as bi
+from benchmarks import identification_grid as grid
+from benchmarks.harness import run_episode
+from estimators import CLOEWrapper
+from estimators.crb import identifiable_directions
+from estimators.metrics import GAUSSIAN_COVERAGE, calibration_within_std, determined_within_crb, directions_within_crb
+from f16_env.model import THETA_TRUE
+
+P = THETA_TRUE.shape[0]
+
+
+# ---- scoring functions ---------------------------------------------------------------------------
+def test_calibration_of_a_hand_made_estimate():
+    crb = np.where(np.arange(P) < 12, 0.1, 0.5) * np.abs(THETA_TRUE)  # 12 determined (10 %), 10 not (50 %)
+    std = 2.0 * crb
+    k = np.array([0.5, 0.5, 0.5, 1.4, 1.4, 1.4, 2.5, 2.5, 2.5, 3.5, 3.5, 3.5] + [10.0] * 10)  # errors in theta_std
+    sign = np.where(np.arange(P) % 2 == 0, 1.0, -1.0)
+    theta_hat = THETA_TRUE + sign * k * std
+    cal = calibration_within_std(theta_hat, std, crb, THETA_TRUE)
+    assert cal["n_determined"] == 12
+    assert cal["n_within"] == (3, 6, 9)  # the undetermined ones, far outside, do not count
+    assert cal["within"] == pytest.approx((0.25, 0.5, 0.75))
+    assert cal["std_over_crb_median"] == pytest.approx(2.0)
+    # in CRB-sigma the same errors are 1, 2.8, 5, 7: within 3 CRB-sigma 6 of 12
+    det = determined_within_crb(theta_hat, crb, THETA_TRUE)
+    assert det["n_determined"] == 12 and det["within_3crb"] == pytest.approx(0.5)
+    none = calibration_within_std(theta_hat, std, np.full(P, np.inf), THETA_TRUE)
+    assert none["n_determined"] == 0 and all(np.isnan(none["within"])) and np.isnan(none["std_over_crb_median"])
+
+
+def test_calibration_of_gaussian_draws_is_68_95_99_7():
+    rng = np.random.default_rng(0)
+    std = 0.05 * np.abs(THETA_TRUE)
+    counts, n = np.zeros(3), 0
+    for _ in range(2000):  # 44000 draws: the binomial sd of a fraction is <= 0.0024
+        theta_hat = THETA_TRUE + std * rng.standard_normal(P)
+        cal = calibration_within_std(theta_hat, std, std, THETA_TRUE)
+        counts += cal["n_within"]
+        n += cal["n_determined"]
+        assert cal["std_over_crb_median"] == pytest.approx(1.0)
+    assert n == 2000 * P
+    np.testing.assert_allclose(counts / n, GAUSSIAN_COVERAGE, atol=0.008)
+    lo, hi = zip(*grid.CALIBRATION_BANDS)
+    assert np.all(counts / n >= lo) and np.all(counts / n <= hi)  # a calibrated estimate meets the issue's bands
+
+
+def test_calibration_rejects_bad_shapes():
+    with pytest.raises(ValueError, match="`theta_std` must have the shape of `theta_true`"):
+        calibration_within_std(THETA_TRUE, np.ones(3), np.ones(P), THETA_TRUE)
+    with pytest.raises(ValueError, match="`theta_true` must be a finite 1-D array with no zero entry"):
+        calibration_within_std(THETA_TRUE, np.ones(P), np.ones(P), np.zeros(P))
+
+
+def _fisher_with_nuisance(rng, p=5, n=2):
+    a = rng.standard_normal((40, p + n)) * np.array([30.0, 10.0, 3.0, 0.5, 0.01, 5.0, 5.0])
+    return a.T @ a
+
+
+def test_identifiable_directions_are_the_eigenvectors_of_the_marginal_crb():
+    rng = np.random.default_rng(1)
+    theta = np.array([2.0, -0.5, 1.0, 3.0, -4.0])
+    fisher = _fisher_with_nuisance(rng)
+    rel_std, v = identifiable_directions(fisher, theta)
+    # independently: the parameter block of inv(fisher), in relative coordinates
+    cov = np.linalg.inv(fisher)[:5, :5] / np.outer(np.abs(theta), np.abs(theta))
+    np.testing.assert_allclose(rel_std, np.sqrt(np.sort(np.linalg.eigvalsh(cov))), rtol=1e-9)
+    np.testing.assert_allclose(v.T @ cov @ v, np.diag(rel_std**2), atol=1e-12 * rel_std.max() ** 2)
+    np.testing.assert_allclose(v.T @ v, np.eye(5), atol=1e-12)
+    assert np.all(np.diff(rel_std) >= 0)
+    # a parameter the data never see: an unidentified direction (inf), along its axis
+    f = np.zeros((7, 7))
+    f[:4, :4] = fisher[:4, :4]
+    f[5:, 5:] = np.eye(2)
+    s, d = identifiable_directions(f, theta)
+    assert np.isinf(s[-1]) and np.all(np.isfinite(s[:-1])) and abs(d[4, -1]) == pytest.approx(1.0)
+    with pytest.raises(ValueError, match="`fisher` must be a finite square array"):
+        identifiable_directions(np.eye(3), theta)
+
+
+def test_directions_within_crb_counts_the_projected_error():
+    rng = np.random.default_rng(2)
+    q, _ = np.linalg.qr(rng.standard_normal((4, 4)))
+    s = np.array([0.01, 0.1, 0.25, 0.5])  # three determined directions (< 30 %)
+    true = np.array([1.0, -2.0, 0.5, 4.0])
+    for k, expected in (([2.9, -2.9, 2.9, 100.0], 1.0), ([3.1, 2.9, -2.9, 0.0], 2 / 3), ([3.1, 3.1, 3.1, 0.0], 0.0)):
+        rel_err = q @ (np.array(k) * s)  # known projections k_j s_j on the directions
+        theta_hat = true + rel_err * np.abs(true)
+        r = directions_within_crb(theta_hat, true, s, q)
+        assert r["n_directions"] == 3 and r["within"] == pytest.approx(expected)
+    with pytest.raises(ValueError, match="`directions` must have shape"):
+        directions_within_crb(true, true, s, q[:, :3])
+
+
+# ---- the flight's CRB and score ----------------------------------------------------------------
+@pytest.fixture(scope="module")
+def short_flight():
+    return run_episode(lambda env: CLOEWrapper(env, case="E"), env_kwargs={"noise_cov": 0.1}, seed=3, seconds=8.0)
+
+
+def test_crb_up_to_uses_the_data_up_to_k(short_flight):
+    ep = short_flight
+    n = ep.n_steps
+    # bench_identification's CRB uses x_0 .. x_{T-1}: the same as the data up to entry T - 1
+    np.testing.assert_allclose(grid.crb_up_to(ep, n - 1, noise_cov=0.1).std, bi.crb_of_episode(ep, noise_cov=0.1).std, rtol=1e-10)
+    assert grid.crb_up_to(ep, n, noise_cov=0.1).n_samples == n + 1
+    early, late = grid.crb_up_to(ep, n // 2, noise_cov=0.1), grid.crb_up_to(ep, n, noise_cov=0.1)
+    assert np.all(late.std[:P] <= early.std[:P] * (1 + 1e-9))  # more data, no wider bound
+    with pytest.raises(ValueError, match=r"`k` must be in \[1, 800\]"):
+        grid.crb_up_to(ep, n + 1, noise_cov=0.1)
+
+
+def test_score_at_agrees_with_the_metrics(short_flight):
+    ep = short_flight
+    k = ep.n_steps
+    crb = grid.crb_up_to(ep, k, noise_cov=0.1)
+    s = grid.score_at(ep, k, crb)
+    det = determined_within_crb(ep.theta_hat[k], crb.std[:P], THETA_TRUE)
+    assert s["n_determined"] == det["n_determined"] >= 1
+    assert s["frac_3crb"] == det["within_3crb"] == s["n_within_3crb"] / s["n_determined"]
+    cal = calibration_within_std(ep.theta_hat[k], ep.theta_std[k], crb.std[:P], THETA_TRUE)
+    assert (s["n_within_1std"], s["n_within_2std"], s["n_within_3std"]) == cal["n_within"]
+    assert 0 <= s["n_dir_within_3"] <= s["n_directions"] <= P
+    assert np.isnan(s["t_conv_3crb_s"]) or 0.0 <= s["t_conv_3crb_s"] <= ep.time[k]
+    np.testing.assert_array_equal(s["theta_hat"], ep.theta_hat[k])
+
+
+def test_reference_kwargs_and_bad_times():
+    draws = [grid.reference_kwargs("sine", s) for s in range(10)]
+    assert draws == [grid.reference_kwargs("sine", s) for s in range(10)]  # seeded
+    assert all(0.1 <= d["frequency"] <= 0.3 and 0.3 <= d["amplitude"] <= 1.0 for d in draws)
+    assert len({d["frequency"] for d in draws}) == 10
+    assert grid.reference_kwargs("doublet", 4) == {}
+    with pytest.raises(ValueError, match="`score_times` must be in"):
+        grid.fly_run("square", 0.1, 0, seconds=1.0, score_times=(2.0,))
+
+
+# ---- aggregation ----------------------------------------------------------------------------------
+def _row(frac, *, lost=False, scored=True, n_det=10, within=(7, 9, 10), tight_ok=True, ratio=1.0, t_s=100.0, n_steps=10000):
+    crb = np.where(np.arange(P) < n_det, 0.1, 0.5) * np.abs(THETA_TRUE)
+    return {
+        "reference": "square", "noise_cov": 0.1, "seed": 0, "seconds": 100.0, "t_s": t_s, "lost": lost, "scored": scored, "n_steps": n_steps,
+        "n_determined": n_det if scored else 0, "n_tight": 1 if scored else 0, "frac_3crb": frac, "tight_ok": tight_ok, "n_within_1std": within[0],
+        "n_within_2std": within[1], "n_within_3std": within[2], "std_over_crb": ratio, "n_directions": 4, "n_dir_within_3": 3,
+        "t_conv_tight_s": 30.0, "t_conv_3crb_s": float("nan"), "n_guard": 0, "crb_median_pct": 40.0, "step_max_us": 300.0,
+        "code": "abc", "step_p999_us": 200.0, "step_median_us": 100.0, "step_cpu_max_us": 250.0, "step_cpu_p999_us": 150.0, "theta_std": ratio * crb, "crb_std": crb,
+    }  # fmt: skip
+
+
+def test_cell_summary_pools_and_counts_lost_flights_as_failures():
+    rows = [_row(1.0), _row(0.9, ratio=2.0), _row(0.5), _row(float("nan"), lost=True, scored=False, within=(0, 0, 0), n_steps=5000),
+            _row(0.95, lost=True)]  # lost at the last step: scored, but fails  # fmt: skip
+    s = grid.cell_summary(rows)
+    assert s["runs"] == 5 and s["n_pass"] == 2 and s["pass_fraction"] == pytest.approx(0.4)
+    assert s["median_frac"] == pytest.approx(0.925)  # over the 4 scored rows
+    assert s["calibration"] == pytest.approx((28 / 40, 36 / 40, 40 / 40))
+    assert s["std_over_crb"] == pytest.approx(1.0)  # 30 ratios of 1, 10 of 2
+    assert s["n_tight_ok"] == 3 and s["lost"] == 2 and s["dir_within"] == pytest.approx(0.75)
+    assert s["never_crit"] == 4 and s["t_conv_tight"] == pytest.approx(30.0) and s["never_tight"] == 0 and s["with_tight"] == 4
+    lines = grid.grid_verdicts(rows, t_s=100.0, n_planned=10)
+    assert "partial grid" in lines[0]
+    assert re.search(r"in >= 90 % of all runs: \*\*not met\*\* \(2/5 = 0.40", lines[1])
+    assert "**met** (0.700 / 0.900 / 1.000" in lines[4]
+    assert "no lost flight: **not met** (2/5" in lines[7]
+    assert "no env step over 1 ms, wall time: **met** (max 300 us" in lines[8] and "CPU time (without the time the process was descheduled): **met** (max 250 us" in lines[8]
+
+
+# ---- the quick grid --------------------------------------------------------------------------------
+def test_quick_grid_writes_csv_and_report_and_resumes(tmp_path, capsys):
+    out = tmp_path / "grid"
+    bi.main(["--grid", "--quick", "--out", str(out)])
+    log = capsys.readouterr().out
+    assert "0 of 2 runs already" in log and "[2/2]" in log
+    rows = grid.read_rows(out / "grid.csv")
+    assert len(rows) == 4  # square and sine x 1 noise x 1 seed x 2 scoring times
+    assert {(r["reference"], r["t_s"]) for r in rows} == {(a, t) for a in ("square", "sine") for t in (2.5, 5.0)}
+    for r in rows:
+        assert r["scored"] and not r["lost"] and r["n_steps"] == 500 and r["theta_hat"].shape == (P,)
+        assert r["step_max_us"] >= r["step_p999_us"] >= r["step_median_us"] > 0
+        assert r["step_cpu_max_us"] >= r["step_cpu_p999_us"] > 0
+        recomputed = determined_within_crb(r["theta_hat"], r["crb_std"], THETA_TRUE)
+        assert recomputed["n_determined"] == r["n_determined"]
+    assert rows[-1]["reference_kwargs"].startswith("frequency=")
+    report = (out / "report.md").read_text()
+    assert report.count("| square | 0.1 | 1 |") == 2 and report.count("| sine | 0.1 | 1 |") == 2
+    assert "Runs finished: 2/2" in report and "## Verdicts" in report
+    assert len(re.findall(r"\*\*(?:met|not met)\*\*", report)) == 8
+
+    (out / "report.md").unlink()
+    bi.main(["--grid", "--quick", "--out", str(out), "--report-only"])  # the report again, from the CSV alone
+    tables = lambda text: [line for line in text.splitlines() if line.startswith("|")]  # noqa: E731
+    assert tables((out / "report.md").read_text()) == tables(report)
+    capsys.readouterr()
+
+    before = (out / "grid.csv").read_bytes()
+    bi.main(["--grid", "--quick", "--out", str(out)])
+    assert "2 of 2 runs already" in capsys.readouterr().out
+    assert (out / "grid.csv").read_bytes() == before  # nothing flown again
+
+    # a run cut short: one of its rows and a torn line; the re-run flies that run only
+    lines = before.decode().splitlines(keepends=True)
+    sine_rows = [i for i, line in enumerate(lines) if line.startswith("sine,")]
+    kept = [line for i, line in enumerate(lines) if i != sine_rows[-1]]
+    (out / "grid.csv").write_text("".join(kept) + "sine,0.1,0,5.0,5.0,freq")
+    assert len(grid.read_rows(out / "grid.csv")) == 3
+    bi.main(["--grid", "--quick", "--out", str(out)])
+    assert "1 of 2 runs already" in capsys.readouterr().out
+    again = grid.read_rows(out / "grid.csv")
+    assert len(again) == 4
+    square = [r for r in again if r["reference"] == "square"]
+    assert [r["flight_wall_s"] for r in square] == [r["flight_wall_s"] for r in rows if r["reference"] == "square"]
+
+
+def test_a_lost_flight_is_scored_until_it_ends(monkeypatch):
+    import dataclasses
+
+    real = grid.run_episode
+
+    def lost_after_1s(make, *, env_kwargs, seed, seconds):  # the aircraft "leaves the envelope" at 1 s
+        ep = real(make, env_kwargs=env_kwargs, seed=seed, seconds=1.0)
+        return dataclasses.replace(ep, terminated=True, reason="test: |beta| > 1 rad")
+
+    monkeypatch.setattr(grid, "run_episode", lost_after_1s)
+    early, end = grid.fly_run("doublet", 0.5, 1, seconds=2.0, score_times=(0.5, 2.0))
+    assert early["lost"] and end["lost"] and early["n_steps"] == end["n_steps"] == 100
+    assert early["scored"] and early["n_guard"] >= 0 and np.all(np.isfinite(early["crb_std"]))
+    assert not end["scored"] and np.isnan(end["frac_3crb"]) and end["n_determined"] == 0 and np.all(np.isnan(end["theta_hat"]))
+    assert end["step_max_us"] > 0 and end["reason"] == "test: |beta| > 1 rad"
+    s = grid.cell_summary([end])
+    assert s["runs"] == 1 and s["n_pass"] == 0 and s["lost"] == 1 and s["n_tight_ok"] == 0
+    assert grid.cell_summary([early])["lost"] == 0  # lost after 0.5 s: scored there, not lost by then
