@@ -13,7 +13,7 @@ import numpy as np
 from estimators.cases import DEFAULT_LAW, get_case, make_estimator
 from estimators.cloe_kernels import physical_rpem_step
 from estimators.excitation import Excitation, get_excitation
-from estimators.pe_monitor import PEMonitor, window_add
+from estimators.pe_monitor import PEMonitor, window_add_finite
 from estimators.wrapper_base import EstimatorWrapper, _divergence_reason, _pack_observation, env_noise_covariance
 from f16_env.references import TabulatedSignal
 
@@ -378,23 +378,25 @@ def _case_e_rpem_step(config, state, reset_times, z, u, x_d, time, tau_table, ta
 
 @numba.njit(cache=True)
 def _observe(state, window, scale, update_window, tau, limits, tau_units, high, last_finite, obs, out):
-    """The PE window, ``tau`` in action units, ``obs`` (float32, clipped to the box) and ``out``.
+    """The PE window (eq. 49; a non-finite regressor is skipped) and :func:`observe_row` of the
+    wrapper's one row."""
+    if update_window:
+        window_add_finite(window[0], state[0].phi, scale)
+    return observe_row(state[0], window[0], tau, limits, tau_units, high, last_finite, obs, out)
 
-    ``out`` (a fresh array per step, its slices become the info entries) is ``[x_hat (4),
-    theta_hat (p), theta_std (p), error (4), pe_level (1), tau (m)]``; ``last_finite`` holds the
-    last finite ``[x_hat, theta_hat]``. Returns 0, or 1 (2) when ``x_hat`` (``theta_hat``) was
-    not finite: the last finite one is returned instead.
+
+@numba.njit(cache=True)
+def observe_row(row, window_row, tau, limits, tau_units, high, last_finite, obs, out):
+    """One row's ``tau`` in action units, ``obs`` (float32, clipped to the box) and ``out``.
+
+    ``row`` is a record of the estimator's state, ``window_row`` of its PE window. ``out`` (its
+    slices become the info entries) is ``[x_hat (4), theta_hat (p), theta_std (p), error (4),
+    pe_level (1), tau (m)]``; ``last_finite`` holds the last finite ``[x_hat, theta_hat]``.
+    Returns 0, or 1 (2) when ``x_hat`` (``theta_hat``) was not finite: the last finite one is
+    returned instead. Shared by :class:`CLOEWrapper` and
+    :class:`estimators.vector_cloe.CLOEVectorWrapper` (one call per row).
     """
-    row = state[0]
     p = row.theta.shape[0]
-    if update_window:  # (49); a non-finite regressor is skipped
-        finite = True
-        for k in range(p):
-            for j in range(4):
-                if not math.isfinite(row.phi[k, j]):
-                    finite = False
-        if finite:
-            window_add(window[0], row.phi, scale)
     for j in range(2):  # eq. (48): tau is added to the next action, in action units
         tau_units[j] = tau[j] / limits[j] if tau.shape[0] == 2 else 0.0
     for j in range(4):
@@ -418,7 +420,7 @@ def _observe(state, window, scale, update_window, tau, limits, tau_units, high, 
         out[4 + p + k] = min(math.sqrt(max(row.P[off + k, off + k], 0.0)), 1e6)
     for j in range(4):
         out[4 + 2 * p + j] = row.e[j]
-    out[8 + 2 * p] = window[0].sum
+    out[8 + 2 * p] = window_row.sum
     for j in range(tau.shape[0]):
         out[9 + 2 * p + j] = tau[j]
     _pack_observation(out[0:4], row.x_d, out[4 : 4 + p], high, obs)  # finite by now

@@ -45,6 +45,7 @@ __all__ = [
     "weighted_pe_integrand",
     "window_dtype",
     "window_add",
+    "window_add_finite",
     "window_update",
     "PEMonitor",
     "theorem1_parameter_bound",
@@ -136,6 +137,18 @@ def window_add(row, pi, scale):
     if row.count >= n_window:
         row.min = min(row.min, row.sum)
         row.max = max(row.max, row.sum)
+
+
+@numba.njit(cache=True)
+def window_add_finite(row, pi, scale):
+    """:func:`window_add` if every entry of ``pi`` is finite (a wrapper's step: a non-finite
+    regressor is skipped, the window unchanged); True if it was added."""
+    for i in range(pi.shape[0]):
+        for j in range(pi.shape[1]):
+            if not math.isfinite(pi[i, j]):
+                return False
+    window_add(row, pi, scale)
+    return True
 
 
 @numba.njit(cache=True)

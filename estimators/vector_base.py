@@ -37,7 +37,6 @@ from __future__ import annotations
 
 from typing import Any, Final
 
-import warnings
 
 import gymnasium as gym
 import numba
@@ -47,9 +46,9 @@ from gymnasium import spaces
 from gymnasium.vector import AutoresetMode, VectorEnv, VectorWrapper
 from gymnasium.vector.utils import batch_space
 
-from estimators.wrapper_base import OBSERVATION_MODES, _pack_observation
+from estimators.wrapper_base import OBSERVATION_MODES, _pack_observation, split_reset_options
 
-__all__ = ["EstimatorVectorWrapper", "AUTORESET_MODES", "vector_env_config", "noise_floor"]
+__all__ = ["EstimatorVectorWrapper", "AUTORESET_MODES", "vector_env_config"]
 
 Array = npt.NDArray[np.float64]
 Mask = npt.NDArray[np.bool_]
@@ -84,34 +83,6 @@ def vector_env_config(envs: VectorEnv) -> Any:
         if not hasattr(config, attribute):
             raise ValueError(f"`envs` must be the native F16Lateral-v0 vector env (its config has no `{attribute}`), got {envs.unwrapped}")
     return config
-
-
-def noise_floor(r: np.ndarray, *, floor: float, estimator: str) -> np.ndarray:
-    """``r`` made positive definite for an estimator that needs R^-1 (``floor * I`` added, with a warning).
-
-    Parameters
-    ----------
-    r : array of shape (4, 4)
-        The env's ``noise_cov``.
-    floor : float
-        Added to the diagonal when ``r`` is singular.
-    estimator : str
-        Name used in the warning.
-
-    Returns
-    -------
-    array of shape (4, 4)
-    """
-    r = np.asarray(r, dtype=np.float64)
-    eig_min = float(np.linalg.eigvalsh(r).min())
-    if eig_min <= 0.0:
-        warnings.warn(
-            f"the env's noise_cov is singular (smallest eigenvalue {eig_min:.3g}); the {estimator} assumes R = noise_cov + {floor:g} I",
-            UserWarning,
-            stacklevel=3,
-        )
-        r = r + floor * np.eye(r.shape[0])
-    return r
 
 
 class EstimatorVectorWrapper(VectorWrapper, gym.utils.RecordConstructorArgs):
@@ -233,16 +204,11 @@ class EstimatorVectorWrapper(VectorWrapper, gym.utils.RecordConstructorArgs):
         ValueError
             If ``options["estimator_state"]`` is given to a wrapper without a ``load`` method.
         """
-        options = dict(options or {})
-        reset_parameters = bool(options.pop("reset_estimator", False)) or seed is not None
-        state_path = options.pop("estimator_state", None)
-        load = getattr(self, "load", None)
-        if state_path is not None and load is None:
-            raise ValueError(f"`options['estimator_state']`: {type(self).__name__} has no learned state to load")
-        _, info = self.env.reset(seed=seed, options=options or None)
+        options, reset_parameters, state_path = split_reset_options(self, seed, options)
+        _, info = self.env.reset(seed=seed, options=options)
         self._reset_rows(info, self._all, reset_parameters=reset_parameters)
         if state_path is not None:
-            load(state_path)
+            self.load(state_path)
         self._autoreset[:] = False
         self._observe(info, self._all, self._obs)
         self._publish(info, self._all)

@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import math
 import os
 from typing import Any, Final
 
@@ -12,12 +11,12 @@ import numpy.typing as npt
 from gymnasium.vector import VectorEnv
 
 from estimators.cases import DEFAULT_LAW, get_case, make_estimator
-from estimators.cloe_wrapper import CLOEWrapper
+from estimators.cloe_wrapper import CLOEWrapper, observe_row
 from estimators.excitation import Excitation
-from estimators.pe_monitor import PEMonitor, window_add
-from estimators.vector_base import EstimatorVectorWrapper, Mask, noise_floor, vector_env_config
+from estimators.pe_monitor import PEMonitor, window_add_finite
+from estimators.vector_base import EstimatorVectorWrapper, Mask, vector_env_config
+from estimators.wrapper_base import noise_floor
 from estimators.vector_excitation import ExcitationRows
-from estimators.wrapper_base import _pack_observation
 
 __all__ = ["CLOEVectorWrapper"]
 
@@ -176,7 +175,7 @@ class CLOEVectorWrapper(EstimatorVectorWrapper):
     def _observe(self, info: dict, rows: Mask, obs: np.ndarray) -> None:
         """The observation and the info entries of ``rows``, in one compiled call (eq. 25, 49)."""
         tau = self._tau_rows.at(self._steps(info))
-        _observe_rows(self.estimator.state, self._pe.window_state, rows, tau, self._limits, self._tau_on_input,
+        _observe_rows(self.estimator.state, self._pe.window_state, rows, tau, self._limits,
                       self._high, self._last_finite, self._status, obs, self._out, self._tau_units)  # fmt: skip
         if not self._std_in_kernel:
             p = self.n_params
@@ -217,57 +216,13 @@ class CLOEVectorWrapper(EstimatorVectorWrapper):
 def _window_rows(state, window, scale, skip):
     """The PE window of eq. (49) of every row but ``skip``; a non-finite regressor is skipped."""
     for i in range(state.shape[0]):
-        if skip[i]:
-            continue
-        phi = state[i].phi
-        finite = True
-        for k in range(phi.shape[0]):
-            for j in range(phi.shape[1]):
-                if not math.isfinite(phi[k, j]):
-                    finite = False
-        if finite:
-            window_add(window[i], phi, scale)
+        if not skip[i]:
+            window_add_finite(window[i], state[i].phi, scale)
 
 
 @numba.njit(cache=True)
-def _observe_rows(state, window, rows, tau, limits, tau_on_input, high, last_finite, status, obs, out, tau_units):
-    """:func:`estimators.cloe_wrapper._observe` row by row (without its window update).
-
-    ``out[i]`` is ``[x_hat (4), theta_hat (p), theta_std (p), error (4), pe_level (1), tau (m)]``;
-    ``last_finite[i]`` the row's last finite ``[x_hat, theta_hat]``; ``status[i]`` 0, or 1 (2)
-    when the row's ``x_hat`` (``theta_hat``) was not finite.
-    """
+def _observe_rows(state, window, rows, tau, limits, high, last_finite, status, obs, out, tau_units):
+    """:func:`estimators.cloe_wrapper.observe_row` for the rows in ``rows``; ``status[i]`` its status."""
     for i in range(state.shape[0]):
-        if not rows[i]:
-            continue
-        row = state[i]
-        o = out[i]
-        p = row.theta.shape[0]
-        for j in range(2):  # eq. (48): tau is added to the next action, in action units
-            tau_units[i, j] = tau[i, j] / limits[j] if tau_on_input else 0.0
-        for j in range(4):
-            o[j] = row.y[j] - row.tau_measurement[j]  # (25)
-        for k in range(p):
-            o[4 + k] = row.theta[k]
-        bad_x = bad_theta = False
-        for j in range(4):
-            if not math.isfinite(o[j]):
-                bad_x = True
-        for k in range(p):
-            if not math.isfinite(o[4 + k]):
-                bad_theta = True
-        for k in range(4 + p):  # keep the last finite estimate
-            if (bad_x and k < 4) or (bad_theta and k >= 4):
-                o[k] = last_finite[i, k]
-            last_finite[i, k] = o[k]
-        q = row.P.shape[0]
-        off = q - p
-        for k in range(p):  # sqrt(diag(P_Theta)), capped as CLOEEstimator.theta_std
-            o[4 + p + k] = min(math.sqrt(max(row.P[off + k, off + k], 0.0)), 1e6)
-        for j in range(4):
-            o[4 + 2 * p + j] = row.e[j]
-        o[8 + 2 * p] = window[i].sum
-        for j in range(tau.shape[1]):
-            o[9 + 2 * p + j] = tau[i, j]
-        _pack_observation(o[0:4], row.x_d, o[4 : 4 + p], high, obs[i])
-        status[i] = 1 if bad_x else (2 if bad_theta else 0)
+        if rows[i]:
+            status[i] = observe_row(state[i], window[i], tau[i], limits, tau_units[i], high, last_finite[i], obs[i], out[i])

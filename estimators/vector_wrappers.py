@@ -26,7 +26,8 @@ from gymnasium.vector import VectorEnv
 from estimators.ekf_models import MODELS, ModelName, make_f16_ekf
 from estimators.kalman import BatchEKF, FilterDivergenceError
 from estimators.lowpass import LowPassFilter
-from estimators.vector_base import EstimatorVectorWrapper, Mask, noise_floor, vector_env_config
+from estimators.vector_base import EstimatorVectorWrapper, Mask, vector_env_config
+from estimators.wrapper_base import noise_floor
 from estimators.vector_cloe import CLOEVectorWrapper
 from f16_env.model import K_SEED, N_STATE, N_THETA
 

@@ -26,9 +26,10 @@ from typing import Any, Final
 import gymnasium as gym
 import numba
 import numpy as np
+import numpy.typing as npt
 from gymnasium import spaces
 
-__all__ = ["EstimatorWrapper", "OBSERVATION_MODES", "env_noise_covariance"]
+__all__ = ["EstimatorWrapper", "OBSERVATION_MODES", "env_noise_covariance", "noise_floor", "split_reset_options"]
 
 OBSERVATION_MODES: Final = ("dict", "flat")
 _N_STATE: Final = 4
@@ -38,7 +39,7 @@ def env_noise_covariance(env: gym.Env, *, floor: float, estimator: str) -> np.nd
     """The env's measurement covariance R, made positive definite for an estimator that needs R^-1.
 
     A noise-free (or singular) ``noise_cov`` gets ``floor * I`` added, with a warning that names
-    the estimator and the floor.
+    the estimator and the floor (:func:`noise_floor`).
 
     Parameters
     ----------
@@ -53,16 +54,37 @@ def env_noise_covariance(env: gym.Env, *, floor: float, estimator: str) -> np.nd
     -------
     array of shape (4, 4)
     """
-    r = np.asarray(env.unwrapped.noise_cov, dtype=np.float64)  # type: ignore[attr-defined]
+    return noise_floor(env.unwrapped.noise_cov, floor=floor, estimator=estimator, stacklevel=4)  # type: ignore[attr-defined]
+
+
+def noise_floor(r: npt.ArrayLike, *, floor: float, estimator: str, stacklevel: int = 3) -> np.ndarray:
+    """``r`` made positive definite for an estimator that needs R^-1 (``floor * I`` added, with a warning).
+
+    Parameters
+    ----------
+    r : array of shape (4, 4)
+        The env's ``noise_cov`` (of a single or a vector env).
+    floor : float
+        Added to the diagonal when ``r`` is singular.
+    estimator : str
+        Name used in the warning.
+    stacklevel : int
+        Of the warning: the caller of the wrapper's constructor.
+
+    Returns
+    -------
+    array of shape (4, 4)
+    """
+    r = np.asarray(r, dtype=np.float64)
     eig_min = float(np.linalg.eigvalsh(r).min())
     if eig_min <= 0.0:
         warnings.warn(
             f"the env's noise_cov is singular (smallest eigenvalue {eig_min:.3g}); "
             f"the {estimator} assumes R = noise_cov + {floor:g} I",
             UserWarning,
-            stacklevel=3,
+            stacklevel=stacklevel,
         )
-        r = r + floor * np.eye(_N_STATE)
+        r = r + floor * np.eye(r.shape[0])
     return r
 
 
@@ -164,16 +186,11 @@ class EstimatorWrapper(gym.Wrapper, gym.utils.RecordConstructorArgs):
         ValueError
             If ``options["estimator_state"]`` is given to a wrapper without a ``load`` method.
         """
-        options = dict(options or {})
-        reset_parameters = bool(options.pop("reset_estimator", False)) or seed is not None
-        state_path = options.pop("estimator_state", None)
-        load = getattr(self, "load", None)
-        if state_path is not None and load is None:
-            raise ValueError(f"`options['estimator_state']`: {type(self).__name__} has no learned state to load")
-        obs, info = self.env.reset(seed=seed, options=options or None)
+        options, reset_parameters, state_path = split_reset_options(self, seed, options)
+        obs, info = self.env.reset(seed=seed, options=options)
         self._reset_estimator(info, reset_parameters=reset_parameters)
         if state_path is not None:
-            load(state_path)
+            self.load(state_path)
         self._reference = np.asarray(info["reference"], dtype=float)
         return self._finish(info)[0], info
 
@@ -218,6 +235,40 @@ class EstimatorWrapper(gym.Wrapper, gym.utils.RecordConstructorArgs):
         if self.n_params:
             out["theta_hat"] = obs[2 * _N_STATE :]
         return out
+
+
+def split_reset_options(wrapper: Any, seed: int | None, options: dict | None) -> tuple[dict | None, bool, Any]:
+    """The estimator's own ``reset`` options, taken out of ``options`` (single and vector wrappers).
+
+    Parameters
+    ----------
+    wrapper : object
+        The estimator wrapper (its ``load``, if any, reads ``options["estimator_state"]``).
+    seed : int or None
+        The reset's seed: a seeded reset restarts the parameters too.
+    options : dict or None
+        The reset's options.
+
+    Returns
+    -------
+    env_options : dict or None
+        The options left for the env.
+    reset_parameters : bool
+        ``options["reset_estimator"]`` or a seeded reset.
+    state_path : path or None
+        ``options["estimator_state"]``, to ``load`` after the reset.
+
+    Raises
+    ------
+    ValueError
+        If ``options["estimator_state"]`` is given to a wrapper without a ``load`` method.
+    """
+    options = dict(options or {})
+    reset_parameters = bool(options.pop("reset_estimator", False)) or seed is not None
+    state_path = options.pop("estimator_state", None)
+    if state_path is not None and getattr(wrapper, "load", None) is None:
+        raise ValueError(f"`options['estimator_state']`: {type(wrapper).__name__} has no learned state to load")
+    return options or None, reset_parameters, state_path
 
 
 def _divergence_reason(status: int) -> str:
