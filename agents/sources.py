@@ -17,6 +17,7 @@ which looks hyper-parameters up by env id) build it the same way.
 | ``cloe`` | ``[x_hat, x_d]`` (8) | :class:`~estimators.CLOEWrapper` case E, default excitation tau |
 | ``cloe_notau`` | ``[x_hat, x_d]`` (8) | the same with ``excitation="none"`` |
 | ``cloe_theta`` | ``[x_hat, x_d, theta_hat]`` (30) | :class:`~estimators.CLOEWrapper` case E |
+| ``cloe_global`` | ``[x_hat, x_d, theta_hat]`` (30) | :class:`~estimators.CLOEWrapper` case E, ``identify="global"`` (the online output-error fit) |
 | ``oracle`` | ``[x, x_d]`` (8) | :class:`~estimators.TrueStateWrapper` |
 
 ``gym.make`` puts the ``TimeLimit`` over the source's wrappers (an estimator wrapper then sees no
@@ -120,6 +121,10 @@ def _cloe_theta(env: gym.Env, **kwargs: Any) -> gym.Env:
     return CLOEWrapper(env, case="E", observation="flat", **kwargs)
 
 
+def _cloe_global(env: gym.Env, **kwargs: Any) -> gym.Env:
+    return CLOEWrapper(env, case="E", observation="flat", identify="global", **kwargs)
+
+
 def _oracle(env: gym.Env) -> gym.Env:
     return TrueStateWrapper(env, observation="flat")
 
@@ -154,6 +159,7 @@ SOURCES: Final[dict[str, Source]] = {
         Source("cloe", _cloe, "CLOE's x_hat (case E, default multi-sine tau on the action)"),
         Source("cloe_notau", _cloe_notau, "CLOE's x_hat with the excitation tau off"),
         Source("cloe_theta", _cloe_theta, "CLOE's x_hat and theta_hat"),
+        Source("cloe_global", _cloe_global, "CLOE's x_hat and theta_hat with the online output-error fit (identify='global')"),
         Source("oracle", _oracle, "the true state (no sensor gives it: an upper bound)"),
     )
 }

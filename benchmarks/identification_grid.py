@@ -57,6 +57,7 @@ import numpy as np
 from benchmarks.harness import Episode, run_episode, time_to_converge
 from estimators import CLOEWrapper
 from estimators.crb import CRBResult, cramer_rao_bound, identifiable_directions
+from estimators.refinement import OnlineRefinement
 from estimators.metrics import DETERMINED_CRB_PCT, calibration_within_std, determined_within_crb, directions_within_crb
 from f16_env.model import THETA_TRUE
 
@@ -104,7 +105,7 @@ FIELDS: Final = {
     "n_within_3std": int, "std_over_crb": float, "n_directions": int, "n_dir_within_3": int, "frac_dir_3": float,
     "t_conv_tight_s": float, "t_conv_3crb_s": float, "median_err_det_pct": float, "crb_median_pct": float,
     "n_guard": int, "step_median_us": float, "step_p999_us": float, "step_max_us": float, "step_cpu_p999_us": float,
-    "step_cpu_max_us": float, "flight_wall_s": float,
+    "step_cpu_max_us": float, "flight_wall_s": float, "identify": str, "refine_cycles": int, "refine_replaced": int,
     "crb_wall_s": float, "code": str, "theta_hat": "array", "theta_std": "array", "crb_std": "array",
 }  # fmt: skip
 
@@ -261,7 +262,13 @@ def score_at(ep: Episode, k: int, crb: CRBResult, theta_true: np.ndarray = THETA
 
 
 def fly_run(
-    reference: str, noise_cov: float, seed: int, *, seconds: float = SECONDS, score_times: Sequence[float] = SCORE_TIMES
+    reference: str,
+    noise_cov: float,
+    seed: int,
+    *,
+    seconds: float = SECONDS,
+    score_times: Sequence[float] = SCORE_TIMES,
+    identify: str = "recursive",
 ) -> list[dict[str, Any]]:
     """Fly one run of the grid and score it at each of ``score_times``.
 
@@ -277,6 +284,9 @@ def fly_run(
         Flight length, s.
     score_times : sequence of float
         Scoring times, s, in ``(0, seconds]``.
+    identify : {"recursive", "global"}
+        ``CLOEWrapper``'s ``identify`` (the recursive law alone, or with the online output-error
+        fit of :class:`estimators.refinement.OnlineRefinement`).
 
     Returns
     -------
@@ -297,7 +307,7 @@ def fly_run(
     holder: dict[str, _StepTimer] = {}
 
     def make(env: gym.Env) -> gym.Env:
-        cloe = CLOEWrapper(env, case="E")
+        cloe = CLOEWrapper(env, case="E", identify=identify)
         holder["timer"] = _StepTimer(cloe, cloe, steps)
         return holder["timer"]
 
@@ -313,8 +323,11 @@ def fly_run(
             "reference": reference, "noise_cov": float(noise_cov), "seed": int(seed), "seconds": float(seconds),
             "t_s": float(t_s), "reference_kwargs": ";".join(f"{a}={b}" for a, b in ref_kw.items()),
             "n_steps": ep.n_steps, "lost": ep.terminated, "reason": ep.reason, "scored": k <= ep.n_steps,
-            "flight_wall_s": ep.seconds_wall,
+            "flight_wall_s": ep.seconds_wall, "identify": identify,
         }  # fmt: skip
+        refinement = timer.cloe.refinement
+        row["refine_cycles"] = refinement.n_cycles if refinement is not None else 0
+        row["refine_replaced"] = refinement.n_replaced if refinement is not None else 0
         used = durations_us[: min(k, durations_us.size)]
         row.update(step_median_us=float(np.median(used)), step_p999_us=float(np.percentile(used, 99.9)), step_max_us=float(used.max()))
         used = cpu_us[: min(k, cpu_us.size)]
@@ -406,13 +419,17 @@ def _finished(rows: list[dict[str, Any]], score_times: Sequence[float]) -> set[t
 
 
 def _warm_up() -> None:
-    """Load the compiled kernels (a 1 s flight and its CRB) so that no timed step pays for it."""
+    """Load the compiled kernels (a 1 s flight, its CRB, a small online fit) so that no timed step pays for it."""
     fly_run("square", 0.1, 0, seconds=1.0, score_times=(1.0,))
+    refinement = OnlineRefinement(dt=DT, noise_cov=0.1 * np.eye(4), first_s=0.1, period_s=0.1)
+    z, u = np.zeros((30, 4)), np.zeros((29, 2))
+    for k in range(2, 31):
+        refinement.step(z[:k], u[: k - 1], THETA_TRUE)
 
 
 def _job(args: tuple) -> list[dict[str, Any]]:
-    reference, noise_cov, seed, seconds, score_times = args
-    return fly_run(reference, noise_cov, seed, seconds=seconds, score_times=score_times)
+    reference, noise_cov, seed, seconds, score_times, identify = args
+    return fly_run(reference, noise_cov, seed, seconds=seconds, score_times=score_times, identify=identify)
 
 
 def run_grid(
@@ -424,6 +441,7 @@ def run_grid(
     seconds: float = SECONDS,
     score_times: Sequence[float] = SCORE_TIMES,
     workers: int = 1,
+    identify: str = "recursive",
     command: str = "",
     log: Any = print,
 ) -> list[dict[str, Any]]:
@@ -449,6 +467,8 @@ def run_grid(
         Scoring times, s.
     workers : int
         Processes flying runs (1: this one).
+    identify : {"recursive", "global"}
+        The estimator's ``identify`` (:func:`fly_run`).
     command : str
         The command line, for the report.
     log : callable
@@ -471,14 +491,14 @@ def run_grid(
     csv_path, report_path = out / "grid.csv", out / "report.md"
     config = {"references": tuple(references), "noise_levels": tuple(float(r) for r in noise_levels), "seeds": tuple(seeds),
               "seconds": float(seconds), "score_times": tuple(float(t) for t in score_times), "workers": workers,
-              "command": command, "started": _dt.datetime.now(_dt.timezone.utc).strftime("%Y-%m-%d %H:%M UTC")}  # fmt: skip
+              "identify": identify, "command": command, "started": _dt.datetime.now(_dt.timezone.utc).strftime("%Y-%m-%d %H:%M UTC")}  # fmt: skip
     code, diff = _code_state()
     if diff:  # the uncommitted changes the runs of this start fly with (the CSV's `code` column names them)
         (out / f"code-{code}.diff").write_bytes(diff)
     rows = read_rows(csv_path)
     done = _finished(rows, score_times)
     rows = [r for r in rows if _run_key(r) in done]  # drop the rows of a run that did not finish
-    jobs = [(ref, float(r), int(s), float(seconds), tuple(score_times)) for s in seeds for ref in references for r in noise_levels]
+    jobs = [(ref, float(r), int(s), float(seconds), tuple(score_times), identify) for s in seeds for ref in references for r in noise_levels]
     todo = [j for j in jobs if (j[0], j[1], j[2], j[3]) not in done]
     log(f"{len(jobs) - len(todo)} of {len(jobs)} runs already in {csv_path}; flying {len(todo)} with {workers} worker(s)")
     _write_csv(csv_path, rows)
@@ -717,8 +737,8 @@ def format_report(rows: list[dict[str, Any]], config: dict[str, Any]) -> str:
         f"Machine: {_machine()}. Code (git HEAD+sha1 of the uncommitted diff, the CSV's `code` column): "
         f"{', '.join(sorted({r['code'] for r in mine})) or _code_state()[0]}.", "",
         f"Grid: references {', '.join(refs)} x R = {', '.join(f'{r:g}' for r in levels)} (scalar `noise_cov`) x seeds "
-        f"{min(config['seeds'])}..{max(config['seeds'])}; {config['seconds']:g} s at 100 Hz; `CLOEWrapper(case='E')` default law, "
-        "`refine='never'`, Theta_hat_0 = 0, the seed's LQR on `info['x_hat']`. Sine: frequency and amplitude drawn per seed "
+        f"{min(config['seeds'])}..{max(config['seeds'])}; {config['seconds']:g} s at 100 Hz; `CLOEWrapper(case='E', "
+        f"identify={config.get('identify', 'recursive')!r})` default law, `refine='never'`, Theta_hat_0 = 0, the seed's LQR on `info['x_hat']`. Sine: frequency and amplitude drawn per seed "
         f"in {SINE_FREQUENCY_HZ[0]}-{SINE_FREQUENCY_HZ[1]} Hz and {SINE_AMPLITUDE_RAD[0]}-{SINE_AMPLITUDE_RAD[1]} rad "
         "(`reference_kwargs` column of the CSV). Scored against the CRB of the data up to t (true states and applied inputs, "
         "initial state estimated); determined = CRB under 30 % of |Theta_i|.", "",
@@ -757,6 +777,8 @@ def main(argv: list[str] | None = None) -> None:
     ap.add_argument("--seconds", type=float, default=None, help=f"flight length, s (default {SECONDS:g}; scored at half and at the end)")
     ap.add_argument("--references", default=None, help=f"comma-separated subset of {','.join(REFERENCES)}")
     ap.add_argument("--noise", default=None, help="comma-separated noise_cov values (default 0.01,0.05,0.1,0.5)")
+    ap.add_argument("--identify", choices=("recursive", "global"), default="recursive",
+                    help="CLOEWrapper's identify: the recursive law alone (default) or with the online output-error fit")
     ap.add_argument("--report-only", action="store_true", help="rewrite report.md from grid.csv without flying")
     args = ap.parse_args(argv)
     base = dict(QUICK) if args.quick else {"references": REFERENCES, "noise_levels": NOISE_LEVELS, "n_seeds": N_SEEDS,
@@ -774,18 +796,20 @@ def main(argv: list[str] | None = None) -> None:
     if bad or base["n_seeds"] < 1 or not base["seconds"] > 0 or args.workers < 1 or not all(r > 0 for r in base["noise_levels"]):
         ap.error(f"--references must be in {list(REFERENCES)} (got {bad or 'ok'}), --seeds and --workers >= 1, --seconds and "
                  f"--noise > 0; got seeds={base['n_seeds']}, workers={args.workers}, seconds={base['seconds']}, noise={base['noise_levels']}")  # fmt: skip
-    out = Path(args.out or ("results/identification_grid_quick" if args.quick else "results/identification_grid"))
+    default_out = "results/identification_grid" + ("_global" if args.identify == "global" else "") + ("_quick" if args.quick else "")
+    out = Path(args.out or default_out)
     command = "python -m benchmarks.bench_identification --grid " + " ".join(a for a in (argv if argv is not None else sys.argv[1:]) if a != "--grid")
     kwargs = dict(references=base["references"], noise_levels=base["noise_levels"], seeds=tuple(range(base["n_seeds"])),
                   seconds=base["seconds"], score_times=base["score_times"])  # fmt: skip
     if args.report_only:
+        kwargs["identify"] = args.identify
         config = {**{k: tuple(v) if isinstance(v, (list, tuple)) else v for k, v in kwargs.items()}, "workers": args.workers,
                   "command": command.strip(), "started": "(report only)"}  # fmt: skip
         config["noise_levels"] = tuple(float(r) for r in config["noise_levels"])
         out.mkdir(parents=True, exist_ok=True)
         _write_text(out / "report.md", format_report(read_rows(out / "grid.csv"), config))
     else:
-        run_grid(out, workers=args.workers, command=command.strip(), log=lambda s: print(s, flush=True), **kwargs)
+        run_grid(out, workers=args.workers, identify=args.identify, command=command.strip(), log=lambda s: print(s, flush=True), **kwargs)
     print(f"results: {out / 'grid.csv'}, report: {out / 'report.md'}")
 
 

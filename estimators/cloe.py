@@ -652,15 +652,35 @@ class CLOEEstimator:
             ok = bool(np.isfinite(cost) and np.all(np.isfinite(cov)) and cost <= limit)
             ok = ok and _simulate_ok(x0, u, self.dt, theta, self.basis.g_sign, xs)
             costs[i] = cost
-            if not ok:
-                continue
-            self._theta[i] = np.clip(theta, self.config[0]["theta_lo"], self.config[0]["theta_hi"])
-            self._P[i, off:, :] = 0.0
-            self._P[i, :, off:] = 0.0
-            self._P[i, off:, off:] = cov[: self.n_params, : self.n_params]
-            if off:  # the filter's own state estimate is kept; its covariance re-opened to R
-                self._P[i, :off, :off] = self.noise_cov
+            if ok:
+                self.load_fit(i, theta, cov[: self.n_params, : self.n_params])
         return costs
+
+    def load_fit(self, row: int, theta: npt.ArrayLike, covariance: npt.ArrayLike) -> None:
+        """Continue ``row``'s recursive law from a batch fit: its parameters and their covariance.
+
+        The parameters are clipped to the law's box; their covariance replaces the parameter
+        block, uncorrelated with the model state, and the filter keeps its own state estimate with
+        its covariance re-opened to R, so that it re-converges under the new model (what
+        :meth:`refine` and ``identify="global"`` do with an accepted fit).
+
+        Raises
+        ------
+        ValueError
+            If the law keeps no covariance, or the shapes do not match.
+        """
+        if self._law.covariance == "information":
+            raise ValueError(f"`load_fit` needs a least-squares law ('rpem' or 'rls'), got law={self.law!r}")
+        theta, covariance = np.asarray(theta, dtype=np.float64), np.asarray(covariance, dtype=np.float64)
+        if theta.shape != (self.n_params,) or covariance.shape != (self.n_params, self.n_params):
+            raise ValueError(f"`theta` ({self.n_params},) and `covariance` ({self.n_params}, {self.n_params}) expected, got {theta.shape}, {covariance.shape}")
+        off = self._q - self.n_params
+        self._theta[row] = np.clip(theta, self.config[0]["theta_lo"], self.config[0]["theta_hi"])
+        self._P[row, off:, :] = 0.0
+        self._P[row, :, off:] = 0.0
+        self._P[row, off:, off:] = covariance
+        if off:  # the filter's own state estimate is kept; its covariance re-opened to R
+            self._P[row, :off, :off] = self.noise_cov
 
     # ------------------------------------------------------------------ outputs
     @property

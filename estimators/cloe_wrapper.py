@@ -13,7 +13,9 @@ import numpy as np
 from estimators.cases import DEFAULT_LAW, get_case, make_estimator
 from estimators.cloe_kernels import physical_rpem_step
 from estimators.excitation import Excitation, get_excitation
+from estimators.cloe import REFINE_PRIOR_STD
 from estimators.pe_monitor import PEMonitor, window_add_finite
+from estimators.refinement import OnlineRefinement
 from estimators.wrapper_base import EstimatorWrapper, _divergence_reason, _pack_observation, env_noise_covariance
 from f16_env.references import TabulatedSignal
 
@@ -21,6 +23,7 @@ __all__ = ["CLOEWrapper", "default_excitation"]
 
 _NOISE_FLOOR: Final = 1e-6  # R used by the estimator when the env is noise-free (R = 0)
 _REFINE_MODES: Final = ("never", "episode_end")
+IDENTIFY_MODES: Final = ("recursive", "global")
 
 
 def default_excitation(tau_site: str) -> tuple[str, dict[str, Any]]:
@@ -90,6 +93,17 @@ class CLOEWrapper(EstimatorWrapper):
         kept only if its fit is consistent with the noise). This is the configuration that reaches
         the Cramer-Rao bound (BENCHMARKS.md); it costs about 4-9 s per 100 s episode (median
         6.6 s, BENCHMARKS.md §3), so it is off by default. :meth:`refine` does the same on demand.
+    identify : {"recursive", "global"}
+        How ``theta_hat`` is found during the flight (case E with a least-squares law).
+        ``"recursive"`` (default): the recursive law alone, the cheapest; it ends near, not at, the
+        maximum-likelihood estimate (the output-error cost has local minima; BENCHMARKS.md §11).
+        ``"global"``: also the output-error fit of the data so far, every ``period_s`` (5 s) from
+        10 s on, spread over the steps (:class:`estimators.refinement.OnlineRefinement`, a fixed
+        amount of work per step); each accepted fit is loaded into the recursive law, which
+        continues from it. Online (data up to t only), but a step costs more (BENCHMARKS.md §11).
+    identify_kwargs : dict, optional
+        Arguments of :class:`estimators.refinement.OnlineRefinement` (``first_s``, ``period_s``,
+        ``work_per_step``, ...) for ``identify="global"``.
     **gains
         Keyword arguments of :func:`estimators.cases.make_estimator` / ``CLOEEstimator``
         (``lam``, ``gamma``, ``p0``, ``forgetting``, ``injection``, ``theta0``, ``K``, ...).
@@ -112,14 +126,24 @@ class CLOEWrapper(EstimatorWrapper):
         noise_cov: Any = None,
         pe_window: float = 5.0,
         refine: str = "never",
+        identify: str = "recursive",
+        identify_kwargs: dict | None = None,
         **gains: Any,
     ) -> None:
         preset = get_case(case)
         if refine not in _REFINE_MODES:
             raise ValueError(f"`refine` must be one of {list(_REFINE_MODES)}, got {refine!r}")
-        if refine != "never":
+        if identify not in IDENTIFY_MODES:
+            raise ValueError(f"`identify` must be one of {list(IDENTIFY_MODES)}, got {identify!r}")
+        if identify_kwargs and identify != "global":
+            raise ValueError(f'`identify_kwargs` needs identify="global", got identify={identify!r}')
+        for option, value in (("refine", refine), ("identify", identify)):
+            if value in ("never", "recursive"):
+                continue
             if law not in ("rpem", "rls"):
-                raise ValueError(f"`refine`={refine!r} needs a least-squares law ('rpem' or 'rls'), got law={law!r}")
+                raise ValueError(f"`{option}`={value!r} needs a least-squares law ('rpem' or 'rls'), got law={law!r}")
+            if option == "identify" and case != "E":
+                raise ValueError(f'`identify="global"` fits the physical model of case E, got case={case!r}')
             gains["record"] = True
         base = env.unwrapped
         for attribute in ("dt", "noise_cov", "g_sign", "action_limits"):
@@ -132,9 +156,17 @@ class CLOEWrapper(EstimatorWrapper):
         super().__init__(
             env, observation=observation, n_params=estimator.n_params, theta_bound=1e3,
             case=case, law=law, excitation=excitation, excitation_kwargs=excitation_kwargs,
-            noise_cov=noise_cov, pe_window=pe_window, refine=refine, **gains,
+            noise_cov=noise_cov, pe_window=pe_window, refine=refine, identify=identify,
+            identify_kwargs=identify_kwargs, **gains,
         )  # fmt: skip
         self.refine_mode: Final = refine
+        self.identify: Final = identify
+        self.refinement: OnlineRefinement | None = None
+        if identify == "global":
+            self.refinement = OnlineRefinement(
+                dt=base.dt, noise_cov=estimator.noise_cov, g_sign=base.g_sign, theta0=estimator.theta0,
+                prior_std=REFINE_PRIOR_STD, **(identify_kwargs or {}),
+            )  # fmt: skip
         self.case: Final = case
         self.law: Final = law
         self.estimator = estimator
@@ -180,12 +212,21 @@ class CLOEWrapper(EstimatorWrapper):
     @property
     def theta_hat(self) -> np.ndarray:
         """Parameter estimate, (p,)."""
+        if self._reports_fit:
+            return self.refinement.fit.theta.copy()
         return self.estimator.theta_hat[0]
 
     @property
     def theta_std(self) -> np.ndarray:
         """Standard errors of ``theta_hat``, (p,)."""
+        if self._reports_fit:
+            return self.refinement.theta_std
         return self.estimator.theta_std[0]
+
+    @property
+    def _reports_fit(self) -> bool:
+        """``identify="global"`` with ``feed_back=False`` once a fit was accepted: ``theta_hat`` is the fit."""
+        return self.refinement is not None and not self.refinement.feed_back and self.refinement.fit is not None
 
     @property
     def excitation(self) -> Excitation:
@@ -195,6 +236,8 @@ class CLOEWrapper(EstimatorWrapper):
     def _reset_estimator(self, info: dict, *, reset_parameters: bool) -> None:
         self._excitation.reset(self.env.unwrapped.np_random)
         self._tau_table.clear()
+        if self.refinement is not None:
+            self.refinement.reset()
         tau = self._tau_at(info)
         self.estimator.reset(info["measurement"][None], x_d=info["reference"][None], tau=tau[None], reset_theta=reset_parameters)
         if self._tau_on_input:
@@ -257,12 +300,24 @@ class CLOEWrapper(EstimatorWrapper):
                 raise RuntimeError(f"the excitation table does not reach t = {info['time']} s (info['time'])")
             if est.record:
                 est._append(z, u)
+                self._refine_online()
             return self._publish(info, obs, out), status
         tau = self._tau_at(info)[None]
         est._advance(z, u, x_d, tau, self.training)  # the estimator's step (validated above)
         if est.record:
             est._append(z, u)
+            self._refine_online()
         return self._observe(info, tau, update_window=True)
+
+    def _refine_online(self) -> None:
+        """``identify="global"``: this step's share of the online fit; load an accepted one."""
+        refinement = self.refinement
+        if refinement is None or not self.training:
+            return
+        est = self.estimator
+        n = est._rec_n
+        if refinement.step(est._rec_z[:n, 0], est._rec_u[: n - 1, 0], est._theta[0]) and refinement.feed_back:
+            est.load_fit(0, refinement.fit.theta, refinement.fit.covariance[: est.n_params, : est.n_params])
 
     def _finish(self, info: dict) -> tuple[Any, str]:
         obs, status = self._observe(info, self._tau_at(info)[None], update_window=False)
@@ -283,6 +338,12 @@ class CLOEWrapper(EstimatorWrapper):
         s_x, s_theta, s_std, s_err, i_pe, s_tau = self._out_slices
         if not self._std_in_kernel:
             out[s_std] = self.estimator.theta_std[0]
+        if self._reports_fit:
+            refinement = self.refinement
+            out[s_theta] = refinement.fit.theta
+            out[s_std] = refinement.theta_std
+            high = self._high[8:]
+            obs[8:] = np.clip(refinement.fit.theta, -high, high)
         info["x_hat"] = out[s_x]
         info["theta_hat"] = out[s_theta]
         info["theta_std"] = out[s_std]

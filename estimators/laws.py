@@ -546,8 +546,9 @@ def refine_output_error(
     initial state, ``x_k`` the RK4 simulation of the model with the recorded inputs held over
     each step (the environment's own discretisation), warm-started at ``theta`` / ``x0`` (e.g.
     the recursive ``"rpem"`` estimate: the cost has local minima, see docs/cloe_design.md).
-    Gauss-Newton steps use the exact RK4 sensitivities of :func:`estimators.crb.output_sensitivities`,
-    damped by ``mu diag(F)`` until the cost decreases.
+    Gauss-Newton steps use the exact RK4 sensitivities (the same as
+    :func:`estimators.crb.output_sensitivities`), damped by ``mu diag(F)`` until the cost
+    decreases. This is :func:`estimators.refinement.output_error_fit` run to its end in one call.
 
     Parameters
     ----------
@@ -581,7 +582,8 @@ def refine_output_error(
     theta : array of shape (22,)
     x0 : array of shape (4,)
     covariance : array of shape (26, 26)
-        Pseudo-inverse of the Fisher information at the estimate (parameters, then x0).
+        Inverse of the Fisher information plus the prior precision at the estimate (parameters,
+        then x0; the pseudo-inverse with cut-off ``rcond`` where it is singular).
     cost : float
         Final weighted least-squares cost of the data (without the prior term): a chi-square
         variable with ``4 (T + 1) - 26`` degrees of freedom for a correct model.
@@ -591,69 +593,12 @@ def refine_output_error(
     ValueError
         If the shapes do not match or the starting point is not finite.
     """
-    from estimators.crb import output_sensitivities  # local: crb imports the bases, not the laws
+    from estimators.refinement import output_error_fit, run_fit  # local: refinement builds on these laws' kernels
 
-    with np.errstate(over="ignore", invalid="ignore"):  # trial steps may simulate a diverging model
-        return _refine_output_error(z, u, theta, x0, dt, noise_cov, g_sign, iters, rcond, prior_precision, prior_mean)
-
-
-def _refine_output_error(z, u, theta, x0, dt, noise_cov, g_sign, iters, rcond, prior_precision, prior_mean):
-    from estimators.crb import output_sensitivities
-
-    z = np.ascontiguousarray(z, dtype=np.float64)
-    u = np.ascontiguousarray(u, dtype=np.float64)
-    theta = np.array(theta, dtype=np.float64)
-    x0 = np.array(x0, dtype=np.float64)
-    if z.ndim != 2 or z.shape[1] != 4 or u.shape != (z.shape[0] - 1, 2):
-        raise ValueError(f"`z` must have shape (T + 1, 4) and `u` (T, 2), got {z.shape} and {u.shape}")
-    if theta.shape != (22,) or x0.shape != (4,) or not (np.all(np.isfinite(theta)) and np.all(np.isfinite(x0))):
-        raise ValueError(f"`theta` (22,) and `x0` (4,) must be finite, got shapes {theta.shape}, {x0.shape}")
-    w = np.linalg.inv(np.asarray(noise_cov, dtype=np.float64))
-    root = np.linalg.cholesky(w).T  # root^T root = R^-1: whitened residuals and sensitivities
-    u_pad = np.vstack([u, u[-1:]]) if u.shape[0] else np.zeros((1, 2))
-    xs = np.empty((z.shape[0], 4))
-    prec = np.broadcast_to(np.asarray(prior_precision, dtype=np.float64), (22,))
-    mean = np.broadcast_to(np.asarray(prior_mean, dtype=np.float64), (22,))
-    prec_full = np.r_[prec, np.zeros(4)]
-
-    def data_cost(th: Array, x_init: Array) -> float:
-        if not _simulate(x_init, u, float(dt), th[None, :], float(g_sign), xs):
-            return np.inf
-        r = (z - xs) @ root.T
-        return float(np.sum(r * r))
-
-    def cost_of(th: Array, x_init: Array) -> float:
-        return data_cost(th, x_init) + float(np.sum(prec * (th - mean) ** 2))
-
-    def normal_equations(th: Array) -> tuple[Array, Array]:
-        sens = output_sensitivities(xs, u_pad, dt, th, g_sign, include_initial_state=True)
-        sw = np.einsum("ij,tjq->tiq", root, sens).reshape(-1, 26)
-        rw = ((z - xs) @ root.T).reshape(-1)
-        return sw.T @ sw, sw.T @ rw
-
-    cost = cost_of(theta, x0)
-    if not np.isfinite(cost):  # the starting model cannot even be simulated: nothing to refine
-        return theta, x0, np.full((26, 26), np.nan), cost
-    mu = 1e-3
-    fisher = np.eye(26)
-    for _ in range(int(iters)):
-        cost_of(theta, x0)  # xs at the current point
-        fisher, grad = normal_equations(theta)
-        fisher = fisher + np.diag(prec_full)
-        grad = grad - np.r_[prec * (theta - mean), np.zeros(4)]
-        accepted = False
-        while mu < 1e8:
-            step = np.linalg.solve(fisher + mu * np.diag(np.diag(fisher) + 1e-12), grad)
-            new_cost = cost_of(theta + step[:22], x0 + step[22:])
-            if new_cost < cost:
-                theta, x0, cost, mu, accepted = theta + step[:22], x0 + step[22:], new_cost, max(mu / 10, 1e-9), True
-                break
-            mu *= 10
-        if not accepted or abs(step).max() < 1e-10:
-            break
-    final = data_cost(theta, x0)
-    fisher, _ = normal_equations(theta)
-    fisher = fisher + np.diag(prec_full)
-    scale = np.r_[np.maximum(np.abs(theta), 1e-3), np.ones(4)]
-    cov = scale[:, None] * np.linalg.pinv(scale[:, None] * fisher * scale[None, :], rcond=rcond, hermitian=True) * scale[None, :]
-    return theta, x0, cov, final
+    fit = run_fit(
+        output_error_fit(
+            z, u, theta, x0, dt=dt, noise_cov=noise_cov, g_sign=g_sign, iters=iters, rcond=rcond,
+            prior_precision=prior_precision, prior_mean=prior_mean,
+        )
+    )  # fmt: skip
+    return fit.theta, fit.x0, fit.covariance, fit.cost
