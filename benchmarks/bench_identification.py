@@ -452,9 +452,15 @@ def main(argv: list[str] | None = None) -> None:
         ``--quick`` is 2 seeds of 20 s. With ``--grid`` the arguments go to
         :func:`benchmarks.identification_grid.main` instead (issue #11's grid: references x
         noise levels x seeds, scored at 50 and 100 s; ``--quick``, ``--out DIR``, ``--workers N``,
-        ``--seeds K``).
+        ``--seeds K``); with ``--refine-basins`` to :func:`benchmarks.refine_basins.main`
+        (``refine()``'s rejections and basins over a grid).
     """
     args_in = sys.argv[1:] if argv is None else list(argv)
+    if "--refine-basins" in args_in:
+        from benchmarks import refine_basins
+
+        refine_basins.main(args_in)
+        return
     if "--grid" in args_in:
         from benchmarks import identification_grid
 
@@ -462,6 +468,7 @@ def main(argv: list[str] | None = None) -> None:
         return
     ap = argparse.ArgumentParser(description=(__doc__ or "").split("\n")[0])
     ap.add_argument("--grid", action="store_true", help="issue #11's grid benchmark (see `--grid --help`)")
+    ap.add_argument("--refine-basins", action="store_true", help="refine()'s rejections and basins (see `--refine-basins --help`)")
     ap.add_argument("--seeds", type=int, default=20, help="number of seeds (0 .. N-1), default 20")
     ap.add_argument("--seconds", type=float, default=100.0, help="episode length in s, default 100")
     ap.add_argument("--noise", type=float, default=NOISE_COV, help=f"R = NOISE I of the env, default {NOISE_COV}")

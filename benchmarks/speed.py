@@ -10,6 +10,12 @@ run of the raw ``F16Lateral-v0``: the ratio of that pair is measured under the s
 the median steps/s, and the median and range of the paired ratios. ``Pendulum-v1`` through
 ``gym.make`` is the reference point of issue #2. ``--only TEXT`` times the configurations whose
 name contains TEXT (and the raw env).
+
+``--closed-loop`` flies the seed's LQR instead of a fixed small action (on ``info["x_hat"]``, on
+the measurement for the raw env), so that the aircraft stays in the envelope for the whole run:
+a fixed action loses it within seconds, and ``CLOEWrapper(identify="global")``'s online fit,
+which starts after 10 s of flight, would never run. Its configurations are the raw env, the
+default ``CLOEWrapper`` and ``identify="global"``; give ``--steps`` of at least 10000.
 """
 
 from __future__ import annotations
@@ -23,7 +29,7 @@ import numpy as np
 
 import f16_env  # noqa: F401
 
-__all__ = ["configurations", "measure", "main"]
+__all__ = ["configurations", "closed_loop_configurations", "measure", "measure_closed_loop", "main"]
 
 
 def _wrapped(factory: Callable[[gym.Env], gym.Env]) -> Callable[[], gym.Env]:
@@ -74,6 +80,35 @@ def configurations() -> dict[str, Callable[[], gym.Env]]:
     return configs
 
 
+def closed_loop_configurations() -> dict[str, Callable[[], gym.Env]]:
+    """Name -> env factory for ``--closed-loop`` (the raw env and the CLOE wrappers that identify)."""
+    from estimators import CLOEWrapper
+
+    return {
+        "F16Lateral-v0 (raw)": lambda: gym.make("F16Lateral-v0"),
+        "CLOEWrapper(case E, default law)": _wrapped(lambda e: CLOEWrapper(e, case="E")),
+        "CLOEWrapper(case E, identify='global')": _wrapped(lambda e: CLOEWrapper(e, case="E", identify="global")),
+    }
+
+
+def measure_closed_loop(make_env: Callable[[], gym.Env], steps: int, seed: int = 0) -> float:
+    """Steps per second of one env flown by the seed's LQR (on ``x_hat``, or ``z`` without an estimator).
+
+    The policy's own time is in the figure for every configuration alike (about 2 us a step).
+    """
+    from agents.lqr import LQRPolicy
+
+    env = make_env()
+    policy = LQRPolicy(action_limits=env.unwrapped.action_limits)
+    _, info = env.reset(seed=seed)
+    start = time.perf_counter()
+    for _ in range(steps):
+        _, _, terminated, truncated, info = env.step(policy(info.get("x_hat", info["measurement"]), info["reference"]))
+        if terminated or truncated:
+            _, info = env.reset()
+    return steps / (time.perf_counter() - start)
+
+
 def measure(make_env: Callable[[], gym.Env], steps: int, seed: int = 0) -> float:
     """Steps per second of one env over ``steps`` steps of a fixed small action.
 
@@ -106,24 +141,30 @@ def main(argv: Sequence[str] | None = None) -> int:
     Parameters
     ----------
     argv : sequence of str, optional
-        ``--steps N --repeats R [--only TEXT]``.
+        ``--steps N --repeats R [--only TEXT] [--closed-loop]``.
     """
     parser = argparse.ArgumentParser(prog="python -m benchmarks.speed", description=__doc__.splitlines()[0])
     parser.add_argument("--steps", type=int, default=20_000)
     parser.add_argument("--repeats", type=int, default=5)
     parser.add_argument("--only", default="", help="time only the configurations whose name contains this")
+    parser.add_argument("--closed-loop", action="store_true", help="fly the seed's LQR (see the module docstring)")
     args = parser.parse_args(argv)
     raw_name = "F16Lateral-v0 (raw)"
-    configs = {k: v for k, v in configurations().items() if args.only in k or k == raw_name}
+    all_configs = closed_loop_configurations() if args.closed_loop else configurations()
+    run = measure_closed_loop if args.closed_loop else measure
+    configs = {k: v for k, v in all_configs.items() if args.only in k or k == raw_name}
     raw_factory = configs.pop(raw_name)
     if not configs:
         parser.error(f"--only {args.only!r} matches no configuration besides the raw env")
     rates: dict[str, list[float]] = {raw_name: [], **{name: [] for name in configs}}
     ratios: dict[str, list[float]] = {name: [] for name in configs}
+    if args.closed_loop:  # compile and load every kernel first (the online fit's first cycle starts after 10 s)
+        for factory in (raw_factory, *configs.values()):
+            run(factory, 1200)
     for _ in range(args.repeats):
         for name, factory in configs.items():
-            raw_rate = measure(raw_factory, args.steps)  # the pair's reference, just before
-            rate = measure(factory, args.steps)
+            raw_rate = run(raw_factory, args.steps)  # the pair's reference, just before
+            rate = run(factory, args.steps)
             rates[raw_name].append(raw_rate)
             rates[name].append(rate)
             ratios[name].append(rate / raw_rate)

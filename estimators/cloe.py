@@ -50,6 +50,7 @@ import numpy.typing as npt
 from estimators.cloe_kernels import BASES, FUSED_STEPS, INPUT_SOURCES, LAWS
 from estimators.cloe_state import config_dtype, state_dtype
 from estimators.laws import refine_output_error
+from estimators.refinement import CONTINUATION_GAINS, FitResult, output_error_fit, run_fit
 from f16_env.config import noise_covariance
 from f16_env.model import K_SEED, N_STATE
 from f16_env.simulation import PARALLEL_MIN_ROWS, KernelChooser
@@ -563,6 +564,7 @@ class CLOEEstimator:
             (0.3, 0.6, 1.0),
             (0.02, 0.05, 0.1, 0.2, 0.4, 0.7, 1.0),
         ),
+        continuation: tuple[float, ...] = CONTINUATION_GAINS,
         chi2_sigmas: float = 3.0,
         prior_std: float = REFINE_PRIOR_STD,
     ) -> Array:
@@ -577,7 +579,8 @@ class CLOEEstimator:
         the prior precision (the CRB of the determined directions); the model state keeps the
         filter's estimate, with its covariance re-opened to R so that it re-converges under the
         refined model.
-        Costs 4-9 s per row for 100 s of data (BENCHMARKS.md §3: median 6.6 s over 20 flights).
+        Costs seconds per row for 100 s of data (BENCHMARKS.md §3: median 6.6 s over 20 flights
+        before the continuation candidate was added, which costs about 3 s more, §11b).
 
         Parameters
         ----------
@@ -593,6 +596,11 @@ class CLOEEstimator:
             estimate's simulation can diverge), they run again from the recursive estimate at
             half and at a quarter of the episode (earlier points of the filter's own path, before
             it drifted into that basin), then from the prior mean ``theta0``, until one does.
+        continuation : tuple of float
+            One more candidate from each start: the whole episode fitted at these predictor gains
+            in turn, ending at 0, the output-error cost (:func:`estimators.refinement.output_error_fit`:
+            a positive gain keeps any model on the aircraft, so a start whose simulation runs away
+            can still reach the ML estimate's basin; docs/cloe_design.md §9). ``()``: none.
         chi2_sigmas : float
             The refined estimate is kept only if its cost (a chi-square variable with
             ``4 n - 26`` degrees of freedom for a correct model) is within this many standard
@@ -610,8 +618,9 @@ class CLOEEstimator:
         Raises
         ------
         ValueError
-            If the estimator was built without ``record=True``, its law keeps no covariance, or
-            fewer than 2 measurements were recorded.
+            If the estimator was built without ``record=True``, its law keeps no covariance,
+            fewer than 2 measurements were recorded, or ``continuation`` is not a gain sequence
+            ending with 0.
         """
         if not self.record:
             raise ValueError("`refine` needs an estimator built with record=True")
@@ -620,6 +629,8 @@ class CLOEEstimator:
         n_z = self._rec_n
         if n_z < 2:
             raise ValueError(f"`refine` needs at least 2 recorded measurements, got {n_z}")
+        if continuation and (continuation[-1] != 0.0 or any(not 0.0 <= g < 1.0 for g in continuation)):
+            raise ValueError(f"`continuation` gains must be in [0, 1) and end with 0, got {continuation!r}")
         costs = np.empty(self.n_batch)
         off = self._q - self.n_params
         for i in range(self.n_batch):
@@ -647,6 +658,17 @@ class CLOEEstimator:
                             break
                     if np.isfinite(cost_s) and n_w == n_z and cost_s < cost:
                         cost, theta, x0, cov = cost_s, th_s, x0_s, cov_s
+                if continuation:
+                    fit = FitResult(start.copy(), z[0].copy(), cov, np.inf, 0)
+                    for gain in continuation:
+                        fit = run_fit(output_error_fit(
+                            z, u, fit.theta, fit.x0, dt=self.dt, noise_cov=self.noise_cov, g_sign=self.basis.g_sign,
+                            iters=iters, prior_precision=1.0 / prior_std**2, prior_mean=self.theta0, gain=gain,
+                        ))  # fmt: skip
+                        if not np.isfinite(fit.cost):
+                            break
+                    if np.isfinite(fit.cost) and fit.cost < cost:
+                        cost, theta, x0, cov = fit.cost, fit.theta, fit.x0, fit.covariance
             # keep only a fit consistent with white noise of covariance R
             xs = np.empty((n_z, N_STATE))
             ok = bool(np.isfinite(cost) and np.all(np.isfinite(cov)) and cost <= limit)

@@ -160,3 +160,18 @@ def test_wrapper_identify_arguments_are_checked():
     with pytest.raises(TypeError):
         CLOEWrapper(base, identify="global", identify_kwargs={"bogus": 1})
     assert CLOEWrapper(base).refinement is None
+
+
+def test_refine_continuation_is_checked_and_counted():
+    from benchmarks.refine_basins import FIELDS, check_run
+
+    env = CLOEWrapper(gym.make("F16Lateral-v0", max_episode_steps=200), case="E", refine="episode_end")
+    env.reset(seed=0)
+    for _ in range(50):
+        env.step(np.zeros(2))
+    with pytest.raises(ValueError, match="continuation"):
+        env.estimator.refine(continuation=(0.3, 0.1))
+    row = check_run("square", 0.1, 0, seconds=4.0)  # the refine-basins benchmark's row
+    assert set(row) == set(FIELDS) and not row["lost"]
+    assert row["rejected"] == (not row["accepted"] and row["truth_cost"] <= row["limit"])
+    assert np.isfinite(row["truth_cost"]) and row["truth_cost"] <= row["limit"]  # 4 s from the truth: consistent

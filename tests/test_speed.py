@@ -23,3 +23,18 @@ def test_only_that_matches_nothing_is_an_error():
 
     with pytest.raises(SystemExit):
         speed.main(["--steps", "10", "--repeats", "1", "--only", "no such configuration"])
+
+
+def test_closed_loop_configurations_fly_the_lqr_and_stay_up():
+    configs = speed.closed_loop_configurations()
+    assert any("global" in name for name in configs)
+    for name, factory in configs.items():
+        assert speed.measure_closed_loop(factory, 300) > 0, name
+    env = configs["CLOEWrapper(case E, identify='global')"]()
+    from agents.lqr import LQRPolicy
+
+    policy = LQRPolicy(action_limits=env.unwrapped.action_limits)
+    _, info = env.reset(seed=0)
+    for _ in range(1000):  # 10 s under the LQR: the aircraft stays in the envelope (a fixed action loses it)
+        _, _, terminated, _, info = env.step(policy(info["x_hat"], info["reference"]))
+        assert not terminated
