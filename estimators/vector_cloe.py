@@ -90,8 +90,9 @@ class CLOEVectorWrapper(EstimatorVectorWrapper):
         **gains: Any,
     ) -> None:
         preset = get_case(case)
-        if "record" in gains:
-            raise ValueError(f"`record` is not a CLOEVectorWrapper option (refinement needs CLOEWrapper), got record={gains['record']!r}")
+        for option in ("record", "refine", "identify", "identify_kwargs"):
+            if option in gains:  # the batch fits of a recorded flight run per aircraft, in CLOEWrapper
+                raise ValueError(f"`{option}` is not a CLOEVectorWrapper option (refinement and identify='global' need CLOEWrapper), got {option}={gains[option]!r}")
         config = vector_env_config(envs)
         r = noise_floor(config.noise_cov, floor=_NOISE_FLOOR, estimator="CLOE estimator") if noise_cov is None else noise_cov
         n = envs.num_envs

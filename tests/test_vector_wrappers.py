@@ -268,6 +268,8 @@ def test_bad_arguments():
         LowPassVectorWrapper(make_envs(), observation="box")
     with pytest.raises(ValueError, match=r"`record` is not a CLOEVectorWrapper option"):
         CLOEVectorWrapper(make_envs(), record=True)
+    with pytest.raises(ValueError, match=r"`identify` is not a CLOEVectorWrapper option .*CLOEWrapper"):
+        CLOEVectorWrapper(make_envs(), identify="global")
     with pytest.raises(ValueError, match=r"`model` must be one of"):
         EKFVectorWrapper(make_envs(), model="linear")
     rows = np.tile(f16_env.THETA_TRUE, (2, 1))
