@@ -107,7 +107,13 @@ def check_run(reference: str, noise_cov: float, seed: int, *, seconds: float = S
 
 def summary(rows: Sequence[dict[str, str]]) -> dict[str, int]:
     """Counts of accepted, rejected (with a consistent truth-started fit), other-basin and lost runs,
-    recomputed from each row's costs."""
+    recomputed from each row's costs.
+
+    Parameters
+    ----------
+    rows : sequence of dict
+        Rows of ``refine.csv`` (strings, as :class:`csv.DictReader` gives them).
+    """
     count = {"accepted": 0, "rejected": 0, "other_basin": 0, "lost": 0}
     for r in rows:
         cost, truth, limit = float(r["refine_cost"]), float(r["truth_cost"]), float(r["limit"])
@@ -120,7 +126,13 @@ def summary(rows: Sequence[dict[str, str]]) -> dict[str, int]:
 
 
 def main(argv: Sequence[str] | None = None) -> None:
-    """Run the check over a grid and print a summary line per run and the totals."""
+    """Run the check over a grid and print a summary line per run and the totals.
+
+    Parameters
+    ----------
+    argv : sequence of str, optional
+        ``[--quick] [--seeds K] [--noise r1,r2] [--references a,b] [--out DIR] [--no-continuation]``.
+    """
     ap = argparse.ArgumentParser(prog="bench_identification --refine-basins", description=(__doc__ or "").split("\n")[0])
     ap.add_argument("--refine-basins", action="store_true", help="(accepted: this is the refine() check)")
     ap.add_argument("--quick", action="store_true", help="one 20 s square flight at R = 0.1")

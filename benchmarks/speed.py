@@ -94,7 +94,16 @@ def closed_loop_configurations() -> dict[str, Callable[[], gym.Env]]:
 def measure_closed_loop(make_env: Callable[[], gym.Env], steps: int, seed: int = 0) -> float:
     """Steps per second of one env flown by the seed's LQR (on ``x_hat``, or ``z`` without an estimator).
 
-    The policy's own time is in the figure for every configuration alike (about 2 us a step).
+    The policy's own time is in the figure for every configuration alike.
+
+    Parameters
+    ----------
+    make_env : callable
+        Builds the (wrapped) env.
+    steps : int
+        Timed steps.
+    seed : int
+        Seed of the first reset.
     """
     from agents.lqr import LQRPolicy
 

@@ -322,7 +322,13 @@ def _spd_inverse(a: Array, rcond: float) -> Array:
 
 
 def run_fit(fit: Work) -> FitResult:
-    """Run a :func:`output_error_fit` generator to its end and return its :class:`FitResult`."""
+    """Run a :func:`output_error_fit` generator to its end and return its :class:`FitResult`.
+
+    Parameters
+    ----------
+    fit : generator
+        A fresh or partly run :func:`output_error_fit`.
+    """
     while True:
         try:
             next(fit)
