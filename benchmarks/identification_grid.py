@@ -105,7 +105,7 @@ FIELDS: Final = {
     "n_within_3std": int, "std_over_crb": float, "n_directions": int, "n_dir_within_3": int, "frac_dir_3": float,
     "t_conv_tight_s": float, "t_conv_3crb_s": float, "median_err_det_pct": float, "crb_median_pct": float,
     "n_guard": int, "step_median_us": float, "step_p999_us": float, "step_max_us": float, "step_cpu_p999_us": float,
-    "step_cpu_max_us": float, "flight_wall_s": float, "identify": str, "refine_cycles": int, "refine_replaced": int,
+    "step_cpu_max_us": float, "flight_wall_s": float, "identify": str, "work_per_step": int, "refine_cycles": int, "refine_replaced": int,
     "crb_wall_s": float, "code": str, "theta_hat": "array", "theta_std": "array", "crb_std": "array",
 }  # fmt: skip
 
@@ -269,6 +269,7 @@ def fly_run(
     seconds: float = SECONDS,
     score_times: Sequence[float] = SCORE_TIMES,
     identify: str = "recursive",
+    work_per_step: int | None = None,
 ) -> list[dict[str, Any]]:
     """Fly one run of the grid and score it at each of ``score_times``.
 
@@ -287,6 +288,8 @@ def fly_run(
     identify : {"recursive", "global"}
         ``CLOEWrapper``'s ``identify`` (the recursive law alone, or with the online output-error
         fit of :class:`estimators.refinement.OnlineRefinement`).
+    work_per_step : int, optional
+        That fit's work units per env step (default: ``OnlineRefinement``'s).
 
     Returns
     -------
@@ -307,7 +310,8 @@ def fly_run(
     holder: dict[str, _StepTimer] = {}
 
     def make(env: gym.Env) -> gym.Env:
-        cloe = CLOEWrapper(env, case="E", identify=identify)
+        kwargs = {"identify_kwargs": {"work_per_step": work_per_step}} if work_per_step is not None else {}
+        cloe = CLOEWrapper(env, case="E", identify=identify, **kwargs)
         holder["timer"] = _StepTimer(cloe, cloe, steps)
         return holder["timer"]
 
@@ -326,6 +330,7 @@ def fly_run(
             "flight_wall_s": ep.seconds_wall, "identify": identify,
         }  # fmt: skip
         refinement = timer.cloe.refinement
+        row["work_per_step"] = refinement.work_per_step if refinement is not None else 0
         row["refine_cycles"] = refinement.n_cycles if refinement is not None else 0
         row["refine_replaced"] = refinement.n_replaced if refinement is not None else 0
         used = durations_us[: min(k, durations_us.size)]
@@ -366,6 +371,9 @@ def _from_text(text: str, kind: Any) -> Any:
 def read_rows(path: str | Path) -> list[dict[str, Any]]:
     """Read a grid CSV back, dropping any row that is not complete (e.g. a run killed mid-write).
 
+    A column that the CSV's header lacks (a CSV written before the column existed) reads as its
+    blank value (``identify`` as ``"recursive"``).
+
     Parameters
     ----------
     path : str or Path
@@ -381,9 +389,11 @@ def read_rows(path: str | Path) -> list[dict[str, Any]]:
         return []
     rows = []
     with path.open(newline="") as fh:
-        for raw in csv.DictReader(fh):
+        reader = csv.DictReader(fh)
+        absent = {f: ("recursive" if f == "identify" else _BLANK[kind]()) for f, kind in FIELDS.items() if f not in (reader.fieldnames or ())}
+        for raw in reader:
             try:
-                row = {f: _from_text(raw[f], kind) for f, kind in FIELDS.items()}
+                row = {f: absent[f] if f in absent else _from_text(raw[f], kind) for f, kind in FIELDS.items()}
             except (KeyError, TypeError, ValueError):
                 continue
             if row["theta_hat"].shape != THETA_TRUE.shape:
@@ -428,8 +438,8 @@ def _warm_up() -> None:
 
 
 def _job(args: tuple) -> list[dict[str, Any]]:
-    reference, noise_cov, seed, seconds, score_times, identify = args
-    return fly_run(reference, noise_cov, seed, seconds=seconds, score_times=score_times, identify=identify)
+    reference, noise_cov, seed, seconds, score_times, identify, work_per_step = args
+    return fly_run(reference, noise_cov, seed, seconds=seconds, score_times=score_times, identify=identify, work_per_step=work_per_step)
 
 
 def run_grid(
@@ -442,6 +452,7 @@ def run_grid(
     score_times: Sequence[float] = SCORE_TIMES,
     workers: int = 1,
     identify: str = "recursive",
+    work_per_step: int | None = None,
     command: str = "",
     log: Any = print,
 ) -> list[dict[str, Any]]:
@@ -469,6 +480,8 @@ def run_grid(
         Processes flying runs (1: this one).
     identify : {"recursive", "global"}
         The estimator's ``identify`` (:func:`fly_run`).
+    work_per_step : int, optional
+        With ``identify="global"``, the online fit's work units per step (:func:`fly_run`).
     command : str
         The command line, for the report.
     log : callable
@@ -491,14 +504,14 @@ def run_grid(
     csv_path, report_path = out / "grid.csv", out / "report.md"
     config = {"references": tuple(references), "noise_levels": tuple(float(r) for r in noise_levels), "seeds": tuple(seeds),
               "seconds": float(seconds), "score_times": tuple(float(t) for t in score_times), "workers": workers,
-              "identify": identify, "command": command, "started": _dt.datetime.now(_dt.timezone.utc).strftime("%Y-%m-%d %H:%M UTC")}  # fmt: skip
+              "identify": identify, "work_per_step": work_per_step, "command": command, "started": _dt.datetime.now(_dt.timezone.utc).strftime("%Y-%m-%d %H:%M UTC")}  # fmt: skip
     code, diff = _code_state()
     if diff:  # the uncommitted changes the runs of this start fly with (the CSV's `code` column names them)
         (out / f"code-{code}.diff").write_bytes(diff)
     rows = read_rows(csv_path)
     done = _finished(rows, score_times)
     rows = [r for r in rows if _run_key(r) in done]  # drop the rows of a run that did not finish
-    jobs = [(ref, float(r), int(s), float(seconds), tuple(score_times), identify) for s in seeds for ref in references for r in noise_levels]
+    jobs = [(ref, float(r), int(s), float(seconds), tuple(score_times), identify, work_per_step) for s in seeds for ref in references for r in noise_levels]
     todo = [j for j in jobs if (j[0], j[1], j[2], j[3]) not in done]
     log(f"{len(jobs) - len(todo)} of {len(jobs)} runs already in {csv_path}; flying {len(todo)} with {workers} worker(s)")
     _write_csv(csv_path, rows)
@@ -738,7 +751,8 @@ def format_report(rows: list[dict[str, Any]], config: dict[str, Any]) -> str:
         f"{', '.join(sorted({r['code'] for r in mine})) or _code_state()[0]}.", "",
         f"Grid: references {', '.join(refs)} x R = {', '.join(f'{r:g}' for r in levels)} (scalar `noise_cov`) x seeds "
         f"{min(config['seeds'])}..{max(config['seeds'])}; {config['seconds']:g} s at 100 Hz; `CLOEWrapper(case='E', "
-        f"identify={config.get('identify', 'recursive')!r})` default law, `refine='never'`, Theta_hat_0 = 0, the seed's LQR on `info['x_hat']`. Sine: frequency and amplitude drawn per seed "
+        f"identify={config.get('identify', 'recursive')!r})` (online fit's work units per step: "
+        f"{config.get('work_per_step') or 'default'}), default law, `refine='never'`, Theta_hat_0 = 0, the seed's LQR on `info['x_hat']`. Sine: frequency and amplitude drawn per seed "
         f"in {SINE_FREQUENCY_HZ[0]}-{SINE_FREQUENCY_HZ[1]} Hz and {SINE_AMPLITUDE_RAD[0]}-{SINE_AMPLITUDE_RAD[1]} rad "
         "(`reference_kwargs` column of the CSV). Scored against the CRB of the data up to t (true states and applied inputs, "
         "initial state estimated); determined = CRB under 30 % of |Theta_i|.", "",
@@ -779,6 +793,8 @@ def main(argv: list[str] | None = None) -> None:
     ap.add_argument("--noise", default=None, help="comma-separated noise_cov values (default 0.01,0.05,0.1,0.5)")
     ap.add_argument("--identify", choices=("recursive", "global"), default="recursive",
                     help="CLOEWrapper's identify: the recursive law alone (default) or with the online output-error fit")
+    ap.add_argument("--work-per-step", type=int, default=None,
+                    help="with --identify global: the online fit's work units per env step (default 600)")
     ap.add_argument("--report-only", action="store_true", help="rewrite report.md from grid.csv without flying")
     args = ap.parse_args(argv)
     base = dict(QUICK) if args.quick else {"references": REFERENCES, "noise_levels": NOISE_LEVELS, "n_seeds": N_SEEDS,
@@ -809,7 +825,10 @@ def main(argv: list[str] | None = None) -> None:
         out.mkdir(parents=True, exist_ok=True)
         _write_text(out / "report.md", format_report(read_rows(out / "grid.csv"), config))
     else:
-        run_grid(out, workers=args.workers, identify=args.identify, command=command.strip(), log=lambda s: print(s, flush=True), **kwargs)
+        if args.work_per_step is not None and (args.identify != "global" or args.work_per_step < 1):
+            ap.error(f"--work-per-step needs --identify global and a count >= 1, got {args.work_per_step}")
+        run_grid(out, workers=args.workers, identify=args.identify, work_per_step=args.work_per_step, command=command.strip(),
+                 log=lambda s: print(s, flush=True), **kwargs)  # fmt: skip
     print(f"results: {out / 'grid.csv'}, report: {out / 'report.md'}")
 
 

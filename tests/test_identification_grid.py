@@ -237,3 +237,13 @@ def test_a_lost_flight_is_scored_until_it_ends(monkeypatch):
     s = grid.cell_summary([end])
     assert s["runs"] == 1 and s["n_pass"] == 0 and s["lost"] == 1 and s["n_tight_ok"] == 0
     assert grid.cell_summary([early])["lost"] == 0  # lost after 0.5 s: scored there, not lost by then
+
+
+def test_global_identification_runs_with_its_work_budget(tmp_path):
+    # identify="global" with a chosen work budget: recorded per row; the first cycle at 10 s runs
+    (row,) = grid.fly_run("square", 0.1, 0, seconds=12.0, score_times=(12.0,), identify="global", work_per_step=300)
+    assert row["identify"] == "global" and row["work_per_step"] == 300 and row["refine_cycles"] >= 1
+    (plain,) = grid.fly_run("square", 0.1, 0, seconds=1.0, score_times=(1.0,))
+    assert plain["identify"] == "recursive" and plain["work_per_step"] == 0 and plain["refine_cycles"] == 0
+    with pytest.raises(SystemExit):  # a work budget needs the online fit
+        grid.main(["--quick", "--work-per-step", "300", "--out", str(tmp_path)])
