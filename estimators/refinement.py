@@ -414,7 +414,7 @@ class OnlineRefinement:
     iters : int
         Levenberg-Marquardt iterations per track and cycle.
     gains : sequence of float
-        The challenger's continuation, ending with 0.
+        The challenger's continuation, decreasing to 0.
     challenger_cycles : int
         Cycles a challenger may run before it is dropped.
     tol : float
@@ -431,7 +431,7 @@ class OnlineRefinement:
     ValueError
         On a non-positive ``dt``, ``period_s``, ``work_per_step``, ``chunk``, ``iters``,
         ``challenger_cycles`` or ``prior_std``, a ``first_s`` under two steps, or ``gains`` not
-        in [0, 1) or not ending with 0.
+        decreasing in [0, 1) to 0.
     """
 
     def __init__(
@@ -462,8 +462,8 @@ class OnlineRefinement:
         if not (np.isfinite(first_s) and first_s >= 2 * dt):
             raise ValueError(f"`first_s` must be at least two steps ({2 * dt} s), got {first_s!r}")
         gains = tuple(float(g) for g in gains)
-        if not gains or gains[-1] != 0.0 or any(not 0.0 <= g < 1.0 for g in gains):
-            raise ValueError(f"`gains` must be in [0, 1) and end with 0, got {gains!r}")
+        if not gains or gains[-1] != 0.0 or any(not 0.0 <= g < 1.0 for g in gains) or any(a <= b for a, b in zip(gains, gains[1:])):
+            raise ValueError(f"`gains` must be decreasing in [0, 1) and end with 0, got {gains!r}")
         self.dt, self.g_sign = float(dt), float(g_sign)
         self.noise_cov = np.array(noise_cov, dtype=np.float64)
         self.theta0 = np.broadcast_to(np.asarray(theta0, dtype=np.float64), (N_THETA,)).copy()

@@ -105,7 +105,8 @@ def test_online_refinement_pickles_mid_cycle(flight):
 @pytest.mark.parametrize(
     "kwargs, match",
     [({"period_s": 0}, "period_s"), ({"work_per_step": -1}, "work_per_step"), ({"first_s": 0.0}, "first_s"),
-     ({"gains": (0.3, 0.1)}, "gains"), ({"gains": (1.5, 0.0)}, "gains"), ({"iters": 0}, "iters")],
+     ({"gains": (0.3, 0.1)}, "gains"), ({"gains": (1.5, 0.0)}, "gains"), ({"gains": (0.1, 0.3, 0.0)}, "gains"),
+     ({"iters": 0}, "iters")],
 )  # fmt: skip
 def test_online_refinement_rejects_bad_arguments(kwargs, match):
     with pytest.raises(ValueError, match=match):
