@@ -57,7 +57,7 @@ import numpy as np
 from benchmarks.harness import Episode, run_episode, time_to_converge
 from estimators import CLOEWrapper
 from estimators.crb import CRBResult, cramer_rao_bound, identifiable_directions
-from estimators.refinement import OnlineRefinement
+from estimators.refinement import WORK_PER_STEP, OnlineRefinement
 from estimators.metrics import DETERMINED_CRB_PCT, calibration_within_std, determined_within_crb, directions_within_crb
 from f16_env.model import THETA_TRUE
 
@@ -418,7 +418,15 @@ def _write_text(path: Path, text: str) -> None:
 
 
 def _run_key(row: dict[str, Any]) -> tuple:
-    return (row["reference"], float(row["noise_cov"]), int(row["seed"]), float(row["seconds"]))
+    # the estimator's configuration too: a folder resumed with another one re-flies, never mixes
+    return (row["reference"], float(row["noise_cov"]), int(row["seed"]), float(row["seconds"]), row["identify"], int(row["work_per_step"]))
+
+
+def _effective_work(identify: str, work_per_step: int | None) -> int:
+    """The online fit's work units per step a run flies with (0: no online fit)."""
+    if identify != "global":
+        return 0
+    return WORK_PER_STEP if work_per_step is None else int(work_per_step)
 
 
 def _finished(rows: list[dict[str, Any]], score_times: Sequence[float]) -> set[tuple]:
@@ -428,9 +436,12 @@ def _finished(rows: list[dict[str, Any]], score_times: Sequence[float]) -> set[t
     return {key for key, ts in times.items() if set(map(float, score_times)) <= ts}
 
 
-def _warm_up() -> None:
-    """Load the compiled kernels (a 1 s flight, its CRB, a small online fit) so that no timed step pays for it."""
+def _warm_up(identify: str = "recursive") -> None:
+    """Load the compiled kernels (a 1 s flight, its CRB, with ``identify="global"`` a small online
+    fit) so that no timed step pays for it."""
     fly_run("square", 0.1, 0, seconds=1.0, score_times=(1.0,))
+    if identify != "global":
+        return
     refinement = OnlineRefinement(dt=DT, noise_cov=0.1 * np.eye(4), first_s=0.1, period_s=0.1)
     z, u = np.zeros((30, 4)), np.zeros((29, 2))
     for k in range(2, 31):
@@ -502,9 +513,10 @@ def run_grid(
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
     csv_path, report_path = out / "grid.csv", out / "report.md"
+    work = _effective_work(identify, work_per_step)  # as the rows record it
     config = {"references": tuple(references), "noise_levels": tuple(float(r) for r in noise_levels), "seeds": tuple(seeds),
               "seconds": float(seconds), "score_times": tuple(float(t) for t in score_times), "workers": workers,
-              "identify": identify, "work_per_step": work_per_step, "command": command, "started": _dt.datetime.now(_dt.timezone.utc).strftime("%Y-%m-%d %H:%M UTC")}  # fmt: skip
+              "identify": identify, "work_per_step": work, "command": command, "started": _dt.datetime.now(_dt.timezone.utc).strftime("%Y-%m-%d %H:%M UTC")}  # fmt: skip
     code, diff = _code_state()
     if diff:  # the uncommitted changes the runs of this start fly with (the CSV's `code` column names them)
         (out / f"code-{code}.diff").write_bytes(diff)
@@ -512,7 +524,7 @@ def run_grid(
     done = _finished(rows, score_times)
     rows = [r for r in rows if _run_key(r) in done]  # drop the rows of a run that did not finish
     jobs = [(ref, float(r), int(s), float(seconds), tuple(score_times), identify, work_per_step) for s in seeds for ref in references for r in noise_levels]
-    todo = [j for j in jobs if (j[0], j[1], j[2], j[3]) not in done]
+    todo = [j for j in jobs if (*j[:4], identify, work) not in done]
     log(f"{len(jobs) - len(todo)} of {len(jobs)} runs already in {csv_path}; flying {len(todo)} with {workers} worker(s)")
     _write_csv(csv_path, rows)
     _write_text(report_path, format_report(rows, config))
@@ -529,11 +541,11 @@ def run_grid(
     if not todo:
         return rows
     if workers == 1:
-        _warm_up()
+        _warm_up(identify)
         for i, job in enumerate(todo, 1):
             arrived(_job(job), i)
     else:
-        with ProcessPoolExecutor(max_workers=workers, mp_context=get_context("spawn"), initializer=_warm_up) as pool:
+        with ProcessPoolExecutor(max_workers=workers, mp_context=get_context("spawn"), initializer=_warm_up, initargs=(identify,)) as pool:
             futures = [pool.submit(_job, job) for job in todo]
             for i, fut in enumerate(as_completed(futures), 1):
                 arrived(fut.result(), i)
@@ -739,7 +751,10 @@ def format_report(rows: list[dict[str, Any]], config: dict[str, Any]) -> str:
         The report.
     """
     times, refs, levels = config["score_times"], config["references"], config["noise_levels"]
+    identify = config.get("identify", "recursive")
+    work = _effective_work(identify, config.get("work_per_step"))
     mine = [r for r in rows if r["seconds"] == config["seconds"] and r["t_s"] in times and r["reference"] in refs
+            and r["identify"] == identify and r["work_per_step"] == work
             and r["noise_cov"] in levels and r["seed"] in config["seeds"]]  # fmt: skip
     n_planned = len(refs) * len(levels) * len(config["seeds"])
     done = len({_run_key(r) for r in mine})
@@ -751,8 +766,7 @@ def format_report(rows: list[dict[str, Any]], config: dict[str, Any]) -> str:
         f"{', '.join(sorted({r['code'] for r in mine})) or _code_state()[0]}.", "",
         f"Grid: references {', '.join(refs)} x R = {', '.join(f'{r:g}' for r in levels)} (scalar `noise_cov`) x seeds "
         f"{min(config['seeds'])}..{max(config['seeds'])}; {config['seconds']:g} s at 100 Hz; `CLOEWrapper(case='E', "
-        f"identify={config.get('identify', 'recursive')!r})` (online fit's work units per step: "
-        f"{config.get('work_per_step') or 'default'}), default law, `refine='never'`, Theta_hat_0 = 0, the seed's LQR on `info['x_hat']`. Sine: frequency and amplitude drawn per seed "
+        f"identify={identify!r})` (online fit's work units per step: {work or 'none'}), default law, `refine='never'`, Theta_hat_0 = 0, the seed's LQR on `info['x_hat']`. Sine: frequency and amplitude drawn per seed "
         f"in {SINE_FREQUENCY_HZ[0]}-{SINE_FREQUENCY_HZ[1]} Hz and {SINE_AMPLITUDE_RAD[0]}-{SINE_AMPLITUDE_RAD[1]} rad "
         "(`reference_kwargs` column of the CSV). Scored against the CRB of the data up to t (true states and applied inputs, "
         "initial state estimated); determined = CRB under 30 % of |Theta_i|.", "",
@@ -818,7 +832,7 @@ def main(argv: list[str] | None = None) -> None:
     kwargs = dict(references=base["references"], noise_levels=base["noise_levels"], seeds=tuple(range(base["n_seeds"])),
                   seconds=base["seconds"], score_times=base["score_times"])  # fmt: skip
     if args.report_only:
-        kwargs["identify"] = args.identify
+        kwargs.update(identify=args.identify, work_per_step=args.work_per_step)
         config = {**{k: tuple(v) if isinstance(v, (list, tuple)) else v for k, v in kwargs.items()}, "workers": args.workers,
                   "command": command.strip(), "started": "(report only)"}  # fmt: skip
         config["noise_levels"] = tuple(float(r) for r in config["noise_levels"])

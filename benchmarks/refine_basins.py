@@ -30,7 +30,7 @@ import gymnasium as gym
 import numpy as np
 
 from agents.lqr import LQRPolicy
-from benchmarks.identification_grid import DT, NOISE_LEVELS, REFERENCES, reference_kwargs
+from benchmarks.identification_grid import DT, REFERENCES, reference_kwargs
 from estimators import CLOEWrapper
 from estimators.cloe import REFINE_PRIOR_STD
 from estimators.crb import cramer_rao_bound
@@ -145,7 +145,7 @@ def main(argv: Sequence[str] | None = None) -> None:
     refs = ("square",) if args.quick else tuple(args.references.split(","))
     levels = (0.1,) if args.quick else tuple(float(v) for v in args.noise.split(","))
     seeds, seconds = (range(1) if args.quick else range(args.seeds)), (20.0 if args.quick else SECONDS)
-    bad = [r for r in refs if r not in REFERENCES] + [str(r) for r in levels if r not in NOISE_LEVELS and not r > 0]
+    bad = [r for r in refs if r not in REFERENCES] + [str(r) for r in levels if not r > 0]
     if bad or args.seeds < 1:
         ap.error(f"--references must be in {list(REFERENCES)}, --noise > 0, --seeds >= 1; got {bad or args.seeds}")
     out = Path(args.out)

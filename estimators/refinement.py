@@ -34,13 +34,14 @@ from estimators.laws import _cholesky_solve
 from estimators.sensitivity import rk4_step_sensitivity, sensitivity_work
 from f16_env.dynamics import _rk4_row
 
-__all__ = ["FitResult", "output_error_fit", "run_fit", "Track", "OnlineRefinement", "N_FIT", "SENSITIVITY_UNITS"]
+__all__ = ["FitResult", "output_error_fit", "run_fit", "Track", "OnlineRefinement", "N_FIT", "SENSITIVITY_UNITS", "WORK_PER_STEP"]
 
 Array = np.ndarray
 N_STATE: Final = 4
 N_THETA: Final = 22
 N_FIT: Final = N_THETA + N_STATE  # the fitted vector [Theta, x_0]
 STATE_LIMIT: Final = 100.0  # rad, rad/s: a simulated state beyond this has diverged (the env ends at |beta| = 1 rad)
+WORK_PER_STEP: Final = 600  # OnlineRefinement's default work units per env step (BENCHMARKS.md §11)
 SENSITIVITY_UNITS: Final = 10  # work units of a sample with sensitivities (a plain simulation step is 1): measured ratio
 
 
@@ -75,6 +76,19 @@ class FitResult:
 
 
 # ---- one pass over a chunk of the data --------------------------------------------------------
+@numba.njit(cache=True, inline="always")
+def _whitened_residual(root, z_k, x, r):
+    """``r = W (z_k - x)`` (``W^T W = R^-1``) into ``r`` (4,); returns ``r^T r``."""
+    cost = 0.0
+    for i in range(N_STATE):
+        ri = 0.0
+        for j in range(N_STATE):
+            ri += root[i, j] * (z_k[j] - x[j])
+        r[i] = ri
+        cost += ri * ri
+    return cost
+
+
 @numba.njit(cache=True)
 def _normal_equations_chunk(z, u, theta, dt, g_sign, root, gain, x, S, fisher, grad, work, x_next):
     """Accumulate the Gauss-Newton normal equations over ``z`` (a chunk of the flight).
@@ -91,12 +105,8 @@ def _normal_equations_chunk(z, u, theta, dt, g_sign, root, gain, x, S, fisher, g
     J = np.empty((N_STATE, N_FIT))
     cost = 0.0
     for k in range(z.shape[0]):
+        cost += _whitened_residual(root, z[k], x, r)
         for i in range(N_STATE):
-            ri = 0.0
-            for j in range(N_STATE):
-                ri += root[i, j] * (z[k, j] - x[j])
-            r[i] = ri
-            cost += ri * ri
             for c in range(N_FIT):
                 v = 0.0
                 for j in range(N_STATE):
@@ -127,15 +137,11 @@ def _normal_equations_chunk(z, u, theta, dt, g_sign, root, gain, x, S, fisher, g
 @numba.njit(cache=True)
 def _cost_chunk(z, u, theta, dt, g_sign, root, gain, x):
     """``sum_k |W (z_k - x_k)|^2`` over a chunk, ``x`` advanced as in :func:`_normal_equations_chunk`; inf if it diverges."""
-    x_next = np.empty(N_STATE)
+    x_next, r = np.empty(N_STATE), np.empty(N_STATE)
     k1, k2, k3, k4, tmp = np.empty(N_STATE), np.empty(N_STATE), np.empty(N_STATE), np.empty(N_STATE), np.empty(N_STATE)
     cost = 0.0
     for k in range(z.shape[0]):
-        for i in range(N_STATE):
-            ri = 0.0
-            for j in range(N_STATE):
-                ri += root[i, j] * (z[k, j] - x[j])
-            cost += ri * ri
+        cost += _whitened_residual(root, z[k], x, r)
         if k < u.shape[0]:
             if gain != 0.0:
                 for j in range(N_STATE):
@@ -444,7 +450,7 @@ class OnlineRefinement:
         prior_std: float = 30.0,
         first_s: float = 10.0,
         period_s: float = 2.0,
-        work_per_step: int = 600,
+        work_per_step: int = WORK_PER_STEP,
         chunk: int = 50,
         iters: int = 4,
         gains: tuple[float, ...] = CONTINUATION_GAINS,

@@ -247,3 +247,26 @@ def test_global_identification_runs_with_its_work_budget(tmp_path):
     assert plain["identify"] == "recursive" and plain["work_per_step"] == 0 and plain["refine_cycles"] == 0
     with pytest.raises(SystemExit):  # a work budget needs the online fit
         grid.main(["--quick", "--work-per-step", "300", "--out", str(tmp_path)])
+
+
+def test_resuming_a_folder_with_another_configuration_flies_it(tmp_path, monkeypatch):
+    # the resume key holds the estimator's configuration: a recursive run does not stand in for a global one
+    flown = []
+
+    def fake_fly(reference, noise_cov, seed, *, seconds, score_times, identify="recursive", work_per_step=None):
+        flown.append((identify, grid._effective_work(identify, work_per_step)))
+        row = {f: grid._BLANK[kind]() for f, kind in grid.FIELDS.items()}
+        row.update(reference=reference, noise_cov=noise_cov, seed=seed, seconds=seconds, t_s=score_times[0], scored=False,
+                   identify=identify, work_per_step=grid._effective_work(identify, work_per_step))  # fmt: skip
+        return [row]
+
+    monkeypatch.setattr(grid, "fly_run", fake_fly)
+    monkeypatch.setattr(grid, "_warm_up", lambda identify="recursive": None)
+    kw = dict(references=("square",), noise_levels=(0.1,), seeds=(0,), seconds=1.0, score_times=(1.0,), log=lambda s: None)
+    grid.run_grid(tmp_path, **kw)
+    grid.run_grid(tmp_path, **kw)  # the same configuration: nothing to fly
+    grid.run_grid(tmp_path, identify="global", **kw)
+    grid.run_grid(tmp_path, identify="global", work_per_step=grid.WORK_PER_STEP, **kw)  # the default, named: done
+    grid.run_grid(tmp_path, identify="global", work_per_step=300, **kw)
+    assert flown == [("recursive", 0), ("global", grid.WORK_PER_STEP), ("global", 300)]
+    assert len(grid.read_rows(tmp_path / "grid.csv")) == 3
