@@ -16,7 +16,9 @@ from estimators.excitation import Excitation, get_excitation
 from estimators.cloe import REFINE_PRIOR_STD
 from estimators.pe_monitor import PEMonitor, window_add_finite
 from estimators.refinement import OnlineRefinement
-from estimators.wrapper_base import EstimatorWrapper, _divergence_reason, _pack_observation, env_noise_covariance
+from estimators.wrapper_base import (
+    EstimatorWrapper, _divergence_reason, _pack_observation, env_noise_covariance, load_learned, save_learned,
+)  # fmt: skip
 from f16_env.references import TabulatedSignal
 
 __all__ = ["CLOEWrapper", "default_excitation"]
@@ -387,7 +389,7 @@ class CLOEWrapper(EstimatorWrapper):
     # -- persistence ---------------------------------------------------------------------------
     def save(self, path: str | os.PathLike) -> None:
         """Save what was learned (``theta_hat``, its covariance, case and law) to an ``.npz`` file."""
-        np.savez(path, case=self.case, law=self.law, **self.estimator.learned_state())
+        save_learned(path, self.case, self.law, self.estimator)
 
     def load(self, path: str | os.PathLike) -> None:
         """Load a file written by :meth:`save`; the case and law must match.
@@ -397,13 +399,7 @@ class CLOEWrapper(EstimatorWrapper):
         ValueError
             If the file was saved by a wrapper of another case or law.
         """
-        with np.load(path, allow_pickle=False) as data:
-            if str(data["case"]) != self.case or str(data["law"]) != self.law:
-                raise ValueError(
-                    f"`path` holds case {str(data['case'])!r} / law {str(data['law'])!r}; this wrapper is "
-                    f"case {self.case!r} / law {self.law!r}"
-                )
-            self.estimator.load_learned_state({k: data[k] for k in data.files if k not in ("case", "law")})
+        load_learned(path, self.case, self.law, self.estimator)
 
 
 # ---- the wrapper's observation in one compiled call (batch of one) -------------------------

@@ -15,7 +15,7 @@ from estimators.cloe_wrapper import CLOEWrapper, observe_row
 from estimators.excitation import Excitation
 from estimators.pe_monitor import PEMonitor, window_add_finite
 from estimators.vector_base import EstimatorVectorWrapper, Mask, vector_env_config
-from estimators.wrapper_base import noise_floor
+from estimators.wrapper_base import load_learned, noise_floor, save_learned
 from estimators.vector_excitation import ExcitationRows
 
 __all__ = ["CLOEVectorWrapper"]
@@ -194,7 +194,7 @@ class CLOEVectorWrapper(EstimatorVectorWrapper):
     # -- persistence ---------------------------------------------------------------------------
     def save(self, path: str | os.PathLike) -> None:
         """Save what every row learned (``theta_hat``, its covariance, case and law) to an ``.npz`` file."""
-        np.savez(path, case=self.case, law=self.law, **self.estimator.learned_state())
+        save_learned(path, self.case, self.law, self.estimator)
 
     def load(self, path: str | os.PathLike) -> None:
         """Load a file written by :meth:`save` (same case, law and number of rows).
@@ -204,13 +204,7 @@ class CLOEVectorWrapper(EstimatorVectorWrapper):
         ValueError
             If the file was saved by a wrapper of another case or law, or with other rows.
         """
-        with np.load(path, allow_pickle=False) as data:
-            if str(data["case"]) != self.case or str(data["law"]) != self.law:
-                raise ValueError(
-                    f"`path` holds case {str(data['case'])!r} / law {str(data['law'])!r}; this wrapper is "
-                    f"case {self.case!r} / law {self.law!r}"
-                )
-            self.estimator.load_learned_state({k: data[k] for k in data.files if k not in ("case", "law")})
+        load_learned(path, self.case, self.law, self.estimator)
 
 
 @numba.njit(cache=True)

@@ -29,7 +29,10 @@ import numpy as np
 import numpy.typing as npt
 from gymnasium import spaces
 
-__all__ = ["EstimatorWrapper", "OBSERVATION_MODES", "env_noise_covariance", "noise_floor", "split_reset_options"]
+__all__ = [
+    "EstimatorWrapper", "OBSERVATION_MODES", "env_noise_covariance", "noise_floor", "split_reset_options", "save_learned",
+    "load_learned",
+]  # fmt: skip
 
 OBSERVATION_MODES: Final = ("dict", "flat")
 _N_STATE: Final = 4
@@ -235,6 +238,48 @@ class EstimatorWrapper(gym.Wrapper, gym.utils.RecordConstructorArgs):
         if self.n_params:
             out["theta_hat"] = obs[2 * _N_STATE :]
         return out
+
+
+def save_learned(path: Any, case: str, law: str, estimator: Any) -> None:
+    """Save what a CLOE estimator learned (:meth:`learned_state`) with its case and law to ``.npz``
+    (``CLOEWrapper.save`` and ``CLOEVectorWrapper.save``).
+
+    Parameters
+    ----------
+    path : str or os.PathLike
+        The file.
+    case, law : str
+        The wrapper's case and law, checked by :func:`load_learned`.
+    estimator : CLOEEstimator
+        The estimator.
+    """
+    np.savez(path, case=case, law=law, **estimator.learned_state())
+
+
+def load_learned(path: Any, case: str, law: str, estimator: Any) -> None:
+    """Load a file of :func:`save_learned` into ``estimator``; its case and law must match.
+
+    Parameters
+    ----------
+    path : str or os.PathLike
+        The file.
+    case, law : str
+        The loading wrapper's case and law.
+    estimator : CLOEEstimator
+        The estimator (its :meth:`load_learned_state` checks the shapes, hence the rows).
+
+    Raises
+    ------
+    ValueError
+        If the file holds another case or law, or arrays of other shapes.
+    """
+    with np.load(path, allow_pickle=False) as data:
+        if str(data["case"]) != case or str(data["law"]) != law:
+            raise ValueError(
+                f"`path` holds case {str(data['case'])!r} / law {str(data['law'])!r}; this wrapper is "
+                f"case {case!r} / law {law!r}"
+            )
+        estimator.load_learned_state({k: data[k] for k in data.files if k not in ("case", "law")})
 
 
 def split_reset_options(wrapper: Any, seed: int | None, options: dict | None) -> tuple[dict | None, bool, Any]:
