@@ -53,6 +53,7 @@ __all__ = [
     "read_monitor",
     "plot_learning_curve",
     "load_agent",
+    "load_normalizer",
     "evaluate_run",
     "score_run",
 ]
@@ -380,7 +381,14 @@ def load_agent(algo: str, path: str | Path) -> Any:
     return _check_algo(algo).cls().load(str(path), device="cpu")
 
 
-def _load_normalizer(path: Path) -> Any:
+def load_normalizer(path: Path) -> Any:
+    """Read the frozen observation statistics of a run (``vecnormalize.pkl``; None when absent).
+
+    Parameters
+    ----------
+    path : Path
+        The pickle written by training.
+    """
     import pickle
 
     if not path.exists():
@@ -425,7 +433,7 @@ def evaluate_run(
     run_dir = Path(run_dir)
     cfg = json.loads((run_dir / "run.json").read_text())
     model = load_agent(cfg["algo"], run_dir / "model.zip")
-    normalizer = _load_normalizer(run_dir / "vecnormalize.pkl")
+    normalizer = load_normalizer(run_dir / "vecnormalize.pkl")
     seeds = [seed + k for k in range(episodes)]
     common = dict(source=cfg["obs"], seeds=seeds, seconds=seconds, env_kwargs={**cfg["eval_env_kwargs"], **(env_kwargs or {})},
                   source_kwargs=cfg["source_kwargs"], normalizer=normalizer)  # fmt: skip

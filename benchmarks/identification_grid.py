@@ -38,7 +38,6 @@ each run, so both are valid at any point; a re-run skips the runs whose rows are
 from __future__ import annotations
 
 import argparse
-import csv
 import datetime as _dt
 import hashlib
 import os
@@ -54,6 +53,7 @@ from typing import Any, Final, Iterable, Sequence
 import gymnasium as gym
 import numpy as np
 
+from benchmarks.csv_rows import read_csv, write_csv, write_text
 from benchmarks.harness import Episode, run_episode, time_to_converge
 from estimators import CLOEWrapper
 from estimators.crb import CRBResult, cramer_rao_bound, identifiable_directions
@@ -350,24 +350,6 @@ def fly_run(
 
 
 # ---- the CSV ---------------------------------------------------------------------------------------
-def _to_text(value: Any) -> str:
-    if isinstance(value, np.ndarray):
-        return " ".join(repr(float(v)) for v in value)
-    if isinstance(value, float):
-        return repr(value)
-    return str(value)
-
-
-def _from_text(text: str, kind: Any) -> Any:
-    if kind == "array":
-        return np.array([float(v) for v in text.split()], dtype=np.float64)
-    if kind == "bool":
-        if text not in ("True", "False"):
-            raise ValueError(f"not a bool: {text!r}")
-        return text == "True"
-    return kind(text)
-
-
 def read_rows(path: str | Path) -> list[dict[str, Any]]:
     """Read a grid CSV back, dropping any row that is not complete (e.g. a run killed mid-write).
 
@@ -384,37 +366,12 @@ def read_rows(path: str | Path) -> list[dict[str, Any]]:
     list of dict
         Rows with the types of :data:`FIELDS`.
     """
-    path = Path(path)
-    if not path.exists():
-        return []
-    rows = []
-    with path.open(newline="") as fh:
-        reader = csv.DictReader(fh)
-        absent = {f: ("recursive" if f == "identify" else _BLANK[kind]()) for f, kind in FIELDS.items() if f not in (reader.fieldnames or ())}
-        for raw in reader:
-            try:
-                row = {f: absent[f] if f in absent else _from_text(raw[f], kind) for f, kind in FIELDS.items()}
-            except (KeyError, TypeError, ValueError):
-                continue
-            if row["theta_hat"].shape != THETA_TRUE.shape:
-                continue
-            rows.append(row)
-    return rows
+    absent = {f: ("recursive" if f == "identify" else _BLANK[kind]()) for f, kind in FIELDS.items()}
+    return [row for row in read_csv(path, FIELDS, absent=absent) if row["theta_hat"].shape == THETA_TRUE.shape]
 
 
 def _write_csv(path: Path, rows: list[dict[str, Any]]) -> None:
-    tmp = path.with_suffix(".tmp")
-    with tmp.open("w", newline="") as fh:
-        writer = csv.DictWriter(fh, fieldnames=list(FIELDS))
-        writer.writeheader()
-        writer.writerows({f: _to_text(r[f]) for f in FIELDS} for r in rows)
-    os.replace(tmp, path)  # atomic: the file is complete at any point
-
-
-def _write_text(path: Path, text: str) -> None:
-    tmp = path.with_suffix(".tmp")
-    tmp.write_text(text)
-    os.replace(tmp, path)
+    write_csv(path, rows, FIELDS)
 
 
 def _run_key(row: dict[str, Any]) -> tuple:
@@ -527,12 +484,12 @@ def run_grid(
     todo = [j for j in jobs if (*j[:4], identify, work) not in done]
     log(f"{len(jobs) - len(todo)} of {len(jobs)} runs already in {csv_path}; flying {len(todo)} with {workers} worker(s)")
     _write_csv(csv_path, rows)
-    _write_text(report_path, format_report(rows, config))
+    write_text(report_path, format_report(rows, config))
 
     def arrived(new: list[dict[str, Any]], i: int) -> None:
         rows.extend({**r, "code": code} for r in new)
         _write_csv(csv_path, rows)
-        _write_text(report_path, format_report(rows, config))
+        write_text(report_path, format_report(rows, config))
         last = new[-1]
         log(f"[{i}/{len(todo)}] {last['reference']:7s} R={last['noise_cov']:<5g} seed={last['seed']:<2d} "
             f"det={last['n_determined']:2d} in3CRB={last['frac_3crb']:.2f} cal3={_ratio(last['n_within_3std'], last['n_determined']):.2f} "
@@ -837,7 +794,7 @@ def main(argv: list[str] | None = None) -> None:
                   "command": command.strip(), "started": "(report only)"}  # fmt: skip
         config["noise_levels"] = tuple(float(r) for r in config["noise_levels"])
         out.mkdir(parents=True, exist_ok=True)
-        _write_text(out / "report.md", format_report(read_rows(out / "grid.csv"), config))
+        write_text(out / "report.md", format_report(read_rows(out / "grid.csv"), config))
     else:
         if args.work_per_step is not None and (args.identify != "global" or args.work_per_step < 1):
             ap.error(f"--work-per-step needs --identify global and a count >= 1, got {args.work_per_step}")

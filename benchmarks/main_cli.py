@@ -1,5 +1,5 @@
 """The ``f16-cloe`` command line: ``demo``, ``reproduce`` (:mod:`benchmarks.reproduce`), ``bench``
-(:mod:`benchmarks.cli`), ``train`` / ``evaluate`` (:mod:`agents.cli`) and ``rl-study``
+(:mod:`benchmarks.cli`), ``train`` / ``evaluate`` (:mod:`agents.cli`), ``study`` (:mod:`benchmarks.study`) and ``rl-study``
 (:mod:`benchmarks.rl_study`).
 
 It lives in the top layer, ``benchmarks``, because it drives every other one: the environment
@@ -125,6 +125,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         ("train", "agents.cli", "train_main", "train an RL agent on an observation source (the `rl` extra)"),
         ("evaluate", "agents.cli", "evaluate_main", "score a trained agent or the LQR on full flights"),
         ("rl-study", "benchmarks.rl_study", "main", "the RL study: every observation source, several seeds"),
+        ("study", "benchmarks.study", "main", "the estimator under varied controllers and excitation (issue #12)"),
     ):
         cmd = sub.add_parser(name, help=text, add_help=False)
         cmd.set_defaults(func=_delegate(module, function), delegated=True)

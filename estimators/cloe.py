@@ -579,8 +579,8 @@ class CLOEEstimator:
         the prior precision (the CRB of the determined directions); the model state keeps the
         filter's estimate, with its covariance re-opened to R so that it re-converges under the
         refined model.
-        Costs seconds per row for 100 s of data (BENCHMARKS.md §3: median 6.6 s over 20 flights
-        before the continuation candidate was added, which costs about 3 s more, §11b).
+        Costs seconds per row for 100 s of data (4-9 s on one core before the continuation
+        candidate was added, which costs about 3 s more, BENCHMARKS.md §11b).
 
         Parameters
         ----------

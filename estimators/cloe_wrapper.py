@@ -93,8 +93,8 @@ class CLOEWrapper(EstimatorWrapper):
         ``theta_hat`` by the batch output-error (maximum-likelihood) estimate of the flight
         (:meth:`estimators.cloe.CLOEEstimator.refine`, warm-started at the recursive estimate and
         kept only if its fit is consistent with the noise). This is the configuration that reaches
-        the Cramer-Rao bound (BENCHMARKS.md); it costs seconds per 100 s episode (median 6.6 s
-        in BENCHMARKS.md §3, about 3 s more with the continuation candidate, §11b), so it is off
+        the Cramer-Rao bound (BENCHMARKS.md); it costs seconds per 100 s episode (4-9 s, about
+        3 s more with the continuation candidate, BENCHMARKS.md §11b), so it is off
         by default. :meth:`refine` does the same on demand.
     identify : {"recursive", "global"}
         How ``theta_hat`` is found during the flight (case E with a least-squares law).

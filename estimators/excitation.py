@@ -36,7 +36,7 @@ import numba
 import numpy as np
 import numpy.typing as npt
 
-__all__ = ["Excitation", "ExpSine", "MultiSine", "PRBS", "NoExcitation", "get_excitation", "EXCITATION_NAMES"]
+__all__ = ["Excitation", "ExpSine", "MultiSine", "PRBS", "NoExcitation", "get_excitation", "EXCITATION_NAMES", "design"]
 
 # Default frequencies of the exp-sine (Hz): roughly log-spaced and pairwise incommensurate, from
 # below the roll reference (0.1 Hz) to the roll-subsidence / Dutch-roll range (about 0.5-3 Hz).
@@ -491,3 +491,20 @@ def get_excitation(name: str, **kwargs: object) -> Excitation:
     if name not in _CLASSES:
         raise ValueError(f"`name` must be one of {list(EXCITATION_NAMES)}, got {name!r}")
     return _CLASSES[name](**kwargs)
+
+
+def design(**kwargs: object) -> "Excitation":
+    """Design tau for information at a deflection budget: :func:`estimators.input_design.design`.
+
+    Returns the designed signal (an :class:`Excitation`); call
+    :func:`estimators.input_design.design` itself for the score, the tau-off baseline and the
+    search's history.
+
+    Parameters
+    ----------
+    **kwargs
+        The arguments of :func:`estimators.input_design.design` (``budget_rms_deg`` at least).
+    """
+    from estimators.input_design import design as _design  # input_design builds on this module
+
+    return _design(**kwargs).excitation

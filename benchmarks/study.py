@@ -1,0 +1,564 @@
+"""``f16-cloe study``: the estimator under varied controllers and excitation (issue #12).
+
+``f16-cloe study [--quick] [--out DIR] [--workers N] [--backend local|ray] [--address ADDR]
+[--policy RUN_DIR]`` flies the study's runs, each a closed-loop 100 s flight of
+``CLOEWrapper(gym.make("F16Lateral-v0", noise_cov=R), case=...)`` flown by
+:func:`benchmarks.harness.run_episode`, and scores each one (:func:`fly_study_run`). The plan
+(:func:`plan`) is a union of slices, one per question, not a full factorial:
+
+``controllers``
+    the seed's LQR (``lqr``, gain ``K_SEED``); LQRs from the CARE (``lqr_care``: Q = diag(1, 100,
+    1, 1), R = 0.01 I; ``lqr_fast``: 10 Q; ``lqr_slow``: 0.1 Q), each on ``z`` and on ``x_hat``,
+    with the default excitation (3 deg multi-sine); the deliberately slow ``lqr_loose`` (0.01 Q)
+    with the largest tau (6 deg), the loop that lets the aircraft move most; the estimator's
+    ``identify="global"`` preset under the seed's LQR; and, with ``--policy``, a trained SB3 agent.
+``excitation``
+    the seed's LQR on ``x_hat`` and on ``z``: tau off, and multi-sine, PRBS and the seed's
+    exp-sine at 0.5, 1.5, 3 and 6 deg (peak, on each surface).
+``site``
+    tau on the measurement, cases A-D (their parameters are not Table II's: their rows have
+    attenuation and tracking, the CRB columns blank), the default 0.02 rad (1.15 deg).
+``design``
+    at the pooled RMS deflection of the default 3 deg multi-sine (1.57 deg): the designed tau
+    (:func:`estimators.input_design.design`), a multi-sine and a PRBS tuned for the same budget
+    (:func:`~estimators.input_design.tune_multisine`, :func:`~estimators.input_design.tune_prbs`),
+    the default multi-sine and tau off, on seeds and noise draws the design never saw (the design
+    flies the model on :data:`estimators.input_design.DESIGN_SEEDS`; the study flies the env on
+    seeds 0-9), with the seed's LQR on ``x_hat``.
+
+Every slice at R = 0.01, 0.1, 0.5 I and 5 seeds (the design slice 10). Runs are independent tasks
+(:func:`benchmarks.task_pool.run_tasks`: here, a process pool, or a Ray cluster), written to
+``study.csv`` as they arrive; a re-run skips the runs already there. ``report.md`` and the figures
+(:mod:`benchmarks.study_report`) are rewritten at the end, and at any time by
+``f16-cloe study --report-only``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import functools
+import datetime as _dt
+import itertools
+import json
+import sys
+import time
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any, Callable, Final, Sequence
+
+import gymnasium as gym
+import numpy as np
+
+from benchmarks.csv_rows import read_csv, write_csv
+from benchmarks.harness import attenuation, run_episode
+from benchmarks.identification_grid import crb_up_to
+from benchmarks.task_pool import BACKENDS, run_tasks
+from estimators import CLOEWrapper
+from estimators.excitation import PRBS, Excitation, ExpSine, MultiSine, NoExcitation
+from estimators.input_design import DesignResult, at_rms, design, information_cost, pooled_rms, tune_multisine, tune_prbs
+from estimators.metrics import determined_within_crb
+from f16_env.model import ACTION_LIMITS_DEG, K_SEED, THETA_TRUE
+from f16_env.tracking import tracking_metrics
+
+__all__ = [
+    "StudyRun",
+    "FIELDS",
+    "CONTROLLERS",
+    "EXCITATIONS",
+    "DESIGNED",
+    "controller_gain",
+    "make_excitation",
+    "plan",
+    "make_designs",
+    "fly_study_run",
+    "read_rows",
+    "run_study",
+    "main",
+]
+
+SECONDS: Final = 100.0  # s per flight
+NOISE_LEVELS: Final = (0.01, 0.1, 0.5)  # R = c I
+SEEDS: Final = tuple(range(5))
+DESIGN_SLICE_SEEDS: Final = tuple(range(10))
+AMPLITUDES_DEG: Final = (0.5, 1.5, 3.0, 6.0)
+DEFAULT_AMPLITUDE_DEG: Final = 3.0  # CLOEWrapper's default multi-sine on the surfaces
+MEASUREMENT_AMPLITUDE_DEG: Final = float(np.rad2deg(0.02))  # its default on the measurement (0.02 rad)
+LOOSE_AMPLITUDE_DEG: Final = 6.0
+Q_CARE: Final = np.diag([1.0, 100.0, 1.0, 1.0])  # LQRPolicy.from_model's default weights
+R_CARE: Final = 0.01 * np.eye(2)
+CONTROLLERS: Final = {  # name -> scale of Q_CARE (None: not from the CARE)
+    "lqr": None, "lqr_care": 1.0, "lqr_fast": 10.0, "lqr_slow": 0.1, "lqr_loose": 0.01, "sb3": None,
+}  # fmt: skip
+DESIGNED: Final = ("designed", "tuned_multisine", "tuned_prbs")  # signals found at the study's start
+EXCITATIONS: Final = ("off", "multisine", "prbs", "exp_sine") + DESIGNED
+ESTIMATORS: Final = {"cloe": "recursive", "cloe_global": "global"}  # name -> CLOEWrapper's identify
+# the band of CLOEWrapper's default multi-sine (estimators.cloe_wrapper.default_excitation)
+MULTISINE_BAND: Final = {"f_min": 0.1, "f_max": 3.0, "period": 10.0}
+PRBS_CLOCK_S: Final = 0.2
+
+
+@dataclass(frozen=True)
+class StudyRun:
+    """One run of the study: its configuration (the CSV's first nine columns, the resume key).
+
+    Parameters
+    ----------
+    controller : str
+        A key of :data:`CONTROLLERS`.
+    acts_on : {"z", "x_hat"}
+        What the controller reads: the raw measurement or CLOE's estimate.
+    estimator : str
+        A key of :data:`ESTIMATORS` (``"cloe"``, ``"cloe_global"``).
+    case : str
+        CLOE's case, ``"A"``-``"E"``.
+    excitation : str
+        One of :data:`EXCITATIONS`.
+    amplitude_deg : float
+        Peak of tau per channel, deg; for :data:`DESIGNED` signals, the default multi-sine whose
+        pooled RMS is the budget.
+    site : {"input", "measurement"}
+        Where tau is added (case E: the surfaces).
+    noise : float
+        R = ``noise`` I.
+    seed : int
+        The reset's seed.
+    """
+
+    controller: str
+    acts_on: str  # "z" or "x_hat"
+    estimator: str
+    case: str
+    excitation: str
+    amplitude_deg: float  # peak per channel; for DESIGNED, the default multi-sine whose RMS is the budget
+    site: str  # "input" (case E) or "measurement" (cases A-D)
+    noise: float
+    seed: int
+
+    def key(self) -> tuple:
+        """The resume key: the nine fields in order."""
+        return dataclasses.astuple(self)
+
+
+FIELDS: Final = {
+    "controller": str, "acts_on": str, "estimator": str, "case": str, "excitation": str, "amplitude_deg": float,
+    "site": str, "noise": float, "seed": int, "attenuation": float, "within_3crb": float, "n_determined": int,
+    "crb_median_pct": float, "info_cost": float, "crb_median_det_pct": float, "roll_rmse": float,
+    "roll_rmse_settled": float, "surface_rate_rms_deg": float, "saturation_fraction": float, "lost": "bool",
+    "reason": str, "n_steps": int, "tau_rms_deg": float, "seconds": float, "wall_s": float,
+}  # fmt: skip
+_KEY_FIELDS: Final = tuple(f.name for f in dataclasses.fields(StudyRun))
+
+
+def controller_gain(name: str) -> np.ndarray:
+    """The LQR gain (2, 4) of a named controller (deg per rad, rad/s).
+
+    Parameters
+    ----------
+    name : str
+        ``"lqr"`` (the seed's ``K_SEED``) or an LQR from the CARE of :data:`CONTROLLERS`.
+
+    Raises
+    ------
+    ValueError
+        If ``name`` is not an LQR of :data:`CONTROLLERS`.
+    """
+    from agents.lqr import LQRPolicy
+
+    if name == "lqr":
+        return np.array(K_SEED)
+    scale = CONTROLLERS.get(name)
+    if scale is None:
+        raise ValueError(f"`name` must be one of {[c for c, s in CONTROLLERS.items() if s is not None or c == 'lqr']}, got {name!r}")
+    return LQRPolicy.from_model(Q=scale * Q_CARE, R=R_CARE).K
+
+
+def make_excitation(name: str, amplitude_deg: float, site: str, designs: dict[str, dict] | None = None) -> Excitation:
+    """Build a run's tau: ``name`` at ``amplitude_deg`` on the ``site``.
+
+    On the surfaces (``site="input"``) tau is in deg; on the measurement each of the four states
+    gets ``amplitude_deg`` converted to rad (rad/s). The multi-sine has the default band
+    (0.1-3 Hz), the PRBS a 0.2 s clock, the exp-sine its default frequencies. A designed signal
+    (:data:`DESIGNED`) is read from ``designs`` and scaled to the pooled RMS of the default
+    multi-sine at ``amplitude_deg``.
+
+    Parameters
+    ----------
+    name : str
+        One of :data:`EXCITATIONS`.
+    amplitude_deg : float
+        Peak per channel, deg (the budget's multi-sine for a designed signal).
+    site : {"input", "measurement"}
+        Where tau is added.
+    designs : dict, optional
+        :func:`make_designs`'s signals.
+
+    Raises
+    ------
+    ValueError
+        If ``name``, ``site`` or ``amplitude_deg`` is invalid, or a designed signal is not in ``designs``.
+    """
+    if site not in ("input", "measurement"):
+        raise ValueError(f"`site` must be 'input' or 'measurement', got {site!r}")
+    if not (np.isfinite(amplitude_deg) and amplitude_deg >= 0):
+        raise ValueError(f"`amplitude_deg` must be a finite number >= 0, got {amplitude_deg!r}")
+    dim = 2 if site == "input" else 4
+    amplitude = amplitude_deg if site == "input" else np.deg2rad(amplitude_deg)
+    if name == "off":
+        return NoExcitation(dim)
+    if name == "multisine":
+        return MultiSine(dim, amplitude=amplitude, **MULTISINE_BAND)
+    if name == "prbs":
+        return PRBS(dim, amplitude=amplitude, clock_period=PRBS_CLOCK_S)
+    if name == "exp_sine":
+        return ExpSine(dim, amplitude=amplitude)
+    if name in DESIGNED:
+        if site != "input":
+            raise ValueError(f"`site` must be 'input' for the designed signal {name!r}, got {site!r}")
+        if not designs or name not in designs:
+            raise ValueError(f"the designed signal {name!r} is not in `designs` (see make_designs)")
+        budget = pooled_rms(MultiSine(2, amplitude=amplitude_deg, **MULTISINE_BAND), seconds=SECONDS)
+        return at_rms(DesignResult.build(designs[name]["parameters"]), budget, seconds=SECONDS)
+    raise ValueError(f"`name` must be one of {list(EXCITATIONS)}, got {name!r}")
+
+
+def _runs(controllers, acts_on, estimators, cases, excitations, amplitudes, noise, seeds) -> list[StudyRun]:
+    """Every combination of the axes (tau off has amplitude 0; cases A-D have tau on the measurement)."""
+    out = []
+    for c, a, e, case, x, amp, r, s in itertools.product(controllers, acts_on, estimators, cases, excitations, amplitudes, noise, seeds):
+        site = "input" if case == "E" else "measurement"
+        out.append(StudyRun(c, a, e, case, x, 0.0 if x == "off" else float(amp), site, float(r), int(s)))
+    return out
+
+
+def plan(*, quick: bool = False, policy: bool = False) -> list[StudyRun]:
+    """The study's runs (module docstring), without repeats, in seed order.
+
+    Parameters
+    ----------
+    quick : bool
+        The smoke plan: one noise level, one seed, each slice touched once (``--quick``).
+    policy : bool
+        Include the SB3 agent (``--policy``).
+
+    Returns
+    -------
+    list of StudyRun
+    """
+    noise, seeds, design_seeds = ((0.1,), (0,), (0,)) if quick else (NOISE_LEVELS, SEEDS, DESIGN_SLICE_SEEDS)
+    amplitudes = (DEFAULT_AMPLITUDE_DEG,) if quick else AMPLITUDES_DEG
+    both, d = ("z", "x_hat"), DEFAULT_AMPLITUDE_DEG
+    lqrs = ("lqr", "lqr_slow") if quick else ("lqr", "lqr_care", "lqr_fast", "lqr_slow")
+    runs = _runs(lqrs, both, ("cloe",), ("E",), ("multisine",), (d,), noise, seeds)
+    runs += _runs(("lqr_loose",), both, ("cloe",), ("E",), ("multisine",), (LOOSE_AMPLITUDE_DEG,), noise, seeds)
+    runs += _runs(("lqr",), both, ("cloe_global",), ("E",), ("multisine",), (d,), noise, seeds)
+    if policy:
+        runs += _runs(("sb3",), both, ("cloe",), ("E",), ("multisine",), (d,), noise, seeds)
+    runs += _runs(("lqr",), both, ("cloe",), ("E",), ("off",), (0.0,), noise, seeds)
+    runs += _runs(("lqr",), both, ("cloe",), ("E",), ("multisine", "prbs", "exp_sine"), amplitudes, noise, seeds)
+    runs += _runs(("lqr",), ("x_hat",), ("cloe",), ("A", "B", "C", "D"), ("multisine",), (MEASUREMENT_AMPLITUDE_DEG,), noise, seeds)
+    runs += _runs(("lqr",), ("x_hat",), ("cloe",), ("E",), ("off", "multisine") + DESIGNED, (d,), noise, design_seeds)
+    unique = list(dict.fromkeys(runs))
+    return sorted(unique, key=lambda r: r.seed)  # every cell gets its first seed before any its second
+
+
+# ---- the designed signals ----------------------------------------------------------------------------
+def make_designs(out_dir: str | Path, *, quick: bool = False, log: Callable[[str], None] = functools.partial(print, flush=True)) -> dict[str, dict]:
+    """The designed and tuned signals at the default multi-sine's budget, cached in ``designs.json``.
+
+    Computed once (on the model, :data:`estimators.input_design.DESIGN_SEEDS`, R = 0.1 I, the
+    seed's LQR on a denoised state) and read back by every later start, so a resumed study flies
+    the same signals. ``quick`` searches a few candidates on 12 s flights (a smoke test).
+
+    Parameters
+    ----------
+    out_dir : str or Path
+        The study's folder.
+    quick : bool
+        The smoke searches.
+    log : callable
+        Receives a line per search.
+
+    Returns
+    -------
+    dict
+        Name -> ``{"parameters", "cost", "n_determined", "crb_median_pct", "roll_rmse_settled",
+        "baseline_cost", "n_evaluations", "quick"}``.
+    """
+    path = Path(out_dir) / "designs.json"
+    if path.exists():
+        designs = json.loads(path.read_text())
+        if all(designs.get(n, {}).get("quick") == quick for n in DESIGNED):
+            return designs
+    budget = pooled_rms(MultiSine(2, amplitude=DEFAULT_AMPLITUDE_DEG, **MULTISINE_BAND), seconds=SECONDS)
+    small = {"seconds": 12.0, "seeds": (1000,)} if quick else {}
+    searches = {
+        "designed": lambda: design(budget_rms_deg=budget, **({"max_evaluations": 3} if quick else {}), **small),
+        "tuned_multisine": lambda: tune_multisine(budget_rms_deg=budget, **({"bands": ((0.1, 3.0),), "aileron_shares": (0.5,)} if quick else {}), **small),
+        "tuned_prbs": lambda: tune_prbs(budget_rms_deg=budget, **({"clock_periods": (0.2,), "aileron_shares": (0.5,)} if quick else {}), **small),
+    }
+    designs = {}
+    for name, search in searches.items():
+        t0 = time.perf_counter()
+        res = search()
+        designs[name] = {
+            "parameters": res.parameters, "cost": res.score.cost, "n_determined": res.score.n_determined,
+            "crb_median_pct": res.score.crb_median_pct, "roll_rmse_settled": res.score.roll_rmse_settled,
+            "baseline_cost": res.baseline.cost, "baseline_roll_rmse_settled": res.baseline.roll_rmse_settled,
+            "n_evaluations": res.n_evaluations, "budget_rms_deg": budget, "quick": quick, "wall_s": time.perf_counter() - t0,
+        }  # fmt: skip
+        log(f"{name}: criterion {res.score.cost:.3f} % (tau off {res.baseline.cost:.3f}), {res.n_evaluations} candidates, {designs[name]['wall_s']:.0f} s")
+    path.parent.mkdir(parents=True, exist_ok=True)
+    path.write_text(json.dumps(designs, indent=1))
+    return designs
+
+
+# ---- one run -----------------------------------------------------------------------------------------
+class _AgentPolicy:
+    """A trained SB3 agent from a ``f16-cloe train`` folder, acting on ``[x, x_d]`` (the first 8 entries)."""
+
+    def __init__(self, run_dir: str | Path) -> None:
+        from agents.training import load_agent, load_normalizer
+
+        run_dir = Path(run_dir)
+        if not (run_dir / "run.json").exists():
+            raise ValueError(f"`policy` must be a run folder of `f16-cloe train` (with run.json), got {str(run_dir)!r}")
+        cfg = json.loads((run_dir / "run.json").read_text())
+        self.model = load_agent(cfg["algo"], run_dir / "model.zip")
+        self.normalizer = load_normalizer(run_dir / "vecnormalize.pkl")
+        n_obs = int(np.prod(self.model.observation_space.shape))
+        if n_obs != 8:
+            raise ValueError(f"the agent in {str(run_dir)!r} observes {n_obs} entries; the study flies agents that observe [x, x_d] (8), e.g. --obs raw or cloe")
+        self.state, self.start = None, np.ones(1, dtype=bool)
+
+    def predict(self, observation: Any, state: Any = None, episode_start: Any = None, deterministic: bool = True) -> tuple[np.ndarray, None]:
+        """SB3-style ``predict`` on one observation (the recurrent state is kept here)."""
+        obs = np.asarray(observation, dtype=np.float32)[..., :8].reshape(1, 8)
+        if self.normalizer is not None:
+            obs = self.normalizer.normalize_obs(obs)
+        action, self.state = self.model.predict(obs, state=self.state, episode_start=self.start, deterministic=True)
+        self.start = np.zeros(1, dtype=bool)
+        return action[0], None
+
+
+def fly_study_run(run: StudyRun, *, designs: dict[str, dict] | None = None, seconds: float = SECONDS, policy: str | None = None) -> dict[str, Any]:
+    """Fly one run and score it (the columns of :data:`FIELDS`).
+
+    Scores: ``attenuation`` (second half, :func:`benchmarks.harness.attenuation`); for case E the
+    final ``theta_hat`` against the CRB of the flight's data (:func:`benchmarks.identification_grid.crb_up_to`):
+    ``within_3crb`` of the ``n_determined`` parameters (CRB under 30 %), ``crb_median_pct`` (all 22),
+    the criterion ``info_cost`` (D.1 of :mod:`estimators.input_design`) and the determined ones'
+    median ``crb_median_det_pct``; the tracking (:func:`f16_env.tracking.tracking_metrics`);
+    ``lost`` and its ``reason``; tau's pooled RMS in deg.
+
+    Parameters
+    ----------
+    run : StudyRun
+        The configuration.
+    designs : dict, optional
+        :func:`make_designs`'s signals (for a designed excitation).
+    seconds : float
+        Flight length, s.
+    policy : str, optional
+        The ``f16-cloe train`` folder of the ``sb3`` controller.
+
+    Raises
+    ------
+    ValueError
+        If the run names an unknown controller, estimator or case, or ``sb3`` without ``policy``.
+    """
+    if run.acts_on not in ("z", "x_hat"):
+        raise ValueError(f"`acts_on` must be 'z' or 'x_hat', got {run.acts_on!r}")
+    if run.estimator not in ESTIMATORS:
+        raise ValueError(f"`estimator` must be one of {list(ESTIMATORS)}, got {run.estimator!r}")
+    if run.controller == "sb3":
+        if policy is None:
+            raise ValueError("the `sb3` controller needs `policy` (a `f16-cloe train` folder)")
+        agent: Any = _AgentPolicy(policy)
+    else:
+        from agents.lqr import LQRPolicy
+
+        agent = LQRPolicy(controller_gain(run.controller))
+    excitation = make_excitation(run.excitation, run.amplitude_deg, run.site, designs)
+
+    def make(env: gym.Env) -> gym.Env:
+        return CLOEWrapper(env, case=run.case, excitation=excitation, identify=ESTIMATORS[run.estimator], observation="flat")
+
+    t0 = time.perf_counter()
+    ep = run_episode(make, env_kwargs={"noise_cov": run.noise}, seed=run.seed, seconds=seconds,
+                     controller="estimate" if run.acts_on == "x_hat" else "measurement", policy=agent)  # fmt: skip
+    row: dict[str, Any] = dataclasses.asdict(run)
+    row.update(attenuation=attenuation(ep), lost=ep.terminated, reason=ep.reason, n_steps=ep.n_steps, seconds=float(seconds))
+    row.update({k: v for k, v in tracking_metrics(ep.state, ep.reference, ep.applied_action, ACTION_LIMITS_DEG).items() if k in FIELDS})
+    nan = float("nan")
+    row.update(within_3crb=nan, n_determined=0, crb_median_pct=nan, info_cost=nan, crb_median_det_pct=nan)
+    if run.case == "E" and ep.theta_hat is not None and ep.n_steps >= 1:
+        k = ep.n_steps
+        crb = crb_up_to(ep, k, noise_cov=run.noise)
+        det = determined_within_crb(ep.theta_hat[k], crb.std[: THETA_TRUE.size], THETA_TRUE)
+        cost, _, median = information_cost(crb.relative_std_pct[: THETA_TRUE.size])
+        row.update(within_3crb=det["within_3crb"], n_determined=det["n_determined"], crb_median_pct=det["crb_median_pct"],
+                   info_cost=cost, crb_median_det_pct=median)  # fmt: skip
+    tau = ep.extra.get("tau")
+    tau_deg = np.zeros(1) if tau is None else (tau if run.site == "input" else np.rad2deg(tau))
+    row["tau_rms_deg"] = float(np.sqrt(np.mean(tau_deg**2)))
+    row["wall_s"] = time.perf_counter() - t0
+    return row
+
+
+def _task(args: tuple) -> dict[str, Any]:
+    run, designs, seconds, policy = args
+    return fly_study_run(run, designs=designs, seconds=seconds, policy=policy)
+
+
+# ---- the study ---------------------------------------------------------------------------------------
+def read_rows(path: str | Path) -> list[dict[str, Any]]:
+    """Read ``study.csv`` back (complete rows only), with the types of :data:`FIELDS`.
+
+    Parameters
+    ----------
+    path : str or Path
+        The CSV (missing: no rows).
+    """
+    return read_csv(path, FIELDS)
+
+
+def _key(row: dict[str, Any]) -> tuple:
+    return tuple(row[f] for f in _KEY_FIELDS)
+
+
+def _progress(total: int, initial: int) -> Any:
+    try:
+        from tqdm.auto import tqdm
+    except ImportError:  # tqdm comes with the `rl` extra; without it, one line per run
+        return None
+    return tqdm(total=total, initial=initial, unit="run", desc="study", dynamic_ncols=True)
+
+
+def run_study(
+    out_dir: str | Path,
+    *,
+    quick: bool = False,
+    workers: int = 1,
+    backend: str = "local",
+    address: str | None = None,
+    policy: str | None = None,
+    seconds: float | None = None,
+    progress: bool = True,
+    log: Callable[[str], None] = functools.partial(print, flush=True),
+) -> list[dict[str, Any]]:
+    """Fly the runs of :func:`plan` not yet in ``out_dir/study.csv``; write rows, report and figures.
+
+    Parameters
+    ----------
+    out_dir : str or Path
+        Folder of ``study.csv``, ``designs.json``, ``report.md`` and the figures (created).
+    quick : bool
+        The smoke plan on 12 s flights.
+    workers : int
+        Parallel runs.
+    backend : {"local", "ray"}
+        Where the runs go (:func:`benchmarks.task_pool.run_tasks`).
+    address : str, optional
+        A Ray cluster to join.
+    policy : str, optional
+        A ``f16-cloe train`` folder: adds the ``sb3`` controller.
+    seconds : float, optional
+        Flight length (default 100 s; 12 s with ``quick``).
+    progress : bool
+        Show a progress bar (tqdm) instead of a line per run.
+    log : callable
+        Receives the log lines.
+
+    Returns
+    -------
+    list of dict
+        Every row of the CSV.
+
+    Raises
+    ------
+    ValueError
+        On an invalid argument (the message names it).
+    """
+    from benchmarks.study_report import write_report
+
+    if backend not in BACKENDS:
+        raise ValueError(f"`backend` must be one of {list(BACKENDS)}, got {backend!r}")
+    if int(workers) != workers or workers < 1:
+        raise ValueError(f"`workers` must be an integer >= 1, got {workers!r}")
+    if policy is not None and not (Path(policy) / "run.json").exists():
+        raise ValueError(f"`policy` must be a run folder of `f16-cloe train` (with run.json), got {policy!r}")
+    seconds = float(seconds if seconds is not None else (12.0 if quick else SECONDS))
+    out = Path(out_dir)
+    out.mkdir(parents=True, exist_ok=True)
+    csv_path = out / "study.csv"
+    designs = make_designs(out, quick=quick, log=log)
+    rows = [r for r in read_rows(csv_path) if r["seconds"] == seconds]
+    done = {_key(r) for r in rows}
+    runs = plan(quick=quick, policy=policy is not None)
+    todo = [r for r in runs if r.key() not in done]
+    log(f"{len(runs) - len(todo)} of {len(runs)} runs already in {csv_path}; flying {len(todo)} ({backend}, {workers} worker(s))")
+    config = {"quick": quick, "seconds": seconds, "workers": workers, "backend": backend, "policy": policy, "n_planned": len(runs),
+              "started": _dt.datetime.now(_dt.timezone.utc).strftime("%Y-%m-%d %H:%M UTC"), "command": " ".join(sys.argv)}  # fmt: skip
+    bar = _progress(len(runs), len(runs) - len(todo)) if progress else None
+    tasks = [(run, designs, seconds, policy) for run in todo]
+    try:
+        for i, (task, row) in enumerate(run_tasks(_task, tasks, workers=workers, backend=backend, address=address), 1):
+            rows.append(row)
+            write_csv(csv_path, rows, FIELDS)  # complete rows only, at every moment
+            if bar is not None:
+                bar.update(1)
+            else:
+                r = task[0]
+                log(f"[{i}/{len(todo)}] {r.controller} on {r.acts_on} {r.estimator} case {r.case} {r.excitation} {r.amplitude_deg:g} deg "
+                    f"R={r.noise:g} seed {r.seed}: attenuation {row['attenuation']:.3f} in3CRB {row['within_3crb']:.2f} lost={row['lost']}")  # fmt: skip
+    finally:
+        if bar is not None:
+            bar.close()
+    write_report(rows, out, config=config, designs=designs)
+    return rows
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    """``f16-cloe study``: see the module docstring.
+
+    Parameters
+    ----------
+    argv : sequence of str, optional
+        Command-line arguments (default ``sys.argv[1:]``).
+
+    Returns
+    -------
+    int
+        Exit status (2 on an argument error).
+    """
+    p = argparse.ArgumentParser(prog="f16-cloe study", description="the estimator under varied controllers and excitation")
+    p.add_argument("--quick", action="store_true", help="the smoke plan (one seed, one noise level, 12 s flights)")
+    p.add_argument("--out", default=None, help="output folder (default results/study, results/study_quick with --quick)")
+    p.add_argument("--workers", type=int, default=1, help="parallel runs (default 1)")
+    p.add_argument("--backend", choices=BACKENDS, default="local", help="local processes or a Ray cluster")
+    p.add_argument("--address", default=None, help="Ray cluster address (default: start a local Ray instance)")
+    p.add_argument("--policy", default=None, help="a `f16-cloe train` folder: fly its agent as one more controller")
+    p.add_argument("--report-only", action="store_true", help="rewrite report.md and the figures from study.csv")
+    p.add_argument("--no-progress", action="store_true", help="a line per run instead of a progress bar")
+    args = p.parse_args(argv)
+    out = Path(args.out or ("results/study_quick" if args.quick else "results/study"))
+    try:
+        if args.report_only:
+            from benchmarks.study_report import write_report
+
+            designs_path = out / "designs.json"
+            designs = json.loads(designs_path.read_text()) if designs_path.exists() else {}
+            write_report(read_rows(out / "study.csv"), out, config={"quick": args.quick, "report_only": True}, designs=designs)
+        else:
+            run_study(out, quick=args.quick, workers=args.workers, backend=args.backend, address=args.address, policy=args.policy,
+                      progress=not args.no_progress)  # fmt: skip
+    except (ValueError, ImportError) as err:
+        print(f"f16-cloe study: {err}", file=sys.stderr)
+        return 2
+    print(f"wrote {out / 'study.csv'} and {out / 'report.md'}")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

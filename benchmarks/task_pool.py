@@ -1,0 +1,117 @@
+"""Independent benchmark tasks run where the user has cores: here, in processes, or on a Ray cluster.
+
+:func:`run_tasks` takes a picklable function and its tasks and yields ``(task, result)`` as each
+finishes, in the order they finish, so a caller writes results as they arrive (and a killed run
+loses only the tasks in flight). Three backends, the same tasks:
+
+- ``workers=1``, ``backend="local"``: in this process (easiest to debug).
+- ``workers=N``, ``backend="local"``: a ``spawn`` process pool, one BLAS/numba thread per worker.
+- ``backend="ray"``: remote tasks on a Ray cluster (``pip install "f16lateral[ray]"``);
+  ``address=None`` starts a local Ray instance with ``workers`` CPUs, ``address="auto"`` or
+  ``"ray://host:10001"`` joins a running cluster, whose nodes must have the package installed.
+  Each task asks Ray for one CPU and runs with one BLAS/numba thread.
+
+Examples
+--------
+>>> [r for _, r in run_tasks(abs, [-1, -2])]
+[1, 2]
+"""
+
+from __future__ import annotations
+
+import os
+from concurrent.futures import ProcessPoolExecutor, as_completed
+from multiprocessing import get_context
+from typing import Any, Callable, Final, Iterator, Sequence
+
+__all__ = ["BACKENDS", "SINGLE_THREAD_ENV", "run_tasks"]
+
+BACKENDS: Final = ("local", "ray")
+# One thread per task: the tasks are the parallelism, and oversubscribed BLAS/numba threads on
+# shared cores cost more than they give (BENCHMARKS.md §1).
+SINGLE_THREAD_ENV: Final = {"OMP_NUM_THREADS": "1", "OPENBLAS_NUM_THREADS": "1", "MKL_NUM_THREADS": "1", "NUMBA_NUM_THREADS": "1"}
+
+
+def _check(workers: int, backend: str) -> None:
+    if int(workers) != workers or workers < 1:
+        raise ValueError(f"`workers` must be an integer >= 1, got {workers!r}")
+    if backend not in BACKENDS:
+        raise ValueError(f"`backend` must be one of {list(BACKENDS)}, got {backend!r}")
+
+
+def run_tasks(
+    function: Callable[[Any], Any],
+    tasks: Sequence[Any],
+    *,
+    workers: int = 1,
+    backend: str = "local",
+    address: str | None = None,
+) -> Iterator[tuple[Any, Any]]:
+    """Run ``function(task)`` for every task; yield ``(task, result)`` as each one finishes.
+
+    Parameters
+    ----------
+    function : callable
+        A module-level (picklable) function of one task.
+    tasks : sequence
+        Picklable tasks.
+    workers : int
+        Parallel tasks (local processes, or the CPUs of a local Ray instance).
+    backend : {"local", "ray"}
+        Where the tasks run (module docstring).
+    address : str, optional
+        With ``backend="ray"``: the cluster to join (None: start a local instance).
+
+    Yields
+    ------
+    (task, result)
+
+    Raises
+    ------
+    ValueError
+        If ``workers`` or ``backend`` is invalid, or ``address`` is given without Ray.
+    ImportError
+        If ``backend="ray"`` and Ray is not installed (the message says how to install it).
+    """
+    _check(workers, backend)
+    if address is not None and backend != "ray":
+        raise ValueError(f"`address` is for backend='ray' only, got address={address!r} with backend={backend!r}")
+    if not tasks:
+        return
+    if backend == "ray":
+        yield from _run_ray(function, tasks, workers, address)
+    elif workers == 1:
+        for task in tasks:
+            yield task, function(task)
+    else:
+        os.environ.update(SINGLE_THREAD_ENV)  # inherited by the spawned workers
+        with ProcessPoolExecutor(max_workers=workers, mp_context=get_context("spawn")) as pool:
+            futures = {pool.submit(function, task): task for task in tasks}
+            for future in as_completed(futures):
+                yield futures[future], future.result()
+
+
+def _run_ray(function: Callable[[Any], Any], tasks: Sequence[Any], workers: int, address: str | None) -> Iterator[tuple[Any, Any]]:
+    try:
+        import ray
+    except ImportError as err:
+        raise ImportError('backend="ray" needs Ray: pip install "f16lateral[ray]" (or pip install ray)') from err
+    started = False
+    if not ray.is_initialized():
+        init: dict[str, Any] = {"runtime_env": {"env_vars": dict(SINGLE_THREAD_ENV)}, "include_dashboard": False, "log_to_driver": False}
+        if address is None:
+            init["num_cpus"] = workers
+        else:
+            init["address"] = address
+        ray.init(**init)
+        started = True
+    try:
+        remote = ray.remote(num_cpus=1)(function)
+        pending = {remote.remote(task): task for task in tasks}
+        while pending:
+            done, _ = ray.wait(list(pending), num_returns=1)
+            task = pending.pop(done[0])
+            yield task, ray.get(done[0])
+    finally:
+        if started:
+            ray.shutdown()
