@@ -22,8 +22,9 @@
     at the pooled RMS deflection of the default 3 deg multi-sine (1.57 deg): the designed tau
     (:func:`estimators.input_design.design`), a multi-sine and a PRBS tuned for the same budget
     (:func:`~estimators.input_design.tune_multisine`, :func:`~estimators.input_design.tune_prbs`),
-    the default multi-sine and tau off, on seeds and noise draws the design never saw (the design
-    flies the model on :data:`estimators.input_design.DESIGN_SEEDS`; the study flies the env on
+    the default multi-sine and tau off, on seeds and noise draws the design never saw (each signal
+    is searched at the noise level it flies, on the model with
+    :data:`estimators.input_design.DESIGN_SEEDS`; the study flies the env on
     seeds 0-9), with the seed's LQR on ``x_hat``.
 
 Every slice at R = 0.01, 0.1, 0.5 I and 5 seeds (the design slice 10). Runs are independent tasks
@@ -50,7 +51,7 @@ from typing import Any, Callable, Final, Sequence
 import gymnasium as gym
 import numpy as np
 
-from benchmarks.csv_rows import read_csv, write_csv
+from benchmarks.csv_rows import read_csv, write_csv, write_text
 from benchmarks.harness import attenuation, run_episode
 from benchmarks.identification_grid import crb_up_to
 from benchmarks.task_pool import BACKENDS, run_tasks
@@ -173,14 +174,14 @@ def controller_gain(name: str) -> np.ndarray:
     return LQRPolicy.from_model(Q=scale * Q_CARE, R=R_CARE).K
 
 
-def make_excitation(name: str, amplitude_deg: float, site: str, designs: dict[str, dict] | None = None) -> Excitation:
+def make_excitation(name: str, amplitude_deg: float, site: str, designs: dict[str, dict] | None = None, noise: float = 0.1) -> Excitation:
     """Build a run's tau: ``name`` at ``amplitude_deg`` on the ``site``.
 
     On the surfaces (``site="input"``) tau is in deg; on the measurement each of the four states
     gets ``amplitude_deg`` converted to rad (rad/s). The multi-sine has the default band
     (0.1-3 Hz), the PRBS a 0.2 s clock, the exp-sine its default frequencies. A designed signal
-    (:data:`DESIGNED`) is read from ``designs`` and scaled to the pooled RMS of the default
-    multi-sine at ``amplitude_deg``.
+    (:data:`DESIGNED`) is read from ``designs`` (the one searched at ``noise``) and scaled to the
+    pooled RMS of the default multi-sine at ``amplitude_deg``.
 
     Parameters
     ----------
@@ -192,6 +193,8 @@ def make_excitation(name: str, amplitude_deg: float, site: str, designs: dict[st
         Where tau is added.
     designs : dict, optional
         :func:`make_designs`'s signals.
+    noise : float
+        The run's R = ``noise`` I (which designed signal).
 
     Raises
     ------
@@ -215,10 +218,11 @@ def make_excitation(name: str, amplitude_deg: float, site: str, designs: dict[st
     if name in DESIGNED:
         if site != "input":
             raise ValueError(f"`site` must be 'input' for the designed signal {name!r}, got {site!r}")
-        if not designs or name not in designs:
-            raise ValueError(f"the designed signal {name!r} is not in `designs` (see make_designs)")
+        found = (designs or {}).get(_noise_key(noise), {}).get(name)
+        if found is None:
+            raise ValueError(f"the designed signal {name!r} for R = {noise:g} is not in `designs` (see make_designs)")
         budget = pooled_rms(MultiSine(2, amplitude=amplitude_deg, **MULTISINE_BAND), seconds=SECONDS)
-        return at_rms(DesignResult.build(designs[name]["parameters"]), budget, seconds=SECONDS)
+        return at_rms(DesignResult.build(found["parameters"]), budget, seconds=SECONDS)
     raise ValueError(f"`name` must be one of {list(EXCITATIONS)}, got {name!r}")
 
 
@@ -263,53 +267,77 @@ def plan(*, quick: bool = False, policy: bool = False) -> list[StudyRun]:
 
 
 # ---- the designed signals ----------------------------------------------------------------------------
-def make_designs(out_dir: str | Path, *, quick: bool = False, log: Callable[[str], None] = functools.partial(print, flush=True)) -> dict[str, dict]:
-    """The designed and tuned signals at the default multi-sine's budget, cached in ``designs.json``.
+def _noise_key(noise: float) -> str:
+    return f"{float(noise):g}"
 
-    Computed once (on the model, :data:`estimators.input_design.DESIGN_SEEDS`, R = 0.1 I, the
-    seed's LQR on a denoised state) and read back by every later start, so a resumed study flies
-    the same signals. ``quick`` searches a few candidates on 12 s flights (a smoke test).
+
+def _search(args: tuple[str, float, bool]) -> dict[str, Any]:
+    """One search of :func:`make_designs` (a task: the nine searches run in parallel)."""
+    name, noise, quick = args
+    budget = pooled_rms(MultiSine(2, amplitude=DEFAULT_AMPLITUDE_DEG, **MULTISINE_BAND), seconds=SECONDS)
+    common: dict[str, Any] = {"budget_rms_deg": budget, "noise_cov": noise}
+    if quick:
+        common.update(seconds=12.0, seeds=(1000,))
+    small = {"designed": {"max_evaluations": 3}, "tuned_multisine": {"bands": ((0.1, 3.0),), "aileron_shares": (0.5,)},
+             "tuned_prbs": {"clock_periods": (0.2,), "aileron_shares": (0.5,)}}[name] if quick else {}  # fmt: skip
+    search = {"designed": design, "tuned_multisine": tune_multisine, "tuned_prbs": tune_prbs}[name]
+    t0 = time.perf_counter()
+    res = search(**common, **small)
+    return {
+        "parameters": res.parameters, "cost": res.score.cost, "n_determined": res.score.n_determined,
+        "crb_median_pct": res.score.crb_median_pct, "roll_rmse_settled": res.score.roll_rmse_settled,
+        "baseline_cost": res.baseline.cost, "baseline_roll_rmse_settled": res.baseline.roll_rmse_settled,
+        "n_evaluations": res.n_evaluations, "budget_rms_deg": budget, "quick": quick, "wall_s": time.perf_counter() - t0,
+    }  # fmt: skip
+
+
+def make_designs(
+    out_dir: str | Path,
+    *,
+    noise_levels: Sequence[float] = NOISE_LEVELS,
+    quick: bool = False,
+    workers: int = 1,
+    backend: str = "local",
+    address: str | None = None,
+    log: Callable[[str], None] = functools.partial(print, flush=True),
+) -> dict[str, dict[str, dict]]:
+    """The designed and tuned signals at the default multi-sine's budget, one set per noise level.
+
+    Each signal is searched on the model at the noise level it will fly (the seed's LQR on a
+    denoised state, :data:`estimators.input_design.DESIGN_SEEDS`), cached in ``designs.json``
+    and read back by every later start, so a resumed study flies the same signals; only
+    missing searches run (in parallel, as tasks). ``quick`` searches a few candidates on 12 s
+    flights (a smoke test).
 
     Parameters
     ----------
     out_dir : str or Path
         The study's folder.
+    noise_levels : sequence of float
+        The noise levels to design for.
     quick : bool
         The smoke searches.
+    workers, backend, address
+        Where the searches run (:func:`benchmarks.task_pool.run_tasks`).
     log : callable
         Receives a line per search.
 
     Returns
     -------
     dict
-        Name -> ``{"parameters", "cost", "n_determined", "crb_median_pct", "roll_rmse_settled",
-        "baseline_cost", "n_evaluations", "quick"}``.
+        Noise level (``f"{R:g}"``) -> name -> ``{"parameters", "cost", "n_determined",
+        "crb_median_pct", "roll_rmse_settled", "baseline_cost", "n_evaluations", "quick", ...}``.
     """
     path = Path(out_dir) / "designs.json"
-    if path.exists():
-        designs = json.loads(path.read_text())
-        if all(designs.get(n, {}).get("quick") == quick for n in DESIGNED):
-            return designs
-    budget = pooled_rms(MultiSine(2, amplitude=DEFAULT_AMPLITUDE_DEG, **MULTISINE_BAND), seconds=SECONDS)
-    small = {"seconds": 12.0, "seeds": (1000,)} if quick else {}
-    searches = {
-        "designed": lambda: design(budget_rms_deg=budget, **({"max_evaluations": 3} if quick else {}), **small),
-        "tuned_multisine": lambda: tune_multisine(budget_rms_deg=budget, **({"bands": ((0.1, 3.0),), "aileron_shares": (0.5,)} if quick else {}), **small),
-        "tuned_prbs": lambda: tune_prbs(budget_rms_deg=budget, **({"clock_periods": (0.2,), "aileron_shares": (0.5,)} if quick else {}), **small),
-    }
-    designs = {}
-    for name, search in searches.items():
-        t0 = time.perf_counter()
-        res = search()
-        designs[name] = {
-            "parameters": res.parameters, "cost": res.score.cost, "n_determined": res.score.n_determined,
-            "crb_median_pct": res.score.crb_median_pct, "roll_rmse_settled": res.score.roll_rmse_settled,
-            "baseline_cost": res.baseline.cost, "baseline_roll_rmse_settled": res.baseline.roll_rmse_settled,
-            "n_evaluations": res.n_evaluations, "budget_rms_deg": budget, "quick": quick, "wall_s": time.perf_counter() - t0,
-        }  # fmt: skip
-        log(f"{name}: criterion {res.score.cost:.3f} % (tau off {res.baseline.cost:.3f}), {res.n_evaluations} candidates, {designs[name]['wall_s']:.0f} s")
+    designs: dict[str, dict[str, dict]] = json.loads(path.read_text()) if path.exists() else {}
+    todo = [(name, float(r), quick) for r in noise_levels for name in DESIGNED
+            if designs.get(_noise_key(r), {}).get(name, {}).get("quick") != quick]  # fmt: skip
     path.parent.mkdir(parents=True, exist_ok=True)
-    path.write_text(json.dumps(designs, indent=1))
+    for (name, noise, _), record in run_tasks(_search, todo, workers=min(workers, max(len(todo), 1)), backend=backend, address=address):
+        designs.setdefault(_noise_key(noise), {})[name] = record
+        write_text(path, json.dumps(designs, indent=1))
+        log(f"{name} at R={noise:g}: criterion {record['cost']:.3f} % (tau off {record['baseline_cost']:.3f}), "
+            f"{record['n_evaluations']} candidates, {record['wall_s']:.0f} s")  # fmt: skip
     return designs
 
 
@@ -379,7 +407,7 @@ def fly_study_run(run: StudyRun, *, designs: dict[str, dict] | None = None, seco
         from agents.lqr import LQRPolicy
 
         agent = LQRPolicy(controller_gain(run.controller))
-    excitation = make_excitation(run.excitation, run.amplitude_deg, run.site, designs)
+    excitation = make_excitation(run.excitation, run.amplitude_deg, run.site, designs, run.noise)
 
     def make(env: gym.Env) -> gym.Env:
         return CLOEWrapper(env, case=run.case, excitation=excitation, identify=ESTIMATORS[run.estimator], observation="flat")
@@ -492,7 +520,7 @@ def run_study(
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
     csv_path = out / "study.csv"
-    designs = make_designs(out, quick=quick, log=log)
+    designs = make_designs(out, noise_levels=(0.1,) if quick else NOISE_LEVELS, quick=quick, workers=workers, backend=backend, address=address, log=log)
     rows = [r for r in read_rows(csv_path) if r["seconds"] == seconds]
     done = {_key(r) for r in rows}
     runs = plan(quick=quick, policy=policy is not None)

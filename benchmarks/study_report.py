@@ -145,19 +145,24 @@ def _design(rows: list[dict[str, Any]], designs: dict[str, dict]) -> list[str]:
         return []
     out = ["## Excitation designed for information", ""]
     if designs:
-        out += ["Found on the model (`estimators.input_design`, noise draws 1000-1003, R = 0.1 I, LQR on a denoised state):", "",
-                "| signal | D.1 % | n det. | CRB median (det.) % | roll settled | candidates | parameters |", "|---|---|---|---|---|---|---|"]
-        for name in ("designed", "tuned_prbs", "tuned_multisine"):
-            d = designs.get(name)
-            if d:
-                params = {k: v for k, v in d["parameters"].items() if k != "band_gains"}
+        out += ["Found on the model (`estimators.input_design`, noise draws 1000-1003, at each R, LQR on a denoised state):", "",
+                "| noise | signal | D.1 % | n det. | CRB median (det.) % | roll settled | tau off: D.1 % | tau off: roll settled | candidates | parameters |",
+                "|---|---|---|---|---|---|---|---|---|---|"]  # fmt: skip
+        for noise in sorted(designs, key=float):
+            for name in ("designed", "tuned_prbs", "tuned_multisine"):
+                d = designs[noise].get(name)
+                if not d:
+                    continue
+                params = {k: v for k, v in d["parameters"].items() if k not in ("band_gains", "rms")}
                 if "band_gains" in d["parameters"]:
                     params["band_gains"] = np.round(np.asarray(d["parameters"]["band_gains"]), 3).tolist()
-                out.append(f"| {name} | {d['cost']:.2f} | {d['n_determined']:.1f} | {_f(d['crb_median_pct'], '.1f')} | "
-                           f"{d['roll_rmse_settled']:.4f} | {d['n_evaluations']} | `{params}` |")  # fmt: skip
-        base = next(iter(designs.values()))
-        out += ["", f"tau off on the same draws: D.1 {base['baseline_cost']:.2f} %, roll settled {base['baseline_roll_rmse_settled']:.4f} rad; "
-                f"budget {base['budget_rms_deg']:.3f} deg pooled RMS.", ""]  # fmt: skip
+                if "amplitude" in params:
+                    params["amplitude"] = np.round(np.asarray(params["amplitude"]), 3).tolist()
+                out.append(f"| {noise} | {name} | {d['cost']:.2f} | {d['n_determined']:.1f} | {_f(d['crb_median_pct'], '.1f')} | "
+                           f"{d['roll_rmse_settled']:.4f} | {d['baseline_cost']:.2f} | {d['baseline_roll_rmse_settled']:.4f} | "
+                           f"{d['n_evaluations']} | `{params}` |")  # fmt: skip
+        budget = next(iter(next(iter(designs.values())).values()))["budget_rms_deg"]
+        out += ["", f"Budget: {budget:.3f} deg pooled RMS (the default 3 deg multi-sine's).", ""]
     out += ["Flown on the env on seeds the design never saw, the seed's LQR on CLOE's `x_hat`:", ""]
     metrics = (*_METRICS, ("crb_median_det_pct", "CRB median (det.) %", ".1f"), ("tau_rms_deg", "tau RMS (deg)", ".2f"))
     out += _table(sorted(sel, key=lambda r: (r["noise"], names.index(r["excitation"]))), ("noise", "excitation"), metrics)
@@ -244,12 +249,21 @@ def _plot_tradeoff(rows: list[dict[str, Any]], fig: Any) -> None:
         ax.scatter(median_of(cell, "roll_rmse_settled"), median_of(cell, "info_cost"), marker=markers.get(excitation, "o"),
                    color=colours.get(noise, "k"), alpha=0.8 if acts_on == "x_hat" else 0.35, s=40 if controller == "lqr" else 18)  # fmt: skip
     ax.set_xscale("log")
+    ax.xaxis.set_minor_formatter(_null_formatter())
     ax.set_xlabel("roll_rmse_settled (rad, median)")
     ax.set_ylabel("D.1 criterion (%, median; lower = more information)")
     ax.set_title("Tracking cost against information (solid: on x_hat; faint: on z; colour: R; large: seed's LQR)")
     for name, m in markers.items():
         ax.scatter([], [], marker=m, color="grey", label=name)
+    for noise, colour in colours.items():
+        ax.scatter([], [], marker="o", color=colour, label=f"R = {noise:g}")
     ax.legend(fontsize=7)
+
+
+def _null_formatter() -> Any:
+    from matplotlib.ticker import NullFormatter
+
+    return NullFormatter()
 
 
 def _plot_design(rows: list[dict[str, Any]], fig: Any) -> None:

@@ -49,11 +49,13 @@ def test_the_care_controllers_are_stabilising_and_ordered_by_speed():
 def test_make_excitation_builds_each_signal_and_the_designed_at_the_budget():
     assert make_excitation("off", 0.0, "input").dim == 2
     assert make_excitation("prbs", 2.0, "measurement").amplitude[0] == pytest.approx(math.radians(2.0))
-    designs = {"designed": {"parameters": {"kind": "prbs", "amplitude": [1.0, 1.0], "clock_period": 0.5, "order": 9}}}
+    designs = {"0.5": {"designed": {"parameters": {"kind": "prbs", "amplitude": [1.0, 1.0], "clock_period": 0.5, "order": 9}}}}
     budget = pooled_rms(make_excitation("multisine", 3.0, "input"))
-    assert pooled_rms(make_excitation("designed", 3.0, "input", designs)) == pytest.approx(budget, rel=1e-6)
-    with pytest.raises(ValueError, match="not in `designs`"):
-        make_excitation("tuned_prbs", 3.0, "input", designs)
+    assert pooled_rms(make_excitation("designed", 3.0, "input", designs, noise=0.5)) == pytest.approx(budget, rel=1e-6)
+    with pytest.raises(ValueError, match="'tuned_prbs' for R = 0.5 is not in `designs`"):
+        make_excitation("tuned_prbs", 3.0, "input", designs, noise=0.5)
+    with pytest.raises(ValueError, match="for R = 0.1 is not in"):  # searched at another noise level
+        make_excitation("designed", 3.0, "input", designs, noise=0.1)
     with pytest.raises(ValueError, match="`site` must be"):
         make_excitation("multisine", 3.0, "wing")
     with pytest.raises(ValueError, match="`name` must be one of"):
