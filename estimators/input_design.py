@@ -676,6 +676,20 @@ def design(
     return search.result()
 
 
+def _split(aileron_share: float) -> list[float]:
+    """Relative amplitudes (aileron, rudder) that give the aileron ``aileron_share`` of the power."""
+    return [float(np.sqrt(aileron_share)), float(np.sqrt(1.0 - aileron_share))]
+
+
+def _grid_search(candidates: list[dict], budget_rms_deg: float, tracking_tolerance: float, evaluate_kwargs: dict) -> DesignResult:
+    """Score every candidate (at the budget, on common draws) and return the best admissible one."""
+    _check_budget(budget_rms_deg, tracking_tolerance)
+    search = _Search(budget_rms_deg, tracking_tolerance, evaluate_kwargs)
+    for parameters in candidates:
+        search.cost(parameters)
+    return search.result()
+
+
 def tune_multisine(
     *,
     budget_rms_deg: float,
@@ -708,12 +722,9 @@ def tune_multisine(
     -------
     DesignResult
     """
-    _check_budget(budget_rms_deg, tracking_tolerance)
-    search = _Search(budget_rms_deg, tracking_tolerance, {"seeds": tuple(seeds), "noise_cov": noise_cov, "seconds": seconds, **flight_kwargs})
-    for (lo, hi), share in itertools.product(bands, aileron_shares):
-        amplitude = [float(np.sqrt(share)), float(np.sqrt(1.0 - share))]
-        search.cost({"kind": "multisine", "amplitude": amplitude, "f_min": lo, "f_max": hi, "period": period})
-    return search.result()
+    candidates = [{"kind": "multisine", "amplitude": _split(share), "f_min": lo, "f_max": hi, "period": period}
+                  for (lo, hi), share in itertools.product(bands, aileron_shares)]  # fmt: skip
+    return _grid_search(candidates, budget_rms_deg, tracking_tolerance, {"seeds": tuple(seeds), "noise_cov": noise_cov, "seconds": seconds, **flight_kwargs})
 
 
 def tune_prbs(
@@ -747,9 +758,6 @@ def tune_prbs(
     -------
     DesignResult
     """
-    _check_budget(budget_rms_deg, tracking_tolerance)
-    search = _Search(budget_rms_deg, tracking_tolerance, {"seeds": tuple(seeds), "noise_cov": noise_cov, "seconds": seconds, **flight_kwargs})
-    for clock, share in itertools.product(clock_periods, aileron_shares):
-        amplitude = [float(np.sqrt(share)), float(np.sqrt(1.0 - share))]
-        search.cost({"kind": "prbs", "amplitude": amplitude, "clock_period": clock, "order": order})
-    return search.result()
+    candidates = [{"kind": "prbs", "amplitude": _split(share), "clock_period": clock, "order": order}
+                  for clock, share in itertools.product(clock_periods, aileron_shares)]  # fmt: skip
+    return _grid_search(candidates, budget_rms_deg, tracking_tolerance, {"seeds": tuple(seeds), "noise_cov": noise_cov, "seconds": seconds, **flight_kwargs})
