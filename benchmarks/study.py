@@ -23,8 +23,8 @@
     (:func:`estimators.input_design.design`), a multi-sine and a PRBS tuned for the same budget
     (:func:`~estimators.input_design.tune_multisine`, :func:`~estimators.input_design.tune_prbs`),
     the default multi-sine and tau off, on seeds and noise draws the design never saw (each signal
-    is searched at the noise level it flies, on the model with
-    :data:`estimators.input_design.DESIGN_SEEDS`; the study flies the env on
+    is searched at the noise level it flies, with CLOE in the loop, on seeds 1000-1007
+    (:data:`SEARCH_SEEDS`); the study flies the env on
     seeds 0-9), with the seed's LQR on ``x_hat``.
 
 Every slice at R = 0.01, 0.1, 0.5 I and 5 seeds (the design slice 10). Runs are independent tasks
@@ -97,6 +97,10 @@ ESTIMATORS: Final = {"cloe": "recursive", "cloe_global": "global"}  # name -> CL
 # the band of CLOEWrapper's default multi-sine (estimators.cloe_wrapper.default_excitation)
 MULTISINE_BAND: Final = {"f_min": 0.1, "f_max": 3.0, "period": 10.0}
 PRBS_CLOCK_S: Final = 0.2
+# The searches fly the env with CLOE in the loop, on 8 noise draws of their own: the model's loop
+# (the LQR on x + 0.1 omega) misses that tau changes how noisy x_hat is (BENCHMARKS.md §12).
+DESIGN_LOOP: Final = "cloe"
+SEARCH_SEEDS: Final = tuple(range(1000, 1008))
 
 
 @dataclass(frozen=True)
@@ -275,7 +279,7 @@ def _search(args: tuple[str, float, bool]) -> dict[str, Any]:
     """One search of :func:`make_designs` (a task: the nine searches run in parallel)."""
     name, noise, quick = args
     budget = pooled_rms(MultiSine(2, amplitude=DEFAULT_AMPLITUDE_DEG, **MULTISINE_BAND), seconds=SECONDS)
-    common: dict[str, Any] = {"budget_rms_deg": budget, "noise_cov": noise}
+    common: dict[str, Any] = {"budget_rms_deg": budget, "noise_cov": noise, "loop": DESIGN_LOOP, "seeds": SEARCH_SEEDS}
     if quick:
         common.update(seconds=12.0, seeds=(1000,))
     small = {"designed": {"max_evaluations": 3}, "tuned_multisine": {"bands": ((0.1, 3.0),), "aileron_shares": (0.5,)},
@@ -287,7 +291,8 @@ def _search(args: tuple[str, float, bool]) -> dict[str, Any]:
         "parameters": res.parameters, "cost": res.score.cost, "n_determined": res.score.n_determined,
         "crb_median_pct": res.score.crb_median_pct, "roll_rmse_settled": res.score.roll_rmse_settled,
         "baseline_cost": res.baseline.cost, "baseline_roll_rmse_settled": res.baseline.roll_rmse_settled,
-        "n_evaluations": res.n_evaluations, "budget_rms_deg": budget, "quick": quick, "wall_s": time.perf_counter() - t0,
+        "n_evaluations": res.n_evaluations, "budget_rms_deg": budget, "quick": quick, "loop": DESIGN_LOOP,
+        "seeds": list(common["seeds"]), "wall_s": time.perf_counter() - t0,
     }  # fmt: skip
 
 
@@ -303,8 +308,9 @@ def make_designs(
 ) -> dict[str, dict[str, dict]]:
     """The designed and tuned signals at the default multi-sine's budget, one set per noise level.
 
-    Each signal is searched on the model at the noise level it will fly (the seed's LQR on a
-    denoised state, :data:`estimators.input_design.DESIGN_SEEDS`), cached in ``designs.json``
+    Each signal is searched at the noise level it will fly, on the env with CLOE in the loop (the
+    seed's LQR on its ``x_hat``, :data:`DESIGN_LOOP`) and noise draws of its own
+    (:data:`SEARCH_SEEDS`, never flown by the study), cached in ``designs.json``
     and read back by every later start, so a resumed study flies the same signals; only
     missing searches run (in parallel, as tasks). ``quick`` searches a few candidates on 12 s
     flights (a smoke test).
@@ -330,8 +336,10 @@ def make_designs(
     """
     path = Path(out_dir) / "designs.json"
     designs: dict[str, dict[str, dict]] = json.loads(path.read_text()) if path.exists() else {}
-    todo = [(name, float(r), quick) for r in noise_levels for name in DESIGNED
-            if designs.get(_noise_key(r), {}).get(name, {}).get("quick") != quick]  # fmt: skip
+    def current(record: dict) -> bool:  # searched the way this code searches
+        return record.get("quick") == quick and record.get("loop") == DESIGN_LOOP
+
+    todo = [(name, float(r), quick) for r in noise_levels for name in DESIGNED if not current(designs.get(_noise_key(r), {}).get(name, {}))]
     path.parent.mkdir(parents=True, exist_ok=True)
     for (name, noise, _), record in run_tasks(_search, todo, workers=min(workers, max(len(todo), 1)), backend=backend, address=address):
         designs.setdefault(_noise_key(noise), {})[name] = record
@@ -342,13 +350,19 @@ def make_designs(
 
 
 # ---- one run -----------------------------------------------------------------------------------------
+def _run_folder(policy: str | Path) -> Path:
+    """The ``f16-cloe train`` folder of ``policy`` (the folder, or its ``model.zip``)."""
+    path = Path(policy)
+    return path.parent if path.suffix == ".zip" else path
+
+
 class _AgentPolicy:
     """A trained SB3 agent from a ``f16-cloe train`` folder, acting on ``[x, x_d]`` (the first 8 entries)."""
 
     def __init__(self, run_dir: str | Path) -> None:
         from agents.training import load_agent, load_normalizer
 
-        run_dir = Path(run_dir)
+        run_dir = _run_folder(run_dir)
         if not (run_dir / "run.json").exists():
             raise ValueError(f"`policy` must be a run folder of `f16-cloe train` (with run.json), got {str(run_dir)!r}")
         cfg = json.loads((run_dir / "run.json").read_text())
@@ -490,7 +504,7 @@ def run_study(
     address : str, optional
         A Ray cluster to join.
     policy : str, optional
-        A ``f16-cloe train`` folder: adds the ``sb3`` controller.
+        A ``f16-cloe train`` folder or its ``model.zip``: adds the ``sb3`` controller.
     seconds : float, optional
         Flight length (default 100 s; 12 s with ``quick``).
     progress : bool
@@ -514,8 +528,8 @@ def run_study(
         raise ValueError(f"`backend` must be one of {list(BACKENDS)}, got {backend!r}")
     if int(workers) != workers or workers < 1:
         raise ValueError(f"`workers` must be an integer >= 1, got {workers!r}")
-    if policy is not None and not (Path(policy) / "run.json").exists():
-        raise ValueError(f"`policy` must be a run folder of `f16-cloe train` (with run.json), got {policy!r}")
+    if policy is not None and not (_run_folder(policy) / "run.json").exists():
+        raise ValueError(f"`policy` must be a run folder of `f16-cloe train` (with run.json) or its model.zip, got {policy!r}")
     seconds = float(seconds if seconds is not None else (12.0 if quick else SECONDS))
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
@@ -566,7 +580,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     p.add_argument("--workers", type=int, default=1, help="parallel runs (default 1)")
     p.add_argument("--backend", choices=BACKENDS, default="local", help="local processes or a Ray cluster")
     p.add_argument("--address", default=None, help="Ray cluster address (default: start a local Ray instance)")
-    p.add_argument("--policy", default=None, help="a `f16-cloe train` folder: fly its agent as one more controller")
+    p.add_argument("--policy", default=None, help="a `f16-cloe train` folder or its model.zip: fly its agent as one more controller")
     p.add_argument("--report-only", action="store_true", help="rewrite report.md and the figures from study.csv")
     p.add_argument("--no-progress", action="store_true", help="a line per run instead of a progress bar")
     args = p.parse_args(argv)

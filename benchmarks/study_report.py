@@ -145,7 +145,9 @@ def _design(rows: list[dict[str, Any]], designs: dict[str, dict]) -> list[str]:
         return []
     out = ["## Excitation designed for information", ""]
     if designs:
-        out += ["Found on the model (`estimators.input_design`, noise draws 1000-1003, at each R, LQR on a denoised state):", "",
+        loops = {d.get("loop", "model") for by_name in designs.values() for d in by_name.values()}
+        where = "the env with the LQR on CLOE's `x_hat`" if loops == {"cloe"} else "the model, the LQR on a denoised state"
+        out += [f"Searched (`estimators.input_design`) at each R on {where}, noise draws of their own:", "",
                 "| noise | signal | D.1 % | n det. | CRB median (det.) % | roll settled | tau off: D.1 % | tau off: roll settled | candidates | parameters |",
                 "|---|---|---|---|---|---|---|---|---|---|"]  # fmt: skip
         for noise in sorted(designs, key=float):

@@ -19,6 +19,7 @@ Examples
 
 from __future__ import annotations
 
+import contextlib
 import os
 from concurrent.futures import ProcessPoolExecutor, as_completed
 from multiprocessing import get_context
@@ -84,11 +85,26 @@ def run_tasks(
         for task in tasks:
             yield task, function(task)
     else:
-        os.environ.update(SINGLE_THREAD_ENV)  # inherited by the spawned workers
         with ProcessPoolExecutor(max_workers=workers, mp_context=get_context("spawn")) as pool:
-            futures = {pool.submit(function, task): task for task in tasks}
+            with _environment(SINGLE_THREAD_ENV):  # the workers start (at the submits) with it; this process keeps its own
+                futures = {pool.submit(function, task): task for task in tasks}
             for future in as_completed(futures):
                 yield futures[future], future.result()
+
+
+@contextlib.contextmanager
+def _environment(variables: dict[str, str]) -> Iterator[None]:
+    """Set environment variables for the duration of the block, then restore them."""
+    saved = {name: os.environ.get(name) for name in variables}
+    os.environ.update(variables)
+    try:
+        yield
+    finally:
+        for name, value in saved.items():
+            if value is None:
+                os.environ.pop(name, None)
+            else:
+                os.environ[name] = value
 
 
 def _run_ray(function: Callable[[Any], Any], tasks: Sequence[Any], workers: int, address: str | None) -> Iterator[tuple[Any, Any]]:

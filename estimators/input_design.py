@@ -14,7 +14,8 @@ Contents
 --------
 - :class:`ShapedMultiSine` -- a multi-sine whose line amplitudes follow band gains per surface
   (the designed signal; an :class:`estimators.excitation.Excitation` any wrapper accepts).
-- :func:`simulate_flights` -- closed-loop flights of the model, one per noise draw, batched.
+- :func:`simulate_flights` -- closed-loop flights of the model, one per noise draw, batched;
+  :func:`fly_cloe_flights` -- the env flown with CLOE in the loop (``loop="cloe"``).
 - :func:`information_cost` -- the fixed criterion (below) of one flight's relative CRB.
 - :func:`evaluate_excitation` -- criterion, count, median and tracking of an excitation,
   averaged over noise draws (:class:`ExcitationScore`).
@@ -89,6 +90,7 @@ __all__ = [
     "ShapedMultiSine",
     "FlightBatch",
     "simulate_flights",
+    "fly_cloe_flights",
     "information_cost",
     "ExcitationScore",
     "evaluate_excitation",
@@ -381,6 +383,73 @@ def simulate_flights(
     return FlightBatch(states=states, inputs=inputs, reference=x_ref, lost=lost, n_steps=n_steps, dt=dt)
 
 
+def fly_cloe_flights(
+    excitation: Excitation | None,
+    *,
+    seeds: Sequence[int] = DESIGN_SEEDS,
+    gain: npt.ArrayLike = K_SEED,
+    noise_cov: float = 0.1,
+    reference: str = "square",
+    reference_kwargs: dict | None = None,
+    seconds: float = 100.0,
+) -> FlightBatch:
+    """Fly the env itself with CLOE in the loop: the LQR on ``CLOEWrapper(case="E")``'s ``x_hat``.
+
+    What :func:`simulate_flights` models with ``feedback_noise``, flown for real: the estimate the
+    controller acts on, and so the noise it passes into the surfaces, depends on tau (without
+    tau CLOE's ``x_hat`` is noisier, BENCHMARKS.md §12). About 1 s per 100 s flight, 5x the
+    model's batch.
+
+    Parameters
+    ----------
+    excitation : Excitation or None
+        tau on the surfaces (deg); None: off.
+    seeds, gain, noise_cov, reference, reference_kwargs, seconds
+        As in :func:`simulate_flights` (``noise_cov`` R = c I).
+
+    Returns
+    -------
+    FlightBatch
+        The env's true states, the deflections flown (``info["applied_action"]``) and the reference.
+    """
+    import gymnasium as gym
+
+    import f16_env  # noqa: F401  (registers the env)
+    from estimators.cloe_wrapper import CLOEWrapper
+    from estimators.excitation import NoExcitation
+
+    if len(seeds) == 0:
+        raise ValueError("`seeds` must not be empty")
+    k_gain = np.asarray(gain, dtype=float)
+    limits = np.asarray(ACTION_LIMITS_DEG, dtype=float)
+    steps = int(round(seconds / 0.01))
+    shape = (len(seeds), steps + 1)
+    states, inputs, x_ref = np.zeros(shape + (N_STATE,)), np.zeros(shape + (N_INPUT,)), np.zeros(shape + (N_STATE,))
+    lost, n_steps = np.zeros(len(seeds), dtype=bool), np.full(len(seeds), steps)
+    for i, seed in enumerate(seeds):
+        env = gym.make("F16Lateral-v0", noise_cov=noise_cov, reference=reference, reference_kwargs=reference_kwargs,
+                       max_episode_steps=steps, disable_env_checker=True)  # fmt: skip
+        tau = copy.deepcopy(excitation) if excitation is not None else NoExcitation(N_INPUT)
+        env = CLOEWrapper(env, case="E", excitation=tau, observation="flat")
+        _, info = env.reset(seed=int(seed))
+        for k in range(steps + 1):
+            states[i, k], x_ref[i, k] = info["state"], info["reference"]
+            if k > 0:
+                inputs[i, k - 1] = info["applied_action"]  # held over [t_{k-1}, t_k]
+            if k == steps:
+                break
+            action = np.clip(-(info["x_hat"] - info["reference"]) @ k_gain.T / limits, -1.0, 1.0)
+            _, _, terminated, _, info = env.step(action.astype(np.float32))
+            if terminated:
+                lost[i], n_steps[i] = True, k + 1
+                states[i, k + 1], x_ref[i, k + 1] = info["state"], info["reference"]
+                inputs[i, k] = info["applied_action"]
+                break
+        inputs[i, n_steps[i]] = inputs[i, n_steps[i] - 1]  # the last entry repeats the one before
+        env.close()
+    return FlightBatch(states=states, inputs=inputs, reference=x_ref, lost=lost, n_steps=n_steps, dt=0.01)
+
+
 def information_cost(crb_pct: npt.ArrayLike, *, determined_pct: float = DETERMINED_CRB_PCT) -> tuple[float, int, float]:
     """The criterion (D.1) of one flight from its relative CRB.
 
@@ -447,9 +516,10 @@ def evaluate_excitation(
     seeds: Sequence[int] = DESIGN_SEEDS,
     noise_cov: float = 0.1,
     seconds: float = 100.0,
+    loop: str = "model",
     **flight_kwargs: Any,
 ) -> ExcitationScore:
-    """Fly :func:`simulate_flights` and score it with the criterion (D.1) and the tracking.
+    """Fly the flights and score them with the criterion (D.1) and the tracking.
 
     The CRB of each flight is that of output-error identification of the 22 parameters with the
     initial state estimated too (:func:`estimators.crb.cramer_rao_bound`), from the data up to the
@@ -461,14 +531,25 @@ def evaluate_excitation(
         tau on the surfaces, deg; None: off.
     seeds, noise_cov, seconds
         As in :func:`simulate_flights`.
+    loop : {"model", "cloe"}
+        ``"model"``: :func:`simulate_flights` (the LQR on the state plus a tenth of the noise,
+        batched); ``"cloe"``: :func:`fly_cloe_flights` (the env, the LQR on CLOE's ``x_hat``).
     **flight_kwargs
-        Further arguments of :func:`simulate_flights` (``gain``, ``reference``, ...).
+        Further arguments of the flights (``gain``, ``reference``, ...).
 
     Returns
     -------
     ExcitationScore
+
+    Raises
+    ------
+    ValueError
+        If ``loop`` is unknown.
     """
-    flights = simulate_flights(excitation, seeds=seeds, noise_cov=noise_cov, seconds=seconds, **flight_kwargs)
+    if loop not in ("model", "cloe"):
+        raise ValueError(f"`loop` must be 'model' or 'cloe', got {loop!r}")
+    fly = simulate_flights if loop == "model" else fly_cloe_flights
+    flights = fly(excitation, seeds=seeds, noise_cov=noise_cov, seconds=seconds, **flight_kwargs)
     limits = np.asarray(flight_kwargs.get("action_limits", ACTION_LIMITS_DEG), dtype=float)
     costs, counts, medians, settled = [], [], [], []
     for i in range(len(seeds)):
@@ -628,7 +709,7 @@ def design(
     seeds, noise_cov, seconds
         The search's noise draws, R (scalar c: c I) and flight length (s).
     **flight_kwargs
-        Further arguments of :func:`simulate_flights` (``gain``, ``reference``, ...).
+        Further arguments of :func:`evaluate_excitation` (``loop="cloe"`` flies CLOE in the loop; ``gain``, ``reference``, ...).
 
     Returns
     -------

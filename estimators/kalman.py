@@ -547,15 +547,18 @@ class BatchEKF:
     def R(self, value: npt.ArrayLike) -> None:
         self._R = np.ascontiguousarray(check_covariance(value, "R", self.dim_z))
 
-    def reset(self, *, x0: npt.ArrayLike, P0: npt.ArrayLike) -> None:
-        """Restart the filter from ``x0``, ``P0``.
+    def reset(self, *, x0: npt.ArrayLike, P0: npt.ArrayLike, rows: npt.ArrayLike | None = None) -> None:
+        """Restart the filter from ``x0``, ``P0`` (every row, or only ``rows``).
 
         Parameters
         ----------
-        x0 : array_like of shape (dim_x,) or (n_batch, dim_x)
-            Mean.
-        P0 : array_like of shape (dim_x, dim_x) or (n_batch, dim_x, dim_x)
+        x0 : array_like of shape (dim_x,) or (k, dim_x)
+            Mean; ``k`` is ``n_batch``, or the number of ``rows``.
+        P0 : array_like of shape (dim_x, dim_x) or (k, dim_x, dim_x)
             Covariance (symmetric positive semi-definite).
+        rows : array of bool, shape (n_batch,), optional
+            The rows to restart (a vector env's sub-environments that start an episode); the
+            others keep their state. Default: all.
 
         Raises
         ------
@@ -563,6 +566,12 @@ class BatchEKF:
             On a wrong shape, non-finite entries or an invalid covariance.
         """
         n, d = self.n_batch, self.dim_x
+        if rows is not None:
+            mask = np.asarray(rows)
+            if mask.shape != (n,) or mask.dtype != np.bool_:
+                raise ValueError(f"`rows` must be a boolean mask of shape ({n},), got {mask.dtype} {mask.shape}")
+            self._reset_rows(x0, P0, mask)
+            return
         x0 = np.array(x0, dtype=np.float64)
         if x0.shape not in ((d,), (n, d)):
             raise ValueError(f"`x0` must have shape ({d},) or ({n}, {d}), got {x0.shape}")
@@ -579,6 +588,25 @@ class BatchEKF:
         self.K = np.zeros((n, d, self.dim_z))
         self._log_likelihood: Array | None = None
         self._mahalanobis: Array | None = None
+
+    def _reset_rows(self, x0: npt.ArrayLike, P0: npt.ArrayLike, rows: npt.NDArray[np.bool_]) -> None:
+        """:meth:`reset` of the rows in the mask: what a full reset sets, written row by row."""
+        k, d = int(rows.sum()), self.dim_x
+        x0 = np.array(x0, dtype=np.float64)
+        if x0.shape not in ((d,), (k, d)):
+            raise ValueError(f"`x0` must have shape ({d},) or ({k}, {d}) for {k} rows, got {x0.shape}")
+        if not np.all(np.isfinite(x0)):
+            raise ValueError("`x0` must be finite")
+        P0 = check_covariance(P0, "P0", d, batch=k)
+        for name in ("x", "x_prior", "x_post"):
+            getattr(self, name)[rows] = x0
+        for name in ("P", "P_prior", "P_post"):
+            getattr(self, name)[rows] = P0
+        self.F[rows] = np.eye(d)
+        self.y[rows] = 0.0
+        self.S[rows] = self.R
+        self.K[rows] = 0.0
+        self._log_likelihood = self._mahalanobis = None
 
     # -- consider states -----------------------------------------------------------------------
     @property

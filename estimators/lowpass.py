@@ -72,9 +72,35 @@ class LowPassFilter:
         self.dim, self.n_batch = int(dim), int(n_batch)
         self.y: Array | None = None
 
-    def reset(self) -> None:
-        """Forget the state: the next :meth:`update` re-initialises with its measurement."""
-        self.y = None
+    def reset(self, z0: npt.ArrayLike | None = None, *, rows: npt.ArrayLike | None = None) -> None:
+        """Forget the state: the next :meth:`update` re-initialises with its measurement.
+
+        Parameters
+        ----------
+        z0 : array_like of shape (n_batch, dim), optional
+            Start at these measurements instead (as their first update would).
+        rows : array of bool, shape (n_batch,), optional
+            Restart only these rows, at ``z0`` (required); the others keep their state.
+
+        Raises
+        ------
+        ValueError
+            If ``rows`` is given without ``z0``, before the first update, or with a wrong shape.
+        """
+        if rows is None:
+            self.y = None
+            if z0 is not None:
+                self.update(z0)
+            return
+        mask = np.asarray(rows)
+        if mask.shape != (self.n_batch,) or mask.dtype != np.bool_:
+            raise ValueError(f"`rows` must be a boolean mask of shape ({self.n_batch},), got {mask.dtype} {mask.shape}")
+        if z0 is None or self.y is None:
+            raise ValueError("`rows` needs `z0` and a started filter (restart every row with reset(z0) first)")
+        z = np.asarray(z0, dtype=np.float64)
+        if z.shape != (self.n_batch, self.dim) or not np.isfinite(z[mask]).all():
+            raise ValueError(f"`z0` must be finite with shape ({self.n_batch}, {self.dim}), got {z.shape}")
+        self.y[mask] = z[mask]
 
     def update(self, z: npt.ArrayLike) -> Array:
         """Filter one measurement, eq. (1).

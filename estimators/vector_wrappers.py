@@ -140,12 +140,7 @@ class EKFVectorWrapper(EstimatorVectorWrapper):
             use_prior = prior[rows]
             theta[use_prior], p_theta[use_prior] = self._theta_prior
             x0[:, N_STATE:], P0[:, N_STATE:, N_STATE:] = theta, p_theta
-        # BatchEKF.reset restarts every row; a row's restart writes its entries (what reset sets)
-        f.x[rows], f.P[rows] = x0, P0
-        f.y[rows] = 0.0
-        f.S[rows] = self._R
-        f.K[rows] = 0.0
-        f.F[rows] = np.eye(f.dim_x)
+        f.reset(x0=x0, P0=P0, rows=rows)
 
     def _reset_rows(self, info: dict, rows: Mask, *, reset_parameters: bool) -> None:
         prior = np.full(self.num_envs, reset_parameters)
@@ -258,11 +253,10 @@ class LowPassVectorWrapper(EstimatorVectorWrapper):
 
     def _reset_rows(self, info: dict, rows: Mask, *, reset_parameters: bool) -> None:
         z = np.asarray(info["measurement"], dtype=np.float64)
-        if rows.all():
-            self._filter.reset()
-            self._filter.update(z)
-        else:  # LowPassFilter.reset restarts every row; a row's restart is y = z0 (its first update)
-            self._filter.y[rows] = z[rows]
+        if rows.all() or self._filter.y is None:
+            self._filter.reset(z)
+        else:
+            self._filter.reset(z, rows=rows)
 
     def _update_rows(self, info: dict, skip: Mask | None) -> None:
         self._filter.update(np.asarray(info["measurement"], dtype=np.float64))  # the skipped rows restart next

@@ -6,6 +6,17 @@ reset, the second episode frozen for its last steps), a batched estimator with c
 resetting and per-row resets, and one ``refine()``. Every output must match to 1e-12: a rewrite
 of the core that changes an estimate fails here. Re-record (``python tests/test_cloe_reference.py
 --record``) only when an estimate is meant to change, and say why in the commit.
+
+The flights go through the env, whose ``exp``/``sin``/``cos`` come from the machine's libm and
+numpy's SIMD loops: on another CPU they can differ by an ulp, which the closed loop and the stiff
+gradient laws amplify (measured between two machines: up to 9e-5 relative on the gradient laws'
+``theta_std``, 2e-7 on ``rpem``'s ``theta_hat``; the synthetic batch, which has no env, matched
+exactly). The file therefore holds a fingerprint of the raw env (:func:`fly_fingerprint`); where
+this machine does not reproduce it bit for bit, the env-driven flights are compared to
+:data:`OTHER_MACHINE_RTOL` instead, and the batch stays at 1e-12. The recording the rewrite was
+checked against (``cloe_flights_pre_rewrite.npz``, 1e-12 on its machine) stays as the anchor,
+compared to :data:`OTHER_MACHINE_RTOL`; ``cloe_flights.npz`` was re-recorded from the current
+core on the CI machine, where it holds to 1e-12.
 """
 
 from __future__ import annotations
@@ -23,9 +34,12 @@ from estimators.cases import make_estimator
 from f16_env.model import K_SEED
 
 DATA = Path(__file__).parent / "data" / "cloe_flights.npz"
+# recorded by the core before its rewrite (issue #10), on another machine: the anchor, to OTHER_MACHINE_RTOL
+PRE_REWRITE = Path(__file__).parent / "data" / "cloe_flights_pre_rewrite.npz"
 CASES = ("A", "B", "C", "D", "E")
 LAWS = ("rpem", "rls", "gradient", "normalized_gradient")
 EVERY = 10  # keep every 10th step (an error at any step propagates to the later ones)
+OTHER_MACHINE_RTOL = 1e-3  # env-driven flights where the raw env's fingerprint differs (module docstring)
 
 
 def _lqr_action(x_hat, reference, limits):
@@ -51,6 +65,17 @@ def fly_wrapper(case: str, law: str, steps=(250, 150), frozen_last: int = 50) ->
             if terminated or truncated:
                 break
     return {key: np.array(value) for key, value in rows.items()}
+
+
+def fly_fingerprint() -> dict[str, np.ndarray]:
+    """The raw env under fixed sine actions, 500 steps: what the machine's libm makes of the physics."""
+    env = gym.make("F16Lateral-v0")
+    env.reset(seed=0)
+    states = []
+    for k in range(500):
+        _, _, terminated, _, info = env.step(np.array([0.3 * np.sin(0.05 * k), 0.2 * np.cos(0.03 * k)], dtype=np.float32))
+        states.append(info["state"])
+    return {"state": np.array(states)}
 
 
 def fly_batch() -> dict[str, np.ndarray]:
@@ -95,25 +120,52 @@ def scenarios() -> dict[str, np.ndarray]:
         for law in LAWS:
             for key, value in fly_wrapper(case, law).items():
                 out[f"{case}_{law}/{key}"] = value
-    for name, fly in (("batch", fly_batch), ("refine", fly_refine)):
+    for name, fly in (("batch", fly_batch), ("refine", fly_refine), ("fingerprint", fly_fingerprint)):
         for key, value in fly().items():
             out[f"{name}/{key}"] = value
     return out
 
 
+def _load(path: Path) -> dict[str, np.ndarray]:
+    if not path.exists():
+        pytest.fail(f"{path} is missing: record it with `python {Path(__file__).name} --record` on the reference version")
+    with np.load(path) as data:
+        return {key: data[key] for key in data.files}
+
+
 @pytest.fixture(scope="module")
 def recorded():
-    if not DATA.exists():
-        pytest.fail(f"{DATA} is missing: record it with `python {Path(__file__).name} --record` on the reference version")
-    with np.load(DATA) as data:
-        return {key: data[key] for key in data.files}
+    return _load(DATA)
+
+
+@pytest.fixture(scope="module")
+def flights():
+    """Every case and law flown once (both recordings are compared to the same flights)."""
+    return {(case, law): fly_wrapper(case, law) for case in CASES for law in LAWS}
+
+
+@pytest.fixture(scope="module")
+def env_rtol(recorded):
+    """1e-12 where this machine reproduces the recorded raw env bit for bit, else OTHER_MACHINE_RTOL."""
+    same = np.array_equal(fly_fingerprint()["state"], recorded["fingerprint/state"])
+    return 1e-12 if same else OTHER_MACHINE_RTOL
 
 
 @pytest.mark.parametrize("case", CASES)
 @pytest.mark.parametrize("law", LAWS)
-def test_wrapper_matches_the_recorded_flight(recorded, case, law):
-    for key, value in fly_wrapper(case, law).items():
-        np.testing.assert_allclose(value, recorded[f"{case}_{law}/{key}"], rtol=1e-12, atol=1e-12, err_msg=f"{case}/{law}: {key}")
+def test_wrapper_matches_the_recorded_flight(recorded, env_rtol, flights, case, law):
+    for key, value in flights[case, law].items():
+        np.testing.assert_allclose(value, recorded[f"{case}_{law}/{key}"], rtol=env_rtol, atol=1e-12 if env_rtol == 1e-12 else 1e-6,
+                                   err_msg=f"{case}/{law}: {key}")  # fmt: skip
+
+
+@pytest.mark.parametrize("case", CASES)
+@pytest.mark.parametrize("law", LAWS)
+def test_wrapper_is_the_core_before_its_rewrite(flights, case, law):
+    before = _load(PRE_REWRITE)
+    for key, value in flights[case, law].items():
+        np.testing.assert_allclose(value, before[f"{case}_{law}/{key}"], rtol=OTHER_MACHINE_RTOL, atol=1e-6, err_msg=f"{case}/{law}: {key}")
+    np.testing.assert_array_equal(fly_batch()["theta_hat"], before["batch/theta_hat"])  # no env: bit-identical anywhere
 
 
 def test_batch_matches_the_recorded_flight(recorded):
@@ -121,9 +173,9 @@ def test_batch_matches_the_recorded_flight(recorded):
         np.testing.assert_allclose(value, recorded[f"batch/{key}"], rtol=1e-12, atol=1e-12, err_msg=key)
 
 
-def test_refine_matches_the_recorded_flight(recorded):
+def test_refine_matches_the_recorded_flight(recorded, env_rtol):
     for key, value in fly_refine().items():
-        np.testing.assert_allclose(value, recorded[f"refine/{key}"], rtol=1e-10, atol=1e-12, err_msg=key)
+        np.testing.assert_allclose(value, recorded[f"refine/{key}"], rtol=max(env_rtol, 1e-10), atol=1e-12, err_msg=key)
 
 
 if __name__ == "__main__":

@@ -141,3 +141,21 @@ def test_simulate_flights_rejects_bad_arguments():
         simulate_flights(None, seconds=1.0, feedback_noise=2.0)
     with pytest.raises(ValueError, match="gain"):
         simulate_flights(None, seconds=1.0, gain=np.zeros((4, 2)))
+
+
+def test_the_cloe_loop_is_the_harness_flight_of_cloe_under_the_seeds_lqr():
+    """fly_cloe_flights against benchmarks.harness.run_episode (the study's own flight path)."""
+    import copy as _copy
+
+    from benchmarks.harness import run_episode
+    from estimators import CLOEWrapper
+    from estimators.input_design import fly_cloe_flights
+
+    sig = PRBS(2, amplitude=[2.0, 1.0], clock_period=0.1)
+    flights = fly_cloe_flights(sig, seeds=(4,), seconds=2.0, noise_cov=0.1)
+    ep = run_episode(lambda env: CLOEWrapper(env, case="E", excitation=_copy.deepcopy(sig)), env_kwargs={"noise_cov": 0.1}, seed=4, seconds=2.0)
+    np.testing.assert_array_equal(flights.states[0], ep.state)
+    np.testing.assert_array_equal(flights.inputs[0, :-1], ep.applied_action[1:])
+    np.testing.assert_array_equal(flights.reference[0], ep.reference)
+    with pytest.raises(ValueError, match="`loop` must be"):
+        evaluate_excitation(None, seconds=1.0, loop="wind_tunnel")

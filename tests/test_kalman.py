@@ -234,3 +234,42 @@ def test_check_covariance_accepts_semidefinite_and_stacks() -> None:
 def test_docstring_examples_run() -> None:
     result = doctest.testmod(kalman_module, optionflags=doctest.NORMALIZE_WHITESPACE)
     assert result.attempted > 0 and result.failed == 0
+
+
+def test_reset_of_some_rows_restarts_only_them_as_a_full_reset_would():
+    from estimators.ekf_models import make_f16_ekf
+
+    ekf = make_f16_ekf(n_batch=3)
+    rng = np.random.default_rng(0)
+    x0, P0 = rng.normal(size=(3, ekf.dim_x)), np.eye(ekf.dim_x) * 0.1
+    ekf.reset(x0=x0, P0=P0)
+    ekf.predict_update(np.zeros((3, 2)), rng.normal(size=(3, 4)) * 0.1)
+    before = {k: getattr(ekf, k).copy() for k in ("x", "P", "x_prior", "x_post", "P_post", "F", "y", "S", "K")}
+    rows = np.array([False, True, False])
+    ekf.reset(x0=x0[1:2] * 2.0, P0=P0, rows=rows)
+    full = make_f16_ekf(n_batch=3)
+    full.reset(x0=x0 * 2.0, P0=P0)
+    for key, old in before.items():
+        now, fresh = getattr(ekf, key), getattr(full, key)
+        np.testing.assert_array_equal(now[~rows], old[~rows], err_msg=key)  # the other rows keep their state
+        np.testing.assert_array_equal(now[rows], fresh[rows], err_msg=key)  # the row is a fresh filter's
+    with pytest.raises(ValueError, match="`rows` must be a boolean mask"):
+        ekf.reset(x0=x0, P0=P0, rows=[0, 1])
+    with pytest.raises(ValueError, match="for 1 rows"):
+        ekf.reset(x0=x0, P0=P0, rows=rows)
+
+
+def test_lowpass_reset_of_some_rows_starts_them_at_their_measurement():
+    from estimators.lowpass import LowPassFilter
+
+    lp = LowPassFilter(cutoff_hz=1.0, dt=0.01, dim=2, n_batch=2)
+    lp.reset(np.ones((2, 2)))  # as its first update
+    np.testing.assert_array_equal(lp.y, np.ones((2, 2)))
+    lp.update(np.zeros((2, 2)))
+    kept = lp.y[0].copy()
+    lp.reset(np.full((2, 2), 5.0), rows=np.array([False, True]))
+    np.testing.assert_array_equal(lp.y, [kept, [5.0, 5.0]])
+    with pytest.raises(ValueError, match="needs `z0`"):
+        lp.reset(rows=np.array([True, False]))
+    lp.reset()
+    assert lp.y is None

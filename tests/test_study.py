@@ -1,6 +1,7 @@
 """f16-cloe study: the plan, the runs' scores, resuming, the backends (local processes and Ray), the CLI."""
 import dataclasses
 import math
+import os
 
 import numpy as np
 import pytest
@@ -109,7 +110,9 @@ def test_the_study_writes_rows_as_they_arrive_and_resumes(tmp_path, monkeypatch)
 def test_the_process_pool_gives_the_rows_of_this_process(tmp_path):
     runs = [(_run(seed=s), None, 2.0, None) for s in (0, 1)]
     here = {t[0].seed: r for t, r in run_tasks(study._task, runs)}
+    threads = os.environ.get("NUMBA_NUM_THREADS")
     there = {t[0].seed: r for t, r in run_tasks(study._task, runs, workers=2)}
+    assert os.environ.get("NUMBA_NUM_THREADS") == threads  # the workers' one thread each is theirs, not this process's
     for seed in (0, 1):
         assert {k: v for k, v in here[seed].items() if k != "wall_s"} == pytest.approx(
             {k: v for k, v in there[seed].items() if k != "wall_s"}, nan_ok=True)
@@ -140,6 +143,8 @@ def test_a_trained_agent_flies_as_a_controller(tmp_path):
                 hyperparams={"n_steps": 32, "n_envs": 2, "batch_size": 32, "n_epochs": 1}, eval_episodes=1, eval_seconds=0.5)  # fmt: skip
     row = fly_study_run(_run(controller="sb3"), seconds=1.0, policy=str(tmp_path / "agent"))
     assert row["controller"] == "sb3" and row["n_steps"] >= 1
+    by_file = fly_study_run(_run(controller="sb3"), seconds=1.0, policy=str(tmp_path / "agent" / "model.zip"))
+    assert by_file["attenuation"] == row["attenuation"]  # the model file names the same run
     train_agent(algo="ppo", source="cloe_theta", out=tmp_path / "theta", timesteps=64, seed=0,
                 hyperparams={"n_steps": 32, "n_envs": 2, "batch_size": 32, "n_epochs": 1}, eval_episodes=1, eval_seconds=0.5)  # fmt: skip
     with pytest.raises(ValueError, match="observes 30 entries"):
