@@ -42,7 +42,7 @@ import numpy as np
 from gymnasium import spaces
 
 from agents.lqr import LQRPolicy
-from agents.metrics import tracking_metrics
+from f16_env.tracking import tracking_metrics
 from benchmarks.harness import Episode, attenuation, run_episode
 from benchmarks.identification_grid import crb_up_to
 from estimators.metrics import determined_within_crb
@@ -174,7 +174,7 @@ class ScoreTable:
         Keys :data:`COLUMNS`, in scenario then seed order. ``attenuation`` is ``RMSE(x_hat - x) /
         RMSE(z - x)`` over the second half of what was flown; ``roll_rmse_settled`` the RMSE of
         the true roll against the reference over the second half of each hold of the reference,
-        rad (:func:`agents.metrics.tracking_metrics`); ``n_determined``, ``within_3crb`` (fraction of
+        rad (:func:`f16_env.tracking.tracking_metrics`); ``n_determined``, ``within_3crb`` (fraction of
         the parameters whose CRB is under 30 % that lie within 3 CRB-sigma) and
         ``crb_median_pct`` at the last step flown, NaN when the wrapper reports no 22-parameter
         ``theta_hat``; ``lost`` when the flight terminated early (``reason`` says why);
