@@ -29,7 +29,7 @@ import gymnasium as gym
 import numpy as np
 import numpy.typing as npt
 
-from estimators.ekf_models import MODELS, ModelName, make_f16_ekf
+from estimators.ekf_models import MODELS, ModelName, make_f16_ekf, training_setup
 from estimators.kalman import BatchEKF, FilterDivergenceError
 from estimators.lowpass import LowPassFilter
 from estimators.wrapper_base import EstimatorWrapper, env_noise_covariance
@@ -131,10 +131,7 @@ class EKFWrapper(EstimatorWrapper):
             K=K_SEED if K is None else K, **model_kwargs,
         )  # fmt: skip
         self._R = self._filter.R.copy()
-        self._Q_train = self._filter.Q.copy()
-        self._Q_frozen = self._Q_train.copy()
-        self._Q_frozen[N_STATE:, N_STATE:] = 0.0
-        self._theta_prior = (self._filter.x[0, N_STATE:].copy(), self._filter.P[0, N_STATE:, N_STATE:].copy())
+        self._Q_train, self._Q_frozen, self._theta_prior = training_setup(self._filter)
         self._frozen_mode: bool | None = None
         self._diverged = False
         self._reference_prev = np.zeros(N_STATE)

@@ -74,6 +74,7 @@ from f16_env.model import (
 __all__ = [
     "F16ProcessModel",
     "make_f16_ekf",
+    "training_setup",
     "regressor_t",
     "default_process_noise",
     "MODELS",
@@ -452,3 +453,24 @@ def make_f16_ekf(
         P0_full[N_STATE:, N_STATE:] = np.diag(std**2)
         Px = P0_full
     return BatchEKF(process_model=pm, H=H, R=R, Q=Q, x0=x0, P0=Px, dt=dt, n_batch=n_batch)
+
+
+def training_setup(ekf: BatchEKF) -> tuple[np.ndarray, np.ndarray, tuple[np.ndarray, np.ndarray]]:
+    """What an EKF wrapper keeps of a new filter to freeze and restart its parameters.
+
+    Parameters
+    ----------
+    ekf : BatchEKF
+        A filter from :func:`make_f16_ekf`, before any step.
+
+    Returns
+    -------
+    (Q_train, Q_frozen, theta_prior)
+        The process noise while learning; the same with the parameter block zeroed (``training =
+        False``: the parameters become consider states and stop drifting); the parameters' prior
+        mean and covariance (a reset that starts over restores them).
+    """
+    q_train = ekf.Q.copy()
+    q_frozen = q_train.copy()
+    q_frozen[N_STATE:, N_STATE:] = 0.0
+    return q_train, q_frozen, (ekf.x[0, N_STATE:].copy(), ekf.P[0, N_STATE:, N_STATE:].copy())

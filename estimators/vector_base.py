@@ -46,7 +46,7 @@ from gymnasium import spaces
 from gymnasium.vector import AutoresetMode, VectorEnv, VectorWrapper
 from gymnasium.vector.utils import batch_space
 
-from estimators.wrapper_base import OBSERVATION_MODES, _pack_observation, split_reset_options
+from estimators.wrapper_base import OBSERVATION_MODES, _pack_observation, estimator_observation_space, split_reset_options
 
 __all__ = ["EstimatorVectorWrapper", "AUTORESET_MODES", "vector_env_config"]
 
@@ -142,17 +142,9 @@ class EstimatorVectorWrapper(VectorWrapper, gym.utils.RecordConstructorArgs):
         self.autoreset_mode: Final = AutoresetMode(mode)
         self.training = True
         n = self.num_envs
-        high_x = inner.high[:_N_STATE].astype(np.float32)
-        high_ref = inner.high[_N_STATE:].astype(np.float32)
-        high_theta = np.broadcast_to(np.asarray(theta_bound, dtype=np.float32), (self.n_params,))
-        parts = {"x_hat": spaces.Box(-high_x, high_x, dtype=np.float32), "reference": spaces.Box(-high_ref, high_ref, dtype=np.float32)}
-        if self.n_params:
-            parts["theta_hat"] = spaces.Box(-high_theta, high_theta, dtype=np.float32)
-        self._high = np.ascontiguousarray(np.concatenate([b.high for b in parts.values()]), dtype=np.float64)
-        if observation == "dict":
-            self.single_observation_space = spaces.Dict(parts)
-        else:
-            self.single_observation_space = spaces.Box(-self._high.astype(np.float32), self._high.astype(np.float32), dtype=np.float32)
+        self.single_observation_space, self._high = estimator_observation_space(
+            inner, n_params=self.n_params, theta_bound=theta_bound, observation=observation
+        )
         self.observation_space = batch_space(self.single_observation_space, n)
         self._n_obs: Final = self._high.size
         self._all = np.ones(n, dtype=bool)

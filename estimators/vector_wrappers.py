@@ -23,7 +23,7 @@ import numpy as np
 import numpy.typing as npt
 from gymnasium.vector import VectorEnv
 
-from estimators.ekf_models import MODELS, ModelName, make_f16_ekf
+from estimators.ekf_models import MODELS, ModelName, make_f16_ekf, training_setup
 from estimators.kalman import BatchEKF, FilterDivergenceError
 from estimators.lowpass import LowPassFilter
 from estimators.vector_base import EstimatorVectorWrapper, Mask, vector_env_config
@@ -110,10 +110,7 @@ class EKFVectorWrapper(EstimatorVectorWrapper):
         self._filter = make_f16_ekf(n_batch=self.num_envs, **self._filter_kwargs)
         self._scratch: BatchEKF | None = None  # a batch of one for a diverging step, made when needed
         self._R = self._filter.R.copy()
-        self._Q_train = self._filter.Q.copy()
-        self._Q_frozen = self._Q_train.copy()
-        self._Q_frozen[N_STATE:, N_STATE:] = 0.0
-        self._theta_prior = (self._filter.x[0, N_STATE:].copy(), self._filter.P[0, N_STATE:, N_STATE:].copy())
+        self._Q_train, self._Q_frozen, self._theta_prior = training_setup(self._filter)
         self._frozen_mode: bool | None = None
         self._restarted = np.zeros(self.num_envs, dtype=bool)
         self._reference_prev = np.zeros((self.num_envs, N_STATE))

@@ -30,7 +30,7 @@ import numpy.typing as npt
 from gymnasium import spaces
 
 __all__ = [
-    "EstimatorWrapper", "OBSERVATION_MODES", "env_noise_covariance", "noise_floor", "split_reset_options", "save_learned",
+    "EstimatorWrapper", "OBSERVATION_MODES", "estimator_observation_space", "env_noise_covariance", "noise_floor", "split_reset_options", "save_learned",
     "load_learned",
 ]  # fmt: skip
 
@@ -91,6 +91,40 @@ def noise_floor(r: npt.ArrayLike, *, floor: float, estimator: str, stacklevel: i
     return r
 
 
+def estimator_observation_space(
+    inner: spaces.Box, *, n_params: int, theta_bound: npt.ArrayLike, observation: str
+) -> tuple[spaces.Space, np.ndarray]:
+    """The observation space of the output contract, from the env's ``[z, x_d]`` Box.
+
+    Parameters
+    ----------
+    inner : gymnasium.spaces.Box
+        The env's (8,) observation space (its bounds bound ``x_hat`` and the reference).
+    n_params : int
+        Entries of ``theta_hat`` (0: none).
+    theta_bound : float or array_like
+        Bound of each ``theta_hat`` entry.
+    observation : {"dict", "flat"}
+        The Dict ``{"x_hat", "reference"[, "theta_hat"]}`` or one flat Box.
+
+    Returns
+    -------
+    (space, high)
+        The space, and the flat bounds ``[x_hat, reference, theta_hat]`` (float64) that clip an
+        observation.
+    """
+    high_x = inner.high[:_N_STATE].astype(np.float32)
+    high_ref = inner.high[_N_STATE:].astype(np.float32)
+    high_theta = np.broadcast_to(np.asarray(theta_bound, dtype=np.float32), (n_params,))
+    parts = {"x_hat": spaces.Box(-high_x, high_x, dtype=np.float32), "reference": spaces.Box(-high_ref, high_ref, dtype=np.float32)}
+    if n_params:
+        parts["theta_hat"] = spaces.Box(-high_theta, high_theta, dtype=np.float32)
+    high = np.ascontiguousarray(np.concatenate([b.high for b in parts.values()]), dtype=np.float64)
+    if observation == "dict":
+        return spaces.Dict(parts), high
+    return spaces.Box(-high.astype(np.float32), high.astype(np.float32), dtype=np.float32), high
+
+
 class EstimatorWrapper(gym.Wrapper, gym.utils.RecordConstructorArgs):
     """Replace the measurement ``z`` in the observation by an estimate ``x_hat``.
 
@@ -133,17 +167,7 @@ class EstimatorWrapper(gym.Wrapper, gym.utils.RecordConstructorArgs):
         self.observation_mode: Final = observation
         self.n_params: Final = int(n_params)
         self.training = True
-        high_x = inner.high[:_N_STATE].astype(np.float32)
-        high_ref = inner.high[_N_STATE:].astype(np.float32)
-        high_theta = np.broadcast_to(np.asarray(theta_bound, dtype=np.float32), (self.n_params,))
-        parts = {"x_hat": spaces.Box(-high_x, high_x, dtype=np.float32), "reference": spaces.Box(-high_ref, high_ref, dtype=np.float32)}
-        if self.n_params:
-            parts["theta_hat"] = spaces.Box(-high_theta, high_theta, dtype=np.float32)
-        self._high = np.ascontiguousarray(np.concatenate([b.high for b in parts.values()]), dtype=np.float64)
-        if observation == "dict":
-            self.observation_space = spaces.Dict(parts)
-        else:
-            self.observation_space = spaces.Box(-self._high.astype(np.float32), self._high.astype(np.float32), dtype=np.float32)
+        self.observation_space, self._high = estimator_observation_space(inner, n_params=self.n_params, theta_bound=theta_bound, observation=observation)
         self._last_x_hat = np.zeros(_N_STATE)
         self._last_theta_hat = np.zeros(self.n_params)
         self._reference = np.zeros(_N_STATE)
