@@ -572,12 +572,7 @@ class BatchEKF:
                 raise ValueError(f"`rows` must be a boolean mask of shape ({n},), got {mask.dtype} {mask.shape}")
             self._reset_rows(x0, P0, mask)
             return
-        x0 = np.array(x0, dtype=np.float64)
-        if x0.shape not in ((d,), (n, d)):
-            raise ValueError(f"`x0` must have shape ({d},) or ({n}, {d}), got {x0.shape}")
-        if not np.all(np.isfinite(x0)):
-            raise ValueError("`x0` must be finite")
-        P0 = check_covariance(P0, "P0", d, batch=n)
+        x0, P0 = self._check_start(x0, P0, n)
         self.x = np.ascontiguousarray(np.broadcast_to(x0, (n, d)), dtype=np.float64).copy()
         self.P = np.ascontiguousarray(np.broadcast_to(P0, (n, d, d)), dtype=np.float64).copy()
         self.x_prior, self.P_prior = self.x.copy(), self.P.copy()
@@ -589,15 +584,21 @@ class BatchEKF:
         self._log_likelihood: Array | None = None
         self._mahalanobis: Array | None = None
 
-    def _reset_rows(self, x0: npt.ArrayLike, P0: npt.ArrayLike, rows: npt.NDArray[np.bool_]) -> None:
-        """:meth:`reset` of the rows in the mask: what a full reset sets, written row by row."""
-        k, d = int(rows.sum()), self.dim_x
+    def _check_start(self, x0: npt.ArrayLike, P0: npt.ArrayLike, k: int, *, some_rows: bool = False) -> tuple[Array, Array]:
+        """Validate a start for ``k`` rows: ``x0`` (dim_x,) or (k, dim_x), ``P0`` one or k covariances."""
+        d = self.dim_x
         x0 = np.array(x0, dtype=np.float64)
         if x0.shape not in ((d,), (k, d)):
-            raise ValueError(f"`x0` must have shape ({d},) or ({k}, {d}) for {k} rows, got {x0.shape}")
+            which = f" for {k} rows" if some_rows else ""
+            raise ValueError(f"`x0` must have shape ({d},) or ({k}, {d}){which}, got {x0.shape}")
         if not np.all(np.isfinite(x0)):
             raise ValueError("`x0` must be finite")
-        P0 = check_covariance(P0, "P0", d, batch=k)
+        return x0, check_covariance(P0, "P0", d, batch=k)
+
+    def _reset_rows(self, x0: npt.ArrayLike, P0: npt.ArrayLike, rows: npt.NDArray[np.bool_]) -> None:
+        """:meth:`reset` of the rows in the mask: what a full reset sets, written row by row."""
+        d = self.dim_x
+        x0, P0 = self._check_start(x0, P0, int(rows.sum()), some_rows=True)
         for name in ("x", "x_prior", "x_post"):
             getattr(self, name)[rows] = x0
         for name in ("P", "P_prior", "P_post"):
