@@ -25,9 +25,9 @@
     the default multi-sine and tau off, on seeds and noise draws the design never saw (each signal
     is searched at the noise level it flies, with CLOE in the loop, on seeds 1000-1007
     (:data:`SEARCH_SEEDS`); the study flies the env on
-    seeds 0-9), with the seed's LQR on ``x_hat``.
+    seeds 0-19), with the seed's LQR on ``x_hat``.
 
-Every slice at R = 0.01, 0.1, 0.5 I and 5 seeds (the design slice 10). Runs are independent tasks
+Every slice at R = 0.01, 0.1, 0.5 I and 5 seeds (the design slice 20). Runs are independent tasks
 (:func:`benchmarks.task_pool.run_tasks`: here, a process pool, or a Ray cluster), written to
 ``study.csv`` as they arrive; a re-run skips the runs already there. ``report.md`` and the figures
 (:mod:`benchmarks.study_report`) are rewritten at the end, and at any time by
@@ -81,7 +81,7 @@ __all__ = [
 SECONDS: Final = 100.0  # s per flight
 NOISE_LEVELS: Final = (0.01, 0.1, 0.5)  # R = c I
 SEEDS: Final = tuple(range(5))
-DESIGN_SLICE_SEEDS: Final = tuple(range(10))
+DESIGN_SLICE_SEEDS: Final = tuple(range(20))
 AMPLITUDES_DEG: Final = (0.5, 1.5, 3.0, 6.0)
 DEFAULT_AMPLITUDE_DEG: Final = 3.0  # CLOEWrapper's default multi-sine on the surfaces
 MEASUREMENT_AMPLITUDE_DEG: Final = float(np.rad2deg(0.02))  # its default on the measurement (0.02 rad)

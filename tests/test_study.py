@@ -21,17 +21,17 @@ def _run(**changes):
 
 def test_the_plan_covers_every_slice_once_in_seed_order():
     runs = plan()
-    assert len(runs) == len(set(runs)) == 720
+    assert len(runs) == len(set(runs)) == 870
     assert [r.seed for r in runs] == sorted(r.seed for r in runs)
     seen = lambda **kw: [r for r in runs if all(getattr(r, k) == v for k, v in kw.items())]  # noqa: E731
     assert {r.controller for r in runs} == {"lqr", "lqr_care", "lqr_fast", "lqr_slow", "lqr_loose"}
     assert {r.noise for r in runs} == {0.01, 0.1, 0.5} and {r.acts_on for r in runs} == {"z", "x_hat"}
     assert {r.amplitude_deg for r in seen(controller="lqr_loose")} == {6.0}  # the largest tau
     assert {r.case for r in seen(site="measurement")} == {"A", "B", "C", "D"}
-    assert len(seen(excitation="designed")) == 30 and {r.seed for r in seen(excitation="designed")} == set(range(10))
+    assert len(seen(excitation="designed")) == 60 and {r.seed for r in seen(excitation="designed")} == set(range(20))
     assert {r.excitation for r in seen(controller="lqr", acts_on="z", noise=0.5)} >= {"off", "multisine", "prbs", "exp_sine"}
     assert len(seen(estimator="cloe_global")) == 30
-    assert len(plan(policy=True)) == 750 and all(r.controller != "sb3" for r in plan(quick=True))
+    assert len(plan(policy=True)) == 900 and all(r.controller != "sb3" for r in plan(quick=True))
     assert len(plan(quick=True)) == 21
 
 
