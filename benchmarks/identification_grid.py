@@ -105,7 +105,7 @@ FIELDS: Final = {
     "n_within_3std": int, "std_over_crb": float, "n_directions": int, "n_dir_within_3": int, "frac_dir_3": float,
     "t_conv_tight_s": float, "t_conv_3crb_s": float, "median_err_det_pct": float, "crb_median_pct": float,
     "n_guard": int, "step_median_us": float, "step_p999_us": float, "step_max_us": float, "step_cpu_p999_us": float,
-    "step_cpu_max_us": float, "flight_wall_s": float, "identify": str, "work_per_step": int, "refine_cycles": int, "refine_replaced": int,
+    "step_cpu_max_us": float, "flight_wall_s": float, "identify": str, "work_per_step": int, "load_min_determined": int, "refine_cycles": int, "refine_replaced": int,
     "crb_wall_s": float, "code": str, "theta_hat": "array", "theta_std": "array", "crb_std": "array",
 }  # fmt: skip
 
@@ -270,6 +270,7 @@ def fly_run(
     score_times: Sequence[float] = SCORE_TIMES,
     identify: str = "recursive",
     work_per_step: int | None = None,
+    load_min_determined: int = 0,
 ) -> list[dict[str, Any]]:
     """Fly one run of the grid and score it at each of ``score_times``.
 
@@ -290,6 +291,9 @@ def fly_run(
         fit of :class:`estimators.refinement.OnlineRefinement`).
     work_per_step : int, optional
         That fit's work units per env step (default: ``OnlineRefinement``'s).
+    load_min_determined : int
+        With ``identify="global"``: the fit is loaded into the recursive law only once it
+        determines this many parameters (``OnlineRefinement``'s ``load_min_determined``).
 
     Returns
     -------
@@ -310,7 +314,10 @@ def fly_run(
     holder: dict[str, _StepTimer] = {}
 
     def make(env: gym.Env) -> gym.Env:
-        kwargs = {"identify_kwargs": {"work_per_step": work_per_step}} if work_per_step is not None else {}
+        options = {"work_per_step": work_per_step} if work_per_step is not None else {}
+        if load_min_determined:
+            options["load_min_determined"] = load_min_determined
+        kwargs = {"identify_kwargs": options} if options else {}
         cloe = CLOEWrapper(env, case="E", identify=identify, **kwargs)
         holder["timer"] = _StepTimer(cloe, cloe, steps)
         return holder["timer"]
@@ -331,6 +338,7 @@ def fly_run(
         }  # fmt: skip
         refinement = timer.cloe.refinement
         row["work_per_step"] = refinement.work_per_step if refinement is not None else 0
+        row["load_min_determined"] = refinement.load_min_determined if refinement is not None else 0
         row["refine_cycles"] = refinement.n_cycles if refinement is not None else 0
         row["refine_replaced"] = refinement.n_replaced if refinement is not None else 0
         used = durations_us[: min(k, durations_us.size)]
@@ -376,7 +384,8 @@ def _write_csv(path: Path, rows: list[dict[str, Any]]) -> None:
 
 def _run_key(row: dict[str, Any]) -> tuple:
     # the estimator's configuration too: a folder resumed with another one re-flies, never mixes
-    return (row["reference"], float(row["noise_cov"]), int(row["seed"]), float(row["seconds"]), row["identify"], int(row["work_per_step"]))
+    return (row["reference"], float(row["noise_cov"]), int(row["seed"]), float(row["seconds"]), row["identify"], int(row["work_per_step"]),
+            int(row["load_min_determined"]))  # fmt: skip
 
 
 def _effective_work(identify: str, work_per_step: int | None) -> int:
@@ -406,8 +415,9 @@ def _warm_up(identify: str = "recursive") -> None:
 
 
 def _job(args: tuple) -> list[dict[str, Any]]:
-    reference, noise_cov, seed, seconds, score_times, identify, work_per_step = args
-    return fly_run(reference, noise_cov, seed, seconds=seconds, score_times=score_times, identify=identify, work_per_step=work_per_step)
+    reference, noise_cov, seed, seconds, score_times, identify, work_per_step, load_min_determined = args
+    return fly_run(reference, noise_cov, seed, seconds=seconds, score_times=score_times, identify=identify, work_per_step=work_per_step,
+                   load_min_determined=load_min_determined)  # fmt: skip
 
 
 def run_grid(
@@ -421,6 +431,7 @@ def run_grid(
     workers: int = 1,
     identify: str = "recursive",
     work_per_step: int | None = None,
+    load_min_determined: int = 0,
     command: str = "",
     log: Any = print,
 ) -> list[dict[str, Any]]:
@@ -450,6 +461,8 @@ def run_grid(
         The estimator's ``identify`` (:func:`fly_run`).
     work_per_step : int, optional
         With ``identify="global"``, the online fit's work units per step (:func:`fly_run`).
+    load_min_determined : int
+        With ``identify="global"``, the fit's loading gate (:func:`fly_run`).
     command : str
         The command line, for the report.
     log : callable
@@ -473,15 +486,16 @@ def run_grid(
     work = _effective_work(identify, work_per_step)  # as the rows record it
     config = {"references": tuple(references), "noise_levels": tuple(float(r) for r in noise_levels), "seeds": tuple(seeds),
               "seconds": float(seconds), "score_times": tuple(float(t) for t in score_times), "workers": workers,
-              "identify": identify, "work_per_step": work, "command": command, "started": _dt.datetime.now(_dt.timezone.utc).strftime("%Y-%m-%d %H:%M UTC")}  # fmt: skip
+              "identify": identify, "work_per_step": work, "load_min_determined": int(load_min_determined), "command": command, "started": _dt.datetime.now(_dt.timezone.utc).strftime("%Y-%m-%d %H:%M UTC")}  # fmt: skip
     code, diff = _code_state()
     if diff:  # the uncommitted changes the runs of this start fly with (the CSV's `code` column names them)
         (out / f"code-{code}.diff").write_bytes(diff)
     rows = read_rows(csv_path)
     done = _finished(rows, score_times)
     rows = [r for r in rows if _run_key(r) in done]  # drop the rows of a run that did not finish
-    jobs = [(ref, float(r), int(s), float(seconds), tuple(score_times), identify, work_per_step) for s in seeds for ref in references for r in noise_levels]
-    todo = [j for j in jobs if (*j[:4], identify, work) not in done]
+    jobs = [(ref, float(r), int(s), float(seconds), tuple(score_times), identify, work_per_step, int(load_min_determined))
+            for s in seeds for ref in references for r in noise_levels]  # fmt: skip
+    todo = [j for j in jobs if (*j[:4], identify, work, int(load_min_determined)) not in done]
     log(f"{len(jobs) - len(todo)} of {len(jobs)} runs already in {csv_path}; flying {len(todo)} with {workers} worker(s)")
     _write_csv(csv_path, rows)
     write_text(report_path, format_report(rows, config))
@@ -711,7 +725,7 @@ def format_report(rows: list[dict[str, Any]], config: dict[str, Any]) -> str:
     identify = config.get("identify", "recursive")
     work = _effective_work(identify, config.get("work_per_step"))
     mine = [r for r in rows if r["seconds"] == config["seconds"] and r["t_s"] in times and r["reference"] in refs
-            and r["identify"] == identify and r["work_per_step"] == work
+            and r["identify"] == identify and r["work_per_step"] == work and r["load_min_determined"] == config.get("load_min_determined", 0)
             and r["noise_cov"] in levels and r["seed"] in config["seeds"]]  # fmt: skip
     n_planned = len(refs) * len(levels) * len(config["seeds"])
     done = len({_run_key(r) for r in mine})
@@ -764,6 +778,8 @@ def main(argv: list[str] | None = None) -> None:
     ap.add_argument("--noise", default=None, help="comma-separated noise_cov values (default 0.01,0.05,0.1,0.5)")
     ap.add_argument("--identify", choices=("recursive", "global"), default="recursive",
                     help="CLOEWrapper's identify: the recursive law alone (default) or with the online output-error fit")
+    ap.add_argument("--load-min-determined", type=int, default=0,
+                    help="with --identify global: load the online fit only once it determines this many parameters")
     ap.add_argument("--work-per-step", type=int, default=None,
                     help="with --identify global: the online fit's work units per env step (default 600)")
     ap.add_argument("--report-only", action="store_true", help="rewrite report.md from grid.csv without flying")
@@ -789,7 +805,7 @@ def main(argv: list[str] | None = None) -> None:
     kwargs = dict(references=base["references"], noise_levels=base["noise_levels"], seeds=tuple(range(base["n_seeds"])),
                   seconds=base["seconds"], score_times=base["score_times"])  # fmt: skip
     if args.report_only:
-        kwargs.update(identify=args.identify, work_per_step=args.work_per_step)
+        kwargs.update(identify=args.identify, work_per_step=args.work_per_step, load_min_determined=args.load_min_determined)
         config = {**{k: tuple(v) if isinstance(v, (list, tuple)) else v for k, v in kwargs.items()}, "workers": args.workers,
                   "command": command.strip(), "started": "(report only)"}  # fmt: skip
         config["noise_levels"] = tuple(float(r) for r in config["noise_levels"])
@@ -798,7 +814,10 @@ def main(argv: list[str] | None = None) -> None:
     else:
         if args.work_per_step is not None and (args.identify != "global" or args.work_per_step < 1):
             ap.error(f"--work-per-step needs --identify global and a count >= 1, got {args.work_per_step}")
-        run_grid(out, workers=args.workers, identify=args.identify, work_per_step=args.work_per_step, command=command.strip(),
+        if args.load_min_determined and args.identify != "global":
+            ap.error(f"--load-min-determined needs --identify global, got {args.load_min_determined}")
+        run_grid(out, workers=args.workers, identify=args.identify, work_per_step=args.work_per_step,
+                 load_min_determined=args.load_min_determined, command=command.strip(),
                  log=lambda s: print(s, flush=True), **kwargs)  # fmt: skip
     print(f"results: {out / 'grid.csv'}, report: {out / 'report.md'}")
 

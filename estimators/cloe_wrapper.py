@@ -228,8 +228,9 @@ class CLOEWrapper(EstimatorWrapper):
 
     @property
     def _reports_fit(self) -> bool:
-        """``identify="global"`` with ``feed_back=False`` once a fit was accepted: ``theta_hat`` is the fit."""
-        return self.refinement is not None and not self.refinement.feed_back and self.refinement.fit is not None
+        """``identify="global"`` with an accepted fit that is not loaded (``feed_back=False``, or
+        ``load_min_determined`` not reached yet): ``theta_hat`` is the fit."""
+        return self.refinement is not None and self.refinement.fit is not None and not self.refinement.loads_fit
 
     @property
     def excitation(self) -> Excitation:
@@ -319,7 +320,7 @@ class CLOEWrapper(EstimatorWrapper):
             return
         est = self.estimator
         n = est._rec_n
-        if refinement.step(est._rec_z[:n, 0], est._rec_u[: n - 1, 0], est._theta[0]) and refinement.feed_back:
+        if refinement.step(est._rec_z[:n, 0], est._rec_u[: n - 1, 0], est._theta[0]) and refinement.loads_fit:
             est.load_fit(0, refinement.fit.theta, refinement.fit.covariance[: est.n_params, : est.n_params])
 
     def _finish(self, info: dict) -> tuple[Any, str]:

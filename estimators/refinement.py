@@ -42,6 +42,7 @@ N_THETA: Final = 22
 N_FIT: Final = N_THETA + N_STATE  # the fitted vector [Theta, x_0]
 STATE_LIMIT: Final = 100.0  # rad, rad/s: a simulated state beyond this has diverged (the env ends at |beta| = 1 rad)
 WORK_PER_STEP: Final = 600  # OnlineRefinement's default work units per env step (BENCHMARKS.md §11)
+DETERMINED_FRACTION: Final = 0.30  # a fit determines a parameter whose standard error is under 30 % of it (DESIGN.md)
 SENSITIVITY_UNITS: Final = 10  # work units of a sample with sensitivities (a plain simulation step is 1): measured ratio
 
 
@@ -431,6 +432,11 @@ class OnlineRefinement:
         What a user of the fit does with it (read by ``CLOEWrapper``): True, load it into the
         recursive law, which continues from it (``x_hat`` gains from the better model); False,
         report it as ``theta_hat`` while the recursive law runs on its own.
+    load_min_determined : int
+        With ``feed_back``, load an accepted fit only once it determines at least this many
+        parameters (standard error under 30 % of the estimate); until then it is reported as with
+        ``feed_back=False`` (:attr:`loads_fit`). A fit of a short stretch of noisy data can be
+        consistent with the noise and still a poor model to control with (issue #11's lost flight).
 
     Raises
     ------
@@ -458,6 +464,7 @@ class OnlineRefinement:
         tol: float = 0.01,
         chi2_sigmas: float = 3.0,
         feed_back: bool = True,
+        load_min_determined: int = 0,
     ) -> None:
         for name, value in (
             ("dt", dt), ("period_s", period_s), ("work_per_step", work_per_step), ("chunk", chunk),
@@ -480,6 +487,9 @@ class OnlineRefinement:
         self.iters, self.gains, self.challenger_cycles = int(iters), gains, int(challenger_cycles)
         self.tol, self.chi2_sigmas = float(tol), float(chi2_sigmas)
         self.feed_back = bool(feed_back)
+        if int(load_min_determined) != load_min_determined or not 0 <= load_min_determined <= N_THETA:
+            raise ValueError(f"`load_min_determined` must be an integer in [0, {N_THETA}], got {load_min_determined!r}")
+        self.load_min_determined = int(load_min_determined)
         self.reset()
 
     def reset(self) -> None:
@@ -509,6 +519,18 @@ class OnlineRefinement:
         if self.fit is None:
             return None
         return np.sqrt(np.maximum(np.diag(self.fit.covariance)[:N_THETA], 0.0))
+
+    @property
+    def n_determined(self) -> int:
+        """Parameters the accepted fit determines: standard error under 30 % of the estimate (0 before the first)."""
+        if self.fit is None:
+            return 0
+        return int(np.sum(self.theta_std < DETERMINED_FRACTION * np.abs(self.fit.theta[:N_THETA])))
+
+    @property
+    def loads_fit(self) -> bool:
+        """Whether the accepted fit is to be loaded into the recursive law (``feed_back`` and the gate)."""
+        return self.feed_back and self.fit is not None and self.n_determined >= self.load_min_determined
 
     def step(self, z: Array, u: Array, theta_recursive: Array) -> bool:
         """Spend one step's work; True if a cycle ended at this step with a fit accepted.

@@ -253,11 +253,11 @@ def test_resuming_a_folder_with_another_configuration_flies_it(tmp_path, monkeyp
     # the resume key holds the estimator's configuration: a recursive run does not stand in for a global one
     flown = []
 
-    def fake_fly(reference, noise_cov, seed, *, seconds, score_times, identify="recursive", work_per_step=None):
-        flown.append((identify, grid._effective_work(identify, work_per_step)))
+    def fake_fly(reference, noise_cov, seed, *, seconds, score_times, identify="recursive", work_per_step=None, load_min_determined=0):
+        flown.append((identify, grid._effective_work(identify, work_per_step)) + ((load_min_determined,) if load_min_determined else ()))
         row = {f: grid._BLANK[kind]() for f, kind in grid.FIELDS.items()}
         row.update(reference=reference, noise_cov=noise_cov, seed=seed, seconds=seconds, t_s=score_times[0], scored=False,
-                   identify=identify, work_per_step=grid._effective_work(identify, work_per_step))  # fmt: skip
+                   identify=identify, work_per_step=grid._effective_work(identify, work_per_step), load_min_determined=load_min_determined)  # fmt: skip
         return [row]
 
     monkeypatch.setattr(grid, "fly_run", fake_fly)
@@ -268,5 +268,6 @@ def test_resuming_a_folder_with_another_configuration_flies_it(tmp_path, monkeyp
     grid.run_grid(tmp_path, identify="global", **kw)
     grid.run_grid(tmp_path, identify="global", work_per_step=grid.WORK_PER_STEP, **kw)  # the default, named: done
     grid.run_grid(tmp_path, identify="global", work_per_step=300, **kw)
-    assert flown == [("recursive", 0), ("global", grid.WORK_PER_STEP), ("global", 300)]
-    assert len(grid.read_rows(tmp_path / "grid.csv")) == 3
+    grid.run_grid(tmp_path, identify="global", load_min_determined=5, **kw)  # another loading gate: flown too
+    assert flown == [("recursive", 0), ("global", grid.WORK_PER_STEP), ("global", 300), ("global", grid.WORK_PER_STEP, 5)]
+    assert len(grid.read_rows(tmp_path / "grid.csv")) == 4

@@ -148,6 +148,22 @@ def test_wrapper_global_can_report_the_fit_only():
     assert not np.array_equal(env.estimator.theta_hat[0], r.fit.theta)  # the recursive law runs on its own
 
 
+def test_wrapper_global_loads_the_fit_only_once_it_determines_enough():
+    """load_min_determined: below the gate the fit is reported (as feed_back=False), at it loaded."""
+    kwargs = {"first_s": 5.0, "period_s": 1.0}
+    env, thetas, _, _ = _fly({**kwargs, "load_min_determined": 22})  # a gate no 12 s flight meets
+    r = env.refinement
+    assert r.fit is not None and r.n_determined < 22 and not r.loads_fit
+    np.testing.assert_array_equal(thetas[-1], r.fit.theta)  # reported
+    assert not np.array_equal(env.estimator.theta_hat[0], r.fit.theta)  # not loaded
+    open_gate, _, _, _ = _fly({**kwargs, "load_min_determined": 0})
+    fed, _, _, _ = _fly(kwargs)
+    np.testing.assert_array_equal(open_gate.estimator.theta_hat, fed.estimator.theta_hat)  # 0: the default behaviour
+    assert r.n_determined == int(np.sum(r.theta_std < 0.3 * np.abs(r.fit.theta)))
+    with pytest.raises(ValueError, match="load_min_determined"):
+        OnlineRefinement(dt=0.01, noise_cov=R, load_min_determined=23)
+
+
 def test_wrapper_identify_arguments_are_checked():
     base = gym.make("F16Lateral-v0")
     with pytest.raises(ValueError, match="identify"):
