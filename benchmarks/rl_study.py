@@ -39,6 +39,8 @@ from typing import Any, Final, Sequence
 
 import numpy as np
 
+from benchmarks.task_pool import SINGLE_THREAD_ENV, single_threaded_children
+
 __all__ = ["RunSpec", "BUDGETS", "plan", "run_task", "iqm", "bootstrap_ci", "summarise_runs", "main"]
 
 COLUMNS: Final = (
@@ -141,14 +143,10 @@ def plan(budget: str) -> list[RunSpec]:
     return runs
 
 
-_THREAD_VARIABLES: Final = ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS", "NUMBA_NUM_THREADS")
-
-
 def _single_threaded() -> None:
     """One torch, BLAS and numba thread per worker (the pool's initializer): the study's
     parallelism is its processes."""
-    for var in _THREAD_VARIABLES:
-        os.environ[var] = "1"
+    os.environ.update(SINGLE_THREAD_ENV)
     try:
         import torch
 
@@ -493,15 +491,13 @@ def run_study(
     if todo:
         import multiprocessing
 
-        # The workers start with one thread each: they inherit these variables (a spawned worker
-        # may import numba before its initializer runs). The parent's own are restored after the
-        # pool: numba refuses a changed NUMBA_NUM_THREADS once its threads run.
-        saved = {var: os.environ.get(var) for var in _THREAD_VARIABLES}
-        os.environ.update({var: "1" for var in _THREAD_VARIABLES})
         pool = ProcessPoolExecutor(max_workers=workers, mp_context=multiprocessing.get_context("spawn"),
                                    initializer=_single_threaded)  # fmt: skip
         try:
-            futures = {pool.submit(run_task, spec, str(out), budget, spec.key in redo): spec for spec in todo}
+            # The workers start with one thread each: they inherit these variables (a spawned
+            # worker may import numba before its initializer runs); this process keeps its own.
+            with single_threaded_children():
+                futures = {pool.submit(run_task, spec, str(out), budget, spec.key in redo): spec for spec in todo}
             for future in as_completed(futures):
                 spec = futures[future]
                 try:
@@ -514,11 +510,6 @@ def run_study(
                     bar.update(1)
         finally:
             pool.shutdown(wait=True, cancel_futures=True)
-            for var, value in saved.items():
-                if value is None:
-                    os.environ.pop(var, None)
-                else:
-                    os.environ[var] = value
     if bar is not None:
         bar.close()
     rows = read_results(results)

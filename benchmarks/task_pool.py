@@ -25,7 +25,7 @@ from concurrent.futures import ProcessPoolExecutor, as_completed
 from multiprocessing import get_context
 from typing import Any, Callable, Final, Iterator, Sequence
 
-__all__ = ["BACKENDS", "SINGLE_THREAD_ENV", "run_tasks"]
+__all__ = ["BACKENDS", "SINGLE_THREAD_ENV", "check_pool_arguments", "single_threaded_children", "run_tasks"]
 
 BACKENDS: Final = ("local", "ray")
 # One thread per task: the tasks are the parallelism, and oversubscribed BLAS/numba threads on
@@ -33,7 +33,21 @@ BACKENDS: Final = ("local", "ray")
 SINGLE_THREAD_ENV: Final = {"OMP_NUM_THREADS": "1", "OPENBLAS_NUM_THREADS": "1", "MKL_NUM_THREADS": "1", "NUMBA_NUM_THREADS": "1"}
 
 
-def _check(workers: int, backend: str) -> None:
+def check_pool_arguments(workers: int, backend: str) -> None:
+    """Raise unless ``workers`` is an integer >= 1 and ``backend`` one of :data:`BACKENDS`.
+
+    Parameters
+    ----------
+    workers : int
+        Parallel tasks.
+    backend : str
+        Where they run.
+
+    Raises
+    ------
+    ValueError
+        Naming the argument.
+    """
     if int(workers) != workers or workers < 1:
         raise ValueError(f"`workers` must be an integer >= 1, got {workers!r}")
     if backend not in BACKENDS:
@@ -74,7 +88,7 @@ def run_tasks(
     ImportError
         If ``backend="ray"`` and Ray is not installed (the message says how to install it).
     """
-    _check(workers, backend)
+    check_pool_arguments(workers, backend)
     if address is not None and backend != "ray":
         raise ValueError(f"`address` is for backend='ray' only, got address={address!r} with backend={backend!r}")
     if not tasks:
@@ -85,18 +99,26 @@ def run_tasks(
         for task in tasks:
             yield task, function(task)
     else:
-        with ProcessPoolExecutor(max_workers=workers, mp_context=get_context("spawn")) as pool:
-            with _environment(SINGLE_THREAD_ENV):  # the workers start (at the submits) with it; this process keeps its own
+        pool = ProcessPoolExecutor(max_workers=workers, mp_context=get_context("spawn"))
+        try:
+            with single_threaded_children():  # the workers start (at the submits) with it; this process keeps its own
                 futures = {pool.submit(function, task): task for task in tasks}
             for future in as_completed(futures):
                 yield futures[future], future.result()
+        finally:  # a failed task or a caller that stops reading: the queued tasks are dropped, not run
+            pool.shutdown(wait=True, cancel_futures=True)
 
 
 @contextlib.contextmanager
-def _environment(variables: dict[str, str]) -> Iterator[None]:
-    """Set environment variables for the duration of the block, then restore them."""
-    saved = {name: os.environ.get(name) for name in variables}
-    os.environ.update(variables)
+def single_threaded_children() -> Iterator[None]:
+    """Set :data:`SINGLE_THREAD_ENV` while child processes are started, then restore this process's.
+
+    A spawned child reads the variables at its start (numba and BLAS fix their thread counts at
+    import); this process must get its own back, since numba refuses a changed
+    ``NUMBA_NUM_THREADS`` once its threads run.
+    """
+    saved = {name: os.environ.get(name) for name in SINGLE_THREAD_ENV}
+    os.environ.update(SINGLE_THREAD_ENV)
     try:
         yield
     finally:
@@ -121,6 +143,7 @@ def _run_ray(function: Callable[[Any], Any], tasks: Sequence[Any], workers: int,
             init["address"] = address
         ray.init(**init)
         started = True
+    pending: dict[Any, Any] = {}
     try:
         remote = ray.remote(num_cpus=1)(function)
         pending = {remote.remote(task): task for task in tasks}
@@ -131,3 +154,6 @@ def _run_ray(function: Callable[[Any], Any], tasks: Sequence[Any], workers: int,
     finally:
         if started:
             ray.shutdown()
+        else:  # a cluster we joined keeps running: drop what this call left queued there
+            for ref in pending:
+                ray.cancel(ref)

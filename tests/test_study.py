@@ -126,6 +126,16 @@ def test_the_ray_backend_runs_the_same_tasks_on_a_local_ray_instance():
     assert there == here
 
 
+def test_a_failed_task_drops_the_queued_ones(tmp_path):
+    """The pool stops at the first failure: the queued tasks are not run (a re-run resumes them)."""
+    import subprocess
+
+    tasks = [["sh", "-c", "exit 3"]] + [["sh", "-c", f"sleep 0.3; mkdir {tmp_path / str(i)}"] for i in range(20)]
+    with pytest.raises(subprocess.CalledProcessError):
+        list(run_tasks(subprocess.check_call, tasks, workers=2))
+    assert len(list(tmp_path.iterdir())) < 20
+
+
 def test_run_tasks_rejects_bad_arguments():
     with pytest.raises(ValueError, match="`workers`"):
         list(run_tasks(abs, [1], workers=0))
