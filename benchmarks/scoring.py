@@ -23,7 +23,6 @@ Docs: ``docs/scoring.md``.
 from __future__ import annotations
 
 import argparse
-import csv
 import importlib
 import json
 import math
@@ -43,6 +42,7 @@ from gymnasium import spaces
 
 from agents.lqr import LQRPolicy
 from f16_env.tracking import tracking_metrics
+from benchmarks.csv_rows import write_csv
 from benchmarks.harness import Episode, attenuation, run_episode
 from benchmarks.identification_grid import crb_up_to
 from estimators.metrics import determined_within_crb
@@ -267,10 +267,7 @@ class ScoreTable:
         """
         out = Path(path)
         out.parent.mkdir(parents=True, exist_ok=True)
-        with out.open("w", newline="") as fh:
-            writer = csv.DictWriter(fh, fieldnames=list(COLUMNS))
-            writer.writeheader()
-            writer.writerows(self.rows)
+        write_csv(out, self.rows, dict.fromkeys(COLUMNS))
         return out
 
 

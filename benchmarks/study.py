@@ -54,7 +54,7 @@ import numpy as np
 from benchmarks.csv_rows import read_csv, write_csv, write_text
 from benchmarks.harness import attenuation, run_episode
 from benchmarks.identification_grid import crb_up_to
-from benchmarks.task_pool import BACKENDS, run_tasks
+from benchmarks.task_pool import BACKENDS, check_pool_arguments, run_tasks
 from estimators import CLOEWrapper
 from estimators.excitation import PRBS, Excitation, ExpSine, MultiSine, NoExcitation
 from estimators.input_design import DesignResult, at_rms, design, information_cost, pooled_rms, tune_multisine, tune_prbs
@@ -70,6 +70,7 @@ __all__ = [
     "DESIGNED",
     "controller_gain",
     "make_excitation",
+    "budget_rms_deg",
     "plan",
     "make_designs",
     "fly_study_run",
@@ -178,6 +179,17 @@ def controller_gain(name: str) -> np.ndarray:
     return LQRPolicy.from_model(Q=scale * Q_CARE, R=R_CARE).K
 
 
+def budget_rms_deg(amplitude_deg: float) -> float:
+    """The deflection budget of a designed signal: the pooled RMS (deg) of the default multi-sine at this peak.
+
+    Parameters
+    ----------
+    amplitude_deg : float
+        The multi-sine's peak on each surface, deg (3 deg: 1.567 deg RMS).
+    """
+    return pooled_rms(MultiSine(2, amplitude=amplitude_deg, **MULTISINE_BAND), seconds=SECONDS)
+
+
 def make_excitation(name: str, amplitude_deg: float, site: str, designs: dict[str, dict] | None = None, noise: float = 0.1) -> Excitation:
     """Build a run's tau: ``name`` at ``amplitude_deg`` on the ``site``.
 
@@ -225,8 +237,7 @@ def make_excitation(name: str, amplitude_deg: float, site: str, designs: dict[st
         found = (designs or {}).get(_noise_key(noise), {}).get(name)
         if found is None:
             raise ValueError(f"the designed signal {name!r} for R = {noise:g} is not in `designs` (see make_designs)")
-        budget = pooled_rms(MultiSine(2, amplitude=amplitude_deg, **MULTISINE_BAND), seconds=SECONDS)
-        return at_rms(DesignResult.build(found["parameters"]), budget, seconds=SECONDS)
+        return at_rms(DesignResult.build(found["parameters"]), budget_rms_deg(amplitude_deg), seconds=SECONDS)
     raise ValueError(f"`name` must be one of {list(EXCITATIONS)}, got {name!r}")
 
 
@@ -278,7 +289,7 @@ def _noise_key(noise: float) -> str:
 def _search(args: tuple[str, float, bool]) -> dict[str, Any]:
     """One search of :func:`make_designs` (a task: the nine searches run in parallel)."""
     name, noise, quick = args
-    budget = pooled_rms(MultiSine(2, amplitude=DEFAULT_AMPLITUDE_DEG, **MULTISINE_BAND), seconds=SECONDS)
+    budget = budget_rms_deg(DEFAULT_AMPLITUDE_DEG)
     common: dict[str, Any] = {"budget_rms_deg": budget, "noise_cov": noise, "loop": DESIGN_LOOP, "seeds": SEARCH_SEEDS}
     if quick:
         common.update(seconds=12.0, seeds=(1000,))
@@ -524,10 +535,7 @@ def run_study(
     """
     from benchmarks.study_report import write_report
 
-    if backend not in BACKENDS:
-        raise ValueError(f"`backend` must be one of {list(BACKENDS)}, got {backend!r}")
-    if int(workers) != workers or workers < 1:
-        raise ValueError(f"`workers` must be an integer >= 1, got {workers!r}")
+    check_pool_arguments(workers, backend)  # before the searches, which may take minutes
     if policy is not None and not (_run_folder(policy) / "run.json").exists():
         raise ValueError(f"`policy` must be a run folder of `f16-cloe train` (with run.json) or its model.zip, got {policy!r}")
     seconds = float(seconds if seconds is not None else (12.0 if quick else SECONDS))

@@ -183,11 +183,9 @@ class ShapedMultiSine(MultiSine):
 
     def crest_factor(self) -> np.ndarray:
         """Peak / RMS of each channel, shape ``(dim,)`` (NaN for a silent channel)."""
-        t = np.linspace(0.0, self.period, int(64 * self.f_max * self.period) + 1)
-        values = self(t)
-        rms = np.sqrt(np.mean(values**2, axis=0))
+        rms = np.sqrt(np.array([np.sum(a**2) / 2.0 for a in self.line_amplitudes]))  # of a sum of sines, over a period
         with np.errstate(invalid="ignore", divide="ignore"):
-            return np.where(rms > 0, np.abs(values).max(axis=0) / rms, np.nan)
+            return np.where(rms > 0, self.amplitude / rms, np.nan)
 
     def _pack(self) -> None:
         super()._pack()
@@ -237,6 +235,8 @@ def at_rms(excitation: Excitation, rms: float, *, seconds: float = 100.0, dt: fl
         raise ValueError(f"`rms` must be a finite number >= 0, got {rms!r}")
     if isinstance(excitation, ShapedMultiSine):
         e = excitation
+        if rms == e.rms:  # already at the budget (a designed candidate): no rebuild of its lines and peak
+            return copy.deepcopy(e)
         return ShapedMultiSine(e.dim, e.band_gains, rms, e.f_min, e.f_max, e.period)
     if not hasattr(excitation, "amplitude"):
         raise TypeError(f"`excitation` must have an `amplitude` to scale, got {type(excitation).__name__}")
