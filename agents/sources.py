@@ -17,6 +17,7 @@ which looks hyper-parameters up by env id) build it the same way.
 | ``cloe`` | ``[x_hat, x_d]`` (8) | :class:`~estimators.CLOEWrapper` case E, default excitation tau |
 | ``cloe_notau`` | ``[x_hat, x_d]`` (8) | the same with ``excitation="none"`` |
 | ``cloe_theta`` | ``[x_hat, x_d, theta_hat]`` (30) | :class:`~estimators.CLOEWrapper` case E |
+| ``cloe_theta_cold`` | ``[x_hat, x_d, theta_hat]`` (30) | :class:`ColdStarts` (half the training episodes from ``theta_hat = 0``) over ``cloe_theta`` |
 | ``cloe_global`` | ``[x_hat, x_d, theta_hat]`` (30) | :class:`~estimators.CLOEWrapper` case E, ``identify="global"`` (the online output-error fit) |
 | ``oracle`` | ``[x, x_d]`` (8) | :class:`~estimators.TrueStateWrapper` |
 
@@ -54,9 +55,10 @@ from estimators import CLOEWrapper, EKFWrapper, EstimatorWrapper, LowPassWrapper
 from f16_env.env import MAX_EPISODE_STEPS, F16LateralEnv
 from f16_env.model import N_STATE
 
-__all__ = ["Source", "SOURCES", "DEFAULT_STACK_SIZE", "EstimateOnly", "env_id", "make_source_env", "estimator_of"]
+__all__ = ["Source", "SOURCES", "DEFAULT_STACK_SIZE", "DEFAULT_COLD_START_PROBABILITY", "ColdStarts", "EstimateOnly", "env_id", "make_source_env", "estimator_of"]
 
 DEFAULT_STACK_SIZE: Final = 8  # 80 ms at 100 Hz: averaging 8 draws cuts the noise std by 2.8
+DEFAULT_COLD_START_PROBABILITY: Final = 0.5  # ColdStarts in ``cloe_theta_cold``
 
 
 class EstimateOnly(gym.ObservationWrapper, gym.utils.RecordConstructorArgs):
@@ -84,6 +86,50 @@ class EstimateOnly(gym.ObservationWrapper, gym.utils.RecordConstructorArgs):
     def observation(self, observation: np.ndarray) -> np.ndarray:
         """The first 8 entries, ``[x_hat, x_d]``."""
         return observation[: 2 * N_STATE]
+
+
+class ColdStarts(gym.Wrapper, gym.utils.RecordConstructorArgs):
+    """Start some training episodes of an estimator wrapper from scratch (``theta_hat = 0``).
+
+    An estimator wrapper keeps ``theta_hat`` across episodes, so after its first episodes an agent
+    trained on ``theta_hat`` only ever sees a converged estimate, and a flight that starts cold
+    (a new aircraft, a seeded evaluation) feeds it inputs it never saw (BENCHMARKS.md §8:
+    ``cloe_theta`` returned 7744 warm, 5061 cold). This wrapper passes
+    ``options={"reset_estimator": True}`` to an unseeded, option-less ``reset`` (the automatic
+    resets of a training loop) with probability ``probability``, from its own generator, seeded
+    by the first seeded reset. A seeded reset or one with options (an evaluation) is passed on
+    unchanged, so the wrapper does nothing outside training.
+
+    Parameters
+    ----------
+    env : gymnasium.Env
+        An estimator wrapper that understands ``reset(options={"reset_estimator": True})`` (or a stack over one).
+    probability : float
+        Fraction of the automatic resets that restart the estimator, in [0, 1].
+
+    Raises
+    ------
+    ValueError
+        If ``probability`` is not in [0, 1].
+    """
+
+    def __init__(self, env: gym.Env, probability: float = DEFAULT_COLD_START_PROBABILITY) -> None:
+        if not (isinstance(probability, (int, float, np.floating)) and 0.0 <= probability <= 1.0):
+            raise ValueError(f"`probability` must be a number in [0, 1], got {probability!r}")
+        gym.utils.RecordConstructorArgs.__init__(self, probability=probability)
+        gym.Wrapper.__init__(self, env)
+        self.probability = float(probability)
+        self.cold_starts = 0  # automatic resets that restarted the estimator
+        self._rng = np.random.default_rng(0)
+
+    def reset(self, *, seed: int | None = None, options: dict | None = None) -> tuple[Any, dict]:
+        """Reset; an automatic reset restarts the estimator with probability ``probability``."""
+        if seed is not None:
+            self._rng = np.random.default_rng([int(seed), 0x5EED])  # its own stream: the env's stays as it was
+        elif options is None and self._rng.random() < self.probability:
+            self.cold_starts += 1
+            options = {"reset_estimator": True}
+        return self.env.reset(seed=seed, options=options)
 
 
 def _raw(env: gym.Env) -> gym.Env:
@@ -119,6 +165,10 @@ def _cloe_notau(env: gym.Env, **kwargs: Any) -> gym.Env:
 
 def _cloe_theta(env: gym.Env, **kwargs: Any) -> gym.Env:
     return CLOEWrapper(env, case="E", observation="flat", **kwargs)
+
+
+def _cloe_theta_cold(env: gym.Env, *, cold_start_probability: float = DEFAULT_COLD_START_PROBABILITY, **kwargs: Any) -> gym.Env:
+    return ColdStarts(CLOEWrapper(env, case="E", observation="flat", **kwargs), probability=cold_start_probability)
 
 
 def _cloe_global(env: gym.Env, **kwargs: Any) -> gym.Env:
@@ -159,6 +209,7 @@ SOURCES: Final[dict[str, Source]] = {
         Source("cloe", _cloe, "CLOE's x_hat (case E, default multi-sine tau on the action)"),
         Source("cloe_notau", _cloe_notau, "CLOE's x_hat with the excitation tau off"),
         Source("cloe_theta", _cloe_theta, "CLOE's x_hat and theta_hat"),
+        Source("cloe_theta_cold", _cloe_theta_cold, "CLOE's x_hat and theta_hat, half the training episodes from theta_hat = 0"),
         Source("cloe_global", _cloe_global, "CLOE's x_hat and theta_hat with the online output-error fit (identify='global')"),
         Source("oracle", _oracle, "the true state (no sensor gives it: an upper bound)"),
     )

@@ -28,6 +28,7 @@ from __future__ import annotations
 
 import argparse
 import csv
+import dataclasses
 import json
 import os
 import sys
@@ -89,7 +90,7 @@ class Budget:
 
     timesteps: int
     main_seeds: int  # raw, stack, recurrent PPO, cloe, oracle
-    other_seeds: int  # lowpass, ekf, joint_ekf, cloe_notau, cloe_theta
+    other_seeds: int  # lowpass, ekf, joint_ekf, cloe_notau, cloe_theta, cloe_theta_cold
     sweep_seeds: int  # the noise sweep
     eval_episodes: int
     eval_seconds: float
@@ -103,7 +104,7 @@ BUDGETS: Final[dict[str, Budget]] = {
                    eval_seconds=100.0, hyperparams={}),
 }  # fmt: skip
 MAIN_SOURCES: Final = ("raw", "stack", "cloe", "oracle")
-OTHER_SOURCES: Final = ("lowpass", "ekf", "joint_ekf", "cloe_notau", "cloe_theta")
+OTHER_SOURCES: Final = ("lowpass", "ekf", "joint_ekf", "cloe_notau", "cloe_theta", "cloe_theta_cold")
 SWEEP_SOURCES: Final = ("raw", "cloe")  # PPO; the LQR flies "oracle" too
 # The oracle needs no sweep run: neither its observation (the true state) nor the aircraft
 # depends on R, so its runs at R = 0.01 and 0.5 repeat the R = 0.1 run to the last digit
@@ -112,13 +113,20 @@ SWEEP_NOISE: Final = (0.01, 0.5)
 NOISE: Final = 0.1
 
 
-def plan(budget: str) -> list[RunSpec]:
+def plan(budget: str, *, main_seeds: int | None = None, only: Sequence[str] = ()) -> list[RunSpec]:
     """Every run of the study at ``budget``, the LQR references first (they take seconds).
 
     Parameters
     ----------
     budget : str
         A key of :data:`BUDGETS`.
+    main_seeds : int, optional
+        Training seeds of the main agents (PPO on raw, stack, cloe, oracle and recurrent PPO on
+        raw), 0 .. ``main_seeds`` - 1; default the budget's. More seeds in the same study folder
+        extend it: the finished runs are kept.
+    only : sequence of str
+        Keep only these agents, each ``"ALGO:OBS"`` (e.g. ``"ppo:cloe"``, ``"recurrent_ppo:raw"``);
+        empty: every run.
 
     Returns
     -------
@@ -127,11 +135,16 @@ def plan(budget: str) -> list[RunSpec]:
     Raises
     ------
     ValueError
-        If ``budget`` is not a key of :data:`BUDGETS`.
+        If ``budget`` is not a key of :data:`BUDGETS`, ``main_seeds`` is not a positive integer,
+        or an entry of ``only`` names no run of the plan.
     """
     if budget not in BUDGETS:
         raise ValueError(f"`budget` must be one of {list(BUDGETS)}, got {budget!r}")
     b = BUDGETS[budget]
+    if main_seeds is not None:
+        if not isinstance(main_seeds, int) or isinstance(main_seeds, bool) or main_seeds < 1:
+            raise ValueError(f"`main_seeds` must be a positive integer, got {main_seeds!r}")
+        b = dataclasses.replace(b, main_seeds=main_seeds)
     runs = [RunSpec("lqr", obs, noise, 0, 0) for noise in (NOISE, *SWEEP_NOISE) for obs in (*SWEEP_SOURCES, "oracle")]
     for seed in range(b.main_seeds):  # seed-major, so that a partial study covers every source
         runs += [RunSpec("ppo", obs, NOISE, seed, b.timesteps) for obs in MAIN_SOURCES]
@@ -140,6 +153,12 @@ def plan(budget: str) -> list[RunSpec]:
             runs += [RunSpec("ppo", obs, NOISE, seed, b.timesteps) for obs in OTHER_SOURCES]
         if seed < b.sweep_seeds:
             runs += [RunSpec("ppo", obs, noise, seed, b.timesteps) for noise in SWEEP_NOISE for obs in SWEEP_SOURCES]
+    if only:
+        agents = {f"{r.algo}:{r.obs}" for r in runs}
+        unknown = sorted(set(only) - agents)
+        if unknown:
+            raise ValueError(f"`only` entries {unknown} name no run; the plan has {sorted(agents)}")
+        runs = [r for r in runs if f"{r.algo}:{r.obs}" in set(only)]
     return runs
 
 
@@ -436,7 +455,8 @@ def learning_curves(out: Path, rows: list[dict[str, Any]], path: Path, *, n_bins
 
 
 def run_study(
-    *, budget: str, out: str | Path, workers: int = 2, progress: bool = True, reevaluate: Sequence[str] = ()
+    *, budget: str, out: str | Path, workers: int = 2, progress: bool = True, reevaluate: Sequence[str] = (),
+    main_seeds: int | None = None, only: Sequence[str] = (),
 ) -> list[dict[str, Any]]:
     """Run (or complete) the study; returns every row of ``results.csv``.
 
@@ -453,6 +473,8 @@ def run_study(
     reevaluate : sequence of str
         Observation sources whose finished trained runs are scored again from their saved
         models (after a change of the evaluation), their rows replaced.
+    main_seeds, only
+        Of :func:`plan`: more seeds for the main agents, or only some agents.
 
     Raises
     ------
@@ -461,7 +483,7 @@ def run_study(
     RuntimeError
         After the other runs finished, if any run failed (listed in ``failures.log``).
     """
-    specs = plan(budget)
+    specs = plan(budget, main_seeds=main_seeds, only=only)
     if not isinstance(workers, int) or workers < 1:
         raise ValueError(f"`workers` must be a positive integer, got {workers!r}")
     out = Path(out)
@@ -541,11 +563,15 @@ def main(argv: Sequence[str] | None = None) -> int:
     p.add_argument("--no-progress", action="store_true")
     p.add_argument("--reevaluate", nargs="*", default=[], metavar="OBS",
                    help="score these sources' finished runs again from their saved models (no training)")
+    p.add_argument("--seeds", type=int, default=None, metavar="N",
+                   help="training seeds of the main agents (default: the budget's); a larger N extends a finished study")
+    p.add_argument("--only", nargs="*", default=[], metavar="ALGO:OBS",
+                   help="only these agents, e.g. ppo:cloe recurrent_ppo:raw")
     args = p.parse_args(argv)
     out = args.out or f"results/rl_study_{args.budget}"
     try:
         rows = run_study(budget=args.budget, out=out, workers=args.workers, progress=not args.no_progress,
-                         reevaluate=args.reevaluate)  # fmt: skip
+                         reevaluate=args.reevaluate, main_seeds=args.seeds, only=args.only)  # fmt: skip
     except ValueError as err:
         print(f"f16-cloe rl-study: {err}", file=sys.stderr)
         return 2

@@ -23,6 +23,7 @@ chunk and resume.
 
 from __future__ import annotations
 
+import functools
 from dataclasses import dataclass
 from typing import Final, Generator
 
@@ -244,9 +245,8 @@ def output_error_fit(
         raise ValueError(f"`chunk` must be a positive number of samples or None, got {chunk!r}")
     chunk = int(chunk)
     root = np.linalg.cholesky(np.linalg.inv(np.asarray(noise_cov, dtype=np.float64))).T  # root^T root = R^-1
-    prec = np.broadcast_to(np.asarray(prior_precision, dtype=np.float64), (N_THETA,))
-    mean = np.broadcast_to(np.asarray(prior_mean, dtype=np.float64), (N_THETA,))
-    prec_full = np.r_[prec, np.zeros(N_STATE)]
+    prec = np.array(np.broadcast_to(np.asarray(prior_precision, dtype=np.float64), (N_THETA,)))
+    mean = np.array(np.broadcast_to(np.asarray(prior_mean, dtype=np.float64), (N_THETA,)))
     work, x_next = sensitivity_work(N_FIT), np.empty(N_STATE)
     dt, g_sign, gain = float(dt), float(g_sign), float(gain)
     if not 0.0 <= gain < 1.0:
@@ -273,8 +273,7 @@ def output_error_fit(
             yield SENSITIVITY_UNITS * (b - a)
             if not np.isfinite(cost):
                 break
-        fisher = np.triu(fisher) + np.triu(fisher, 1).T
-        return fisher, grad, cost
+        return fisher, grad, cost  # the upper triangle of fisher: _add_prior mirrors it
 
     def prior(th: Array) -> float:
         return float(np.sum(prec * (th - mean) ** 2))
@@ -288,11 +287,10 @@ def output_error_fit(
             fisher, grad, at = yield from normal_equations(theta, x0)
             if not np.isfinite(at):  # cannot happen at a point whose cost was finite; stop if it does
                 break
-            fisher = fisher + np.diag(prec_full)
-            grad = grad - np.r_[prec * (theta - mean), np.zeros(N_STATE)]
+            _add_prior(fisher, grad, theta, prec, mean)
             accepted = False
             while mu < 1e8:
-                step = _spd_solve(fisher + mu * np.diag(np.diag(fisher) + 1e-12), grad[:, None])[:, 0]
+                step = _damped_step(fisher, grad, mu)
                 new_cost = (yield from data_cost(theta + step[:N_THETA], x0 + step[N_THETA:])) + prior(theta + step[:N_THETA])
                 if new_cost < cost:
                     decrease = cost - new_cost
@@ -302,30 +300,79 @@ def output_error_fit(
                 mu *= 10
             if not accepted or abs(step).max() < 1e-10 or decrease < tol:
                 break
-        fisher, _, final = yield from normal_equations(theta, x0)  # the covariance at the estimate
-    fisher = fisher + np.diag(prec_full)
-    scale = np.r_[np.maximum(np.abs(theta), 1e-3), np.ones(N_STATE)]
-    cov = scale[:, None] * _spd_inverse(scale[:, None] * fisher * scale[None, :], rcond) * scale[None, :]
-    return FitResult(theta, x0, cov, float(final), accepted_steps, mu)
+        fisher, grad, final = yield from normal_equations(theta, x0)  # the covariance at the estimate
+    _add_prior(fisher, grad, theta, prec, mean)
+    return FitResult(theta, x0, _covariance(fisher, theta, rcond), float(final), accepted_steps, mu)
 
 
-def _spd_solve(a: Array, b: Array) -> Array:
-    """``a^-1 b`` for a small symmetric positive definite ``a``, by Cholesky (compiled: numpy's LAPACK
-    calls cost 0.1-2 ms at this size when BLAS runs several threads on a busy machine); least
-    squares if ``a`` is not numerically positive definite."""
-    x = np.array(b, dtype=np.float64)
-    if _cholesky_solve(a, x):
-        return x
-    return np.linalg.lstsq(a, b, rcond=None)[0]
+# The algebra between two passes over the data. Compiled, and each one call: as a dozen small
+# numpy calls it cost 0.2-0.3 ms at the end of a fit, a large part of the slowest env steps of
+# ``identify="global"`` (issue #11's 1 ms budget; BENCHMARKS.md §11).
+@numba.njit(cache=True)
+def _add_prior_compiled(fisher, grad, theta, prior_precision, prior_mean):
+    n = fisher.shape[0]
+    for a in range(n):
+        for b in range(a + 1, n):
+            fisher[b, a] = fisher[a, b]
+    for a in range(prior_precision.shape[0]):
+        fisher[a, a] += prior_precision[a]
+        grad[a] -= prior_precision[a] * (theta[a] - prior_mean[a])
 
 
-def _spd_inverse(a: Array, rcond: float) -> Array:
-    """``a^-1`` of a (relatively scaled) Fisher matrix plus prior: by Cholesky, the pseudo-inverse
-    with cut-off ``rcond`` if it is singular."""
-    x = np.eye(a.shape[0])
-    if _cholesky_solve(a, x):
-        return x
-    return np.linalg.pinv(a, rcond=rcond, hermitian=True)
+def _add_prior(fisher: Array, grad: Array, theta: Array, prior_precision: Array, prior_mean: Array) -> None:
+    """The normal equations of the posterior, in place: mirror the upper triangle that a pass over
+    the data accumulates into ``fisher`` (26, 26), add the prior's precision to the parameters'
+    diagonal and its pull ``-precision (theta - mean)`` to ``grad`` (26,) (the initial state has
+    no prior)."""
+    _add_prior_compiled(fisher, grad, theta, np.ascontiguousarray(prior_precision), np.ascontiguousarray(prior_mean))
+
+
+@numba.njit(cache=True)
+def _damped_system(fisher, mu):
+    a = fisher.copy()
+    for i in range(a.shape[0]):
+        a[i, i] += mu * (fisher[i, i] + 1e-12)
+    return a
+
+
+def _damped_step(fisher: Array, grad: Array, mu: float) -> Array:
+    """The Levenberg-Marquardt step ``(F + mu diag(F)) step = g``: by Cholesky; least squares if
+    the damped matrix is not numerically positive definite."""
+    a = _damped_system(fisher, float(mu))
+    step = grad[:, None].copy()
+    if _cholesky_solve(a, step):
+        return step[:, 0]
+    return np.linalg.lstsq(a, grad, rcond=None)[0]
+
+
+@numba.njit(cache=True)
+def _scaled_inverse(fisher, scale, cov):
+    # cov = D (D F D)^-1 D with D = diag(scale): the inverse of a relatively scaled matrix
+    n = fisher.shape[0]
+    scaled = np.empty((n, n))
+    for i in range(n):
+        for j in range(n):
+            scaled[i, j] = scale[i] * fisher[i, j] * scale[j]
+            cov[i, j] = 1.0 if i == j else 0.0
+    if not _cholesky_solve(scaled, cov):
+        return False
+    for i in range(n):
+        for j in range(n):
+            cov[i, j] = scale[i] * cov[i, j] * scale[j]
+    return True
+
+
+def _covariance(fisher: Array, theta: Array, rcond: float) -> Array:
+    """The inverse of the posterior's normal matrix at the fit, ``fisher`` (26, 26), inverted
+    relatively scaled (by ``|theta|``, at least 1e-3, and 1 for the initial state); the
+    pseudo-inverse with cut-off ``rcond`` if it is singular."""
+    scale = np.ones(N_FIT)
+    scale[:N_THETA] = np.maximum(np.abs(theta), 1e-3)
+    cov = np.empty((N_FIT, N_FIT))
+    if _scaled_inverse(fisher, scale, cov):
+        return cov
+    inverse = np.linalg.pinv(scale[:, None] * fisher * scale[None, :], rcond=rcond, hermitian=True)
+    return scale[:, None] * inverse * scale[None, :]
 
 
 def run_fit(fit: Work) -> FitResult:
@@ -341,6 +388,15 @@ def run_fit(fit: Work) -> FitResult:
             next(fit)
         except StopIteration as stop:
             return stop.value
+
+
+@functools.cache
+def _load_fit_kernels() -> None:
+    """Run a fit of a three-sample flight once per process, so that numba loads the fit's compiled
+    code (6-12 ms for each of its first four calls) when an :class:`OnlineRefinement` is built,
+    not in the env steps of the first cycle, ten seconds into a flight."""
+    z = np.zeros((3, N_STATE))
+    run_fit(output_error_fit(z, np.zeros((2, 2)), np.zeros(N_THETA), z[0], dt=0.01, noise_cov=np.eye(N_STATE), iters=1, prior_precision=1.0))
 
 
 # ---- online: the fit of the data so far, spread over the env steps ------------------------------
@@ -415,7 +471,9 @@ class OnlineRefinement:
     period_s : float
         At least this many recorded seconds between the starts of two cycles.
     work_per_step : int
-        Work units per :meth:`step` (about 0.24 us each on the machine of BENCHMARKS.md).
+        Work units per :meth:`step`, at least: a step runs whole chunks of the fit until it has
+        spent this many, so with ``chunk`` samples of ``SENSITIVITY_UNITS`` units each (500 by
+        default) most steps spend 1000 (0.11-0.24 us a unit on the machines of BENCHMARKS.md).
     chunk : int
         Samples per pass of the fit's generator (its granularity).
     iters : int
@@ -490,6 +548,7 @@ class OnlineRefinement:
         if int(load_min_determined) != load_min_determined or not 0 <= load_min_determined <= N_THETA:
             raise ValueError(f"`load_min_determined` must be an integer in [0, {N_THETA}], got {load_min_determined!r}")
         self.load_min_determined = int(load_min_determined)
+        _load_fit_kernels()
         self.reset()
 
     def reset(self) -> None:

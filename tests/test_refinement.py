@@ -8,7 +8,7 @@ import pytest
 from benchmarks.harness import run_episode
 from estimators import CLOEWrapper
 from estimators.laws import refine_output_error
-from estimators.refinement import SENSITIVITY_UNITS, OnlineRefinement, output_error_fit, run_fit
+from estimators.refinement import SENSITIVITY_UNITS, OnlineRefinement, _add_prior, _covariance, _damped_step, output_error_fit, run_fit
 from f16_env.model import THETA_TRUE
 
 R = 0.1 * np.eye(4)
@@ -42,6 +42,57 @@ def test_fit_is_refine_output_error_resumable(flight):
     assert result.cost == pytest.approx(cost, rel=1e-10)
     scale = np.sqrt(np.outer(np.diag(cov), np.diag(cov)))  # compared as correlations: a Cholesky inverse, not a pseudo-inverse
     assert np.abs(result.covariance - cov).max() / 1.0 <= 1e-3 * scale.max() and np.all(np.abs(result.covariance - cov) <= 1e-3 * scale)
+
+
+def test_fit_algebra_is_the_numpy_expressions_bit_for_bit():
+    # the compiled steps between two passes over the data (issue #11's step budget) compute exactly
+    # what their numpy expressions compute, the non-positive-definite fallbacks included
+    rng = np.random.default_rng(4)
+    theta, mean = rng.normal(size=22), rng.normal(size=22)
+    prec = np.full(22, 1 / 900)
+    half = rng.normal(size=(26, 40))
+    upper = np.triu(half @ half.T)  # what a pass accumulates: the upper triangle
+    grad0 = rng.normal(size=26)
+    fisher, grad = upper.copy(), grad0.copy()
+    _add_prior(fisher, grad, theta, prec, mean)
+    expected = np.triu(upper) + np.triu(upper, 1).T + np.diag(np.r_[prec, np.zeros(4)])
+    assert np.array_equal(fisher, expected)
+    assert np.array_equal(grad, grad0 - np.r_[prec * (theta - mean), np.zeros(4)])
+    mu = 1e-3
+    damped = fisher + mu * np.diag(np.diag(fisher) + 1e-12)
+    low = np.linalg.cholesky(damped)
+    step = _damped_step(fisher, grad, mu)
+    np.testing.assert_allclose(step, np.linalg.solve(low.T, np.linalg.solve(low, grad)), rtol=1e-9)
+    scale = np.r_[np.maximum(np.abs(theta), 1e-3), np.ones(4)]
+    cov = _covariance(fisher, theta, 1e-12)
+    np.testing.assert_allclose(cov, scale[:, None] * np.linalg.inv(scale[:, None] * fisher * scale[None, :]) * scale[None, :], rtol=1e-8)
+    # singular: no prior, a parameter the data never touched -> least squares and the pseudo-inverse
+    singular = np.triu(half @ half.T)
+    singular[3, :], singular[:, 3] = 0.0, 0.0
+    fisher, grad = singular.copy(), grad0.copy()
+    grad[3] = 0.0
+    _add_prior(fisher, grad, theta, np.zeros(22), mean)
+    assert np.array_equal(_damped_step(fisher, grad, 0.0), np.linalg.lstsq(fisher, grad, rcond=None)[0])
+    cov = _covariance(fisher, theta, 1e-12)
+    assert np.all(np.isfinite(cov)) and abs(cov[3, 3]) < 1e-12  # the pseudo-inverse: nothing known, nothing claimed
+    np.testing.assert_allclose(cov, scale[:, None] * np.linalg.pinv(scale[:, None] * fisher * scale[None, :], rcond=1e-12, hermitian=True) * scale[None, :])
+
+
+def test_building_the_refinement_loads_the_fit_code():
+    # the first cycle's env steps must not pay numba's load of the fit (6-12 ms each, issue #11):
+    # in a fresh process, nothing is loaded before an OnlineRefinement is built, everything after
+    import subprocess
+    import sys
+
+    code = (
+        "import numpy as np\n"
+        "from estimators import refinement as r\n"
+        "kernels = (r._normal_equations_chunk, r._cost_chunk, r._add_prior_compiled, r._damped_system, r._scaled_inverse)\n"
+        "assert not any(k.signatures for k in kernels)\n"
+        "r.OnlineRefinement(dt=0.01, noise_cov=0.1 * np.eye(4))\n"
+        "assert all(k.signatures for k in kernels), [k.__name__ for k in kernels if not k.signatures]\n"
+    )
+    subprocess.run([sys.executable, "-c", code], check=True, timeout=300)
 
 
 def test_fit_of_a_noise_free_flight_is_the_truth(flight):

@@ -13,7 +13,7 @@ def test_plan_covers_the_issue_s_grid():
     for obs in ("raw", "stack", "cloe", "oracle"):
         assert count(algo="ppo", obs=obs, noise=0.1) == 5
     assert count(algo="recurrent_ppo", obs="raw") == 5
-    for obs in ("lowpass", "ekf", "joint_ekf", "cloe_notau", "cloe_theta"):
+    for obs in ("lowpass", "ekf", "joint_ekf", "cloe_notau", "cloe_theta", "cloe_theta_cold"):
         assert count(algo="ppo", obs=obs, noise=0.1) == 3
     for noise in (0.01, 0.5):
         for obs in ("raw", "cloe"):
@@ -25,6 +25,19 @@ def test_plan_covers_the_issue_s_grid():
     assert {r.timesteps for r in runs if r.algo != "lqr"} == {BUDGETS["full"].timesteps}
     with pytest.raises(ValueError, match="`budget` must be one of"):
         plan("huge")
+
+
+def test_plan_extends_seeds_and_keeps_only_some_agents():
+    full = plan("full")
+    more = plan("full", main_seeds=10)
+    assert {r.key for r in full} < {r.key for r in more}  # an extension: every finished run is kept
+    some = plan("full", main_seeds=10, only=["ppo:stack", "recurrent_ppo:raw"])
+    assert sorted({r.seed for r in some}) == list(range(10)) and {(r.algo, r.obs) for r in some} == {("ppo", "stack"), ("recurrent_ppo", "raw")}
+    assert all(r.noise == 0.1 for r in some)  # neither is in the noise sweep
+    with pytest.raises(ValueError, match="`only` entries \\['sac:raw'\\] name no run"):
+        plan("full", only=["sac:raw"])
+    with pytest.raises(ValueError, match="`main_seeds` must be a positive integer"):
+        plan("full", main_seeds=0)
 
 
 def test_iqm_and_bootstrap_against_scipy():

@@ -4,10 +4,10 @@ import numpy as np
 import pytest
 from gymnasium.utils.env_checker import check_env
 
-from agents.sources import DEFAULT_STACK_SIZE, SOURCES, EstimateOnly, env_id, estimator_of, make_source_env
+from agents.sources import DEFAULT_STACK_SIZE, SOURCES, ColdStarts, EstimateOnly, env_id, estimator_of, make_source_env
 from estimators import CLOEWrapper, TrueStateWrapper
 
-SHAPES = {"stack": 8 * DEFAULT_STACK_SIZE, "cloe_theta": 30, "cloe_global": 30}
+SHAPES = {"stack": 8 * DEFAULT_STACK_SIZE, "cloe_theta": 30, "cloe_theta_cold": 30, "cloe_global": 30}
 
 
 @pytest.mark.parametrize("source", list(SOURCES))
@@ -84,3 +84,50 @@ def test_bad_source_arguments():
         make_source_env("stack", source_kwargs={"stack_size": 0})
     with pytest.raises(ValueError, match="flat Box observation"):
         EstimateOnly(CLOEWrapper(gym.make("F16Lateral-v0")))  # a Dict observation
+
+
+def _episode_theta(env, steps=30, **reset_kwargs):
+    """theta_hat at the first step of an episode after ``steps`` steps of it."""
+    _, info = env.reset(**reset_kwargs)
+    first = np.array(info["theta_hat"])
+    for _ in range(steps):
+        _, _, _, _, info = env.step(np.array([0.2, -0.1], dtype=np.float32))
+    return first, np.array(info["theta_hat"])
+
+
+def test_cold_starts_restart_some_automatic_resets_only():
+    env = ColdStarts(CLOEWrapper(gym.make("F16Lateral-v0"), case="E", observation="flat"), probability=0.5)
+    first, learned = _episode_theta(env, seed=3)
+    assert np.all(first == 0.0) and np.any(learned != 0.0)
+    starts = []
+    for _ in range(12):  # automatic resets: theta_hat carried over, or back to 0 on a cold start
+        before = env.cold_starts
+        first, learned = _episode_theta(env)
+        cold = env.cold_starts > before
+        assert np.all(first == 0.0) == cold
+        starts.append(cold)
+    assert 0 < sum(starts) < len(starts)
+    # a seeded reset replays the same cold starts; one with options (an evaluation) is never touched
+    again = ColdStarts(CLOEWrapper(gym.make("F16Lateral-v0"), case="E", observation="flat"), probability=0.5)
+    _episode_theta(again, seed=3)
+    replay = []
+    for _ in range(12):
+        before = again.cold_starts
+        _episode_theta(again, steps=1)
+        replay.append(again.cold_starts > before)
+    assert replay == starts
+    never = ColdStarts(CLOEWrapper(gym.make("F16Lateral-v0"), case="E", observation="flat"), probability=1.0)
+    _episode_theta(never, seed=0)
+    first, _ = _episode_theta(never, options={"reset_estimator": False})
+    assert np.any(first != 0.0) and never.cold_starts == 0
+    with pytest.raises(ValueError, match="`probability` must be a number in \\[0, 1\\]"):
+        ColdStarts(never, probability=1.5)
+
+
+def test_cloe_theta_cold_source_is_cloe_theta_with_cold_starts():
+    env = gym.make(env_id("cloe_theta_cold"), source_kwargs={"cold_start_probability": 0.25})
+    layer = env
+    while not isinstance(layer, ColdStarts):
+        layer = layer.env
+    assert layer.probability == 0.25
+    assert isinstance(estimator_of(env), CLOEWrapper)

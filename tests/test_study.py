@@ -1,5 +1,6 @@
 """f16-cloe study: the plan, the runs' scores, resuming, the backends (local processes and Ray), the CLI."""
 import dataclasses
+import json
 import math
 import os
 
@@ -174,3 +175,14 @@ def test_the_quick_study_from_the_command_line(tmp_path, capsys):
     assert main(["study", "--quick", "--out", str(tmp_path), "--report-only"]) == 0
     assert main(["study", "--workers", "0", "--out", str(tmp_path)]) == 2
     assert "`workers` must be" in capsys.readouterr().err
+
+
+def test_design_with_more_draws_smoke(tmp_path):
+    from benchmarks import design_draws
+
+    cost = design_draws.main(["--quick", "--draws", "1", "--out", str(tmp_path)])
+    assert set(cost) == {"designed_more_draws", "designed_study", "multisine"}
+    assert all(c.shape == (2,) and np.all(np.isfinite(c)) for c in cost.values())
+    record = json.loads((tmp_path / "design.json").read_text())
+    assert record["seeds"] == [1000] and record["n_evaluations"] <= 3
+    assert len((tmp_path / "rows.csv").read_text().splitlines()) == 1 + 3 * 2

@@ -26,5 +26,6 @@ F16Lateral-joint_ekf-v0: *ppo_lstm
 F16Lateral-cloe-v0: *ppo_lstm
 F16Lateral-cloe_notau-v0: *ppo_lstm
 F16Lateral-cloe_theta-v0: *ppo_lstm
+F16Lateral-cloe_theta_cold-v0: *ppo_lstm
 F16Lateral-cloe_global-v0: *ppo_lstm
 F16Lateral-oracle-v0: *ppo_lstm

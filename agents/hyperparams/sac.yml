@@ -24,5 +24,6 @@ F16Lateral-joint_ekf-v0: *sac
 F16Lateral-cloe-v0: *sac
 F16Lateral-cloe_notau-v0: *sac
 F16Lateral-cloe_theta-v0: *sac
+F16Lateral-cloe_theta_cold-v0: *sac
 F16Lateral-cloe_global-v0: *sac
 F16Lateral-oracle-v0: *sac
