@@ -180,7 +180,7 @@ def test_the_quick_study_from_the_command_line(tmp_path, capsys):
 def test_design_with_more_draws_smoke(tmp_path):
     from benchmarks import design_draws
 
-    cost = design_draws.main(["--quick", "--draws", "1", "--out", str(tmp_path)])
+    cost = design_draws.main(["--quick", "--noise", "0.1", "--draws", "1", "--out", str(tmp_path)])
     assert set(cost) == {"designed_more_draws", "designed_study", "multisine"}
     assert all(c.shape == (2,) and np.all(np.isfinite(c)) for c in cost.values())
     record = json.loads((tmp_path / "design.json").read_text())
