@@ -44,9 +44,9 @@ def test_fit_is_refine_output_error_resumable(flight):
     assert np.abs(result.covariance - cov).max() / 1.0 <= 1e-3 * scale.max() and np.all(np.abs(result.covariance - cov) <= 1e-3 * scale)
 
 
-def test_fit_algebra_is_the_numpy_expressions_bit_for_bit():
-    # the compiled steps between two passes over the data (issue #11's step budget) compute exactly
-    # what their numpy expressions compute, the non-positive-definite fallbacks included
+def test_fit_algebra_is_the_numpy_expressions():
+    # the compiled steps between two passes over the data (issue #11's step budget) compute what
+    # their numpy expressions compute (the prior bit for bit), the non-positive-definite fallbacks included
     rng = np.random.default_rng(4)
     theta, mean = rng.normal(size=22), rng.normal(size=22)
     prec = np.full(22, 1 / 900)
