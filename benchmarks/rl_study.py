@@ -154,11 +154,11 @@ def plan(budget: str, *, main_seeds: int | None = None, only: Sequence[str] = ()
         if seed < b.sweep_seeds:
             runs += [RunSpec("ppo", obs, noise, seed, b.timesteps) for noise in SWEEP_NOISE for obs in SWEEP_SOURCES]
     if only:
-        agents = {f"{r.algo}:{r.obs}" for r in runs}
-        unknown = sorted(set(only) - agents)
+        keep, agents = set(only), {f"{r.algo}:{r.obs}" for r in runs}
+        unknown = sorted(keep - agents)
         if unknown:
             raise ValueError(f"`only` entries {unknown} name no run; the plan has {sorted(agents)}")
-        runs = [r for r in runs if f"{r.algo}:{r.obs}" in set(only)]
+        runs = [r for r in runs if f"{r.algo}:{r.obs}" in keep]
     return runs
 
 

@@ -323,8 +323,8 @@ def _add_prior(fisher: Array, grad: Array, theta: Array, prior_precision: Array,
     """The normal equations of the posterior, in place: mirror the upper triangle that a pass over
     the data accumulates into ``fisher`` (26, 26), add the prior's precision to the parameters'
     diagonal and its pull ``-precision (theta - mean)`` to ``grad`` (26,) (the initial state has
-    no prior)."""
-    _add_prior_compiled(fisher, grad, theta, np.ascontiguousarray(prior_precision), np.ascontiguousarray(prior_mean))
+    no prior). The prior's arrays are (22,) and contiguous (:func:`output_error_fit` makes them so once)."""
+    _add_prior_compiled(fisher, grad, theta, prior_precision, prior_mean)
 
 
 @numba.njit(cache=True)
