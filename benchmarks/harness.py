@@ -27,7 +27,6 @@ True
 
 from __future__ import annotations
 
-import time as _time
 from dataclasses import dataclass, field
 from typing import Any, Callable, Final
 
@@ -38,7 +37,8 @@ import numpy.typing as npt
 import f16_env  # noqa: F401  (registers F16Lateral-v0)
 from agents.lqr import LQRPolicy
 from estimators.metrics import attenuation_of, window
-from f16_env.model import N_INPUT, N_STATE
+from f16_env.flight import fly
+from f16_env.model import N_STATE
 
 __all__ = [
     "Episode",
@@ -113,17 +113,6 @@ class Episode:
         return int(self.time.shape[0]) - 1
 
 
-def _extra_keys(info: dict) -> list[str]:
-    keys = []
-    for k, v in info.items():
-        if k in _CORE_KEYS or isinstance(v, (str, bytes)):
-            continue
-        a = np.asarray(v)
-        if a.dtype.kind in "biuf":
-            keys.append(k)
-    return keys
-
-
 def run_episode(
     make_wrapper: Callable[[gym.Env], gym.Env] | None,
     *,
@@ -189,60 +178,25 @@ def run_episode(
         raise ValueError(f"`make_wrapper` must build an estimator wrapper whose info has 'x_hat'; got keys {sorted(info)}")
     est_key = "x_hat" if make_wrapper is not None else "measurement"
     act_key = {"estimate": est_key, "measurement": "measurement", "state": "state"}[controller]
-    has_theta = "theta_hat" in info
-    has_std = "theta_std" in info
-    extra_keys = _extra_keys(info)
-    p = np.asarray(info["theta_hat"]).shape[0] if has_theta else 0
 
-    t_arr = np.empty(n + 1)
-    x_arr, z_arr, r_arr, xh_arr = (np.empty((n + 1, N_STATE)) for _ in range(4))
-    u_arr = np.empty((n + 1, N_INPUT))
-    th_arr = np.empty((n + 1, p)) if has_theta else None
-    sd_arr = np.empty((n + 1, p)) if has_std else None
-    extra: dict[str, list] = {k: [] for k in extra_keys}
-
-    def record(k: int, info: dict) -> None:
-        t_arr[k] = info["time"]
-        x_arr[k] = info["state"]
-        z_arr[k] = info["measurement"]
-        r_arr[k] = info["reference"]
-        xh_arr[k] = info[est_key]
-        u_arr[k] = info["applied_action"]
-        if th_arr is not None:
-            th_arr[k] = info["theta_hat"]
-        if sd_arr is not None:
-            sd_arr[k] = info["theta_std"]
-        for key, values in extra.items():
-            values.append(info[key])
-
-    record(0, info)
-    terminated, reason, k = False, "", 0
-    t0 = _time.perf_counter()
-    for k in range(1, n + 1):
+    def act(obs: Any, info: dict) -> Any:
         if fast:
-            action = policy(info[act_key], info["reference"])
-        elif controller == "estimate" and make_wrapper is not None:
-            action = policy.predict(obs)[0]
-        else:
-            action = policy.predict(np.concatenate([info[act_key], info["reference"]]).astype(np.float32))[0]
-        obs, _, terminated, truncated, info = env.step(action)
-        record(k, info)
-        if terminated or truncated:
-            if terminated:
-                reason = str(info.get("termination_reason", "terminated"))
-            break
-    wall = _time.perf_counter() - t0
+            return policy(info[act_key], info["reference"])
+        if controller == "estimate" and make_wrapper is not None:
+            return policy.predict(obs)[0]
+        return policy.predict(np.concatenate([info[act_key], info["reference"]]).astype(np.float32))[0]
+
+    flight = fly(env, act, obs, info, steps=n)
     env.close()
-    m = k + 1
-    stacked = {}
-    for key, values in extra.items():
-        if len(values) == m:  # a key present at every step
-            stacked[key] = np.asarray(values, dtype=np.float64)
+    rec = flight.info
+    for key in ("time", "state", "measurement", "reference", "applied_action", est_key):
+        if key not in rec:
+            raise ValueError(f"the env's info must have a numeric {key!r} at every step")
     return Episode(
-        time=t_arr[:m], state=x_arr[:m], measurement=z_arr[:m], reference=r_arr[:m], x_hat=xh_arr[:m],
-        applied_action=u_arr[:m], theta_hat=None if th_arr is None else th_arr[:m],
-        theta_std=None if sd_arr is None else sd_arr[:m], extra=stacked, terminated=bool(terminated),
-        reason=reason, seconds_wall=wall,
+        time=rec["time"], state=rec["state"], measurement=rec["measurement"], reference=rec["reference"], x_hat=rec[est_key],
+        applied_action=rec["applied_action"], theta_hat=rec.get("theta_hat"), theta_std=rec.get("theta_std"),
+        extra={k: v for k, v in rec.items() if k not in _CORE_KEYS}, terminated=flight.terminated, reason=flight.reason,
+        seconds_wall=flight.seconds_wall,
     )  # fmt: skip
 
 

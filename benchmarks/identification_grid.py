@@ -40,8 +40,6 @@ from __future__ import annotations
 import argparse
 import datetime as _dt
 import hashlib
-import os
-import platform
 import subprocess
 import sys
 import time
@@ -55,6 +53,7 @@ import numpy as np
 
 from benchmarks.csv_rows import read_csv, write_csv, write_text
 from benchmarks.harness import Episode, run_episode, time_to_converge
+from benchmarks.machine import machine_line
 from estimators import CLOEWrapper
 from estimators.crb import CRBResult, cramer_rao_bound, identifiable_directions
 from estimators.refinement import WORK_PER_STEP, OnlineRefinement
@@ -683,12 +682,6 @@ def grid_verdicts(rows: list[dict[str, Any]], *, t_s: float, n_planned: int) -> 
     return out
 
 
-def _machine() -> str:
-    load = os.getloadavg() if hasattr(os, "getloadavg") else (float("nan"),) * 3
-    return (f"{platform.processor() or platform.machine()}, {os.cpu_count()} logical CPUs, Python {platform.python_version()}, "
-            f"load average at report time {load[0]:.2f}/{load[1]:.2f}/{load[2]:.2f}")  # fmt: skip
-
-
 def _code_state() -> tuple[str, bytes]:
     """``HEAD[+sha1 of the uncommitted diff of the packages]`` and that diff: the code measured, exactly."""
     try:
@@ -733,7 +726,7 @@ def format_report(rows: list[dict[str, Any]], config: dict[str, Any]) -> str:
         "# Online identification grid (issue #11)", "",
         f"Command: `{config['command'] or 'python -m benchmarks.bench_identification --grid'}` ({config['workers']} worker(s)); "
         f"started {config['started']}, report written {_dt.datetime.now(_dt.timezone.utc).strftime('%Y-%m-%d %H:%M UTC')}.",
-        f"Machine: {_machine()}. Code (git HEAD+sha1 of the uncommitted diff, the CSV's `code` column): "
+        f"Machine: {machine_line(load=True)}. Code (git HEAD+sha1 of the uncommitted diff, the CSV's `code` column): "
         f"{', '.join(sorted({r['code'] for r in mine})) or _code_state()[0]}.", "",
         f"Grid: references {', '.join(refs)} x R = {', '.join(f'{r:g}' for r in levels)} (scalar `noise_cov`) x seeds "
         f"{min(config['seeds'])}..{max(config['seeds'])}; {config['seconds']:g} s at 100 Hz; `CLOEWrapper(case='E', "

@@ -27,7 +27,6 @@ import importlib
 import json
 import math
 import os
-import platform
 import re
 import shlex
 import sys
@@ -45,6 +44,7 @@ from f16_env.tracking import tracking_metrics
 from benchmarks.csv_rows import write_csv
 from benchmarks.harness import Episode, attenuation, run_episode
 from benchmarks.identification_grid import crb_up_to
+from benchmarks.machine import machine_line
 from estimators.metrics import determined_within_crb
 from f16_env.model import ACTION_LIMITS_DEG, THETA_TRUE
 from f16_env.references import REFERENCE_NAMES
@@ -495,7 +495,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     if args.out is not None:
         env = " ".join(f"{k}={os.environ[k]}" for k in ("OMP_NUM_THREADS", "NUMBA_NUM_THREADS") if k in os.environ)
         command = " ".join(filter(None, [env, "f16-cloe bench score", shlex.join(args_in)]))
-        machine = f"{platform.machine()}, {os.cpu_count()} logical cores, Python {platform.python_version()}, one process"
+        machine = f"{machine_line()}, one process"
         out = Path(args.out)
         stem = _stem(args.wrapper, kwargs)
         out.mkdir(parents=True, exist_ok=True)

@@ -12,14 +12,13 @@ counted) and three figures into the study's folder:
 
 from __future__ import annotations
 
-import os
-import platform
 from pathlib import Path
 from typing import Any, Callable, Iterable, Sequence
 
 import numpy as np
 
 from benchmarks.csv_rows import write_text
+from benchmarks.machine import machine_line
 
 __all__ = ["select", "median_of", "write_report", "format_report"]
 
@@ -179,10 +178,6 @@ def _design(rows: list[dict[str, Any]], designs: dict[str, dict]) -> list[str]:
     return out
 
 
-def _machine() -> str:
-    return f"{platform.machine()}, {os.cpu_count()} cores, Python {platform.python_version()}"
-
-
 def format_report(rows: list[dict[str, Any]], *, config: dict[str, Any] | None = None, designs: dict[str, dict] | None = None) -> str:
     """The markdown report of a study's rows (see the module docstring).
 
@@ -198,7 +193,7 @@ def format_report(rows: list[dict[str, Any]], *, config: dict[str, Any] | None =
     config = config or {}
     lost = sum(bool(r["lost"]) for r in rows)
     out = ["# f16-cloe study", "",
-           f"{len(rows)} runs" + (f" of {config['n_planned']} planned" if "n_planned" in config else "") + f", {lost} lost; machine: {_machine()}.",
+           f"{len(rows)} runs" + (f" of {config['n_planned']} planned" if "n_planned" in config else "") + f", {lost} lost; machine: {machine_line()}.",
            f"Command: `{config.get('command', 'f16-cloe study')}`; settings: "
            + ", ".join(f"{k}={v}" for k, v in config.items() if k not in ("command",)), ""]  # fmt: skip
     for section in (_controllers(rows), _estimators(rows), _excitation(rows), _site(rows), _design(rows, designs or {})):

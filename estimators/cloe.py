@@ -514,10 +514,32 @@ class CLOEEstimator:
         law_step = self._law.parallel_step if parallel and self._law.parallel_step is not None else self._law.step
         law_step(config, state, self.reset_times, z_next, tau_measurement, x_d, tau_input, adapt)
 
+    def reserve_record(self, n: int) -> None:
+        """Make room in the record for ``n`` measurements per row, now rather than in a step.
+
+        The record doubles when it is full: a copy of the flight so far (about 0.5 ms at 8192
+        steps), which lands on one env step. A wrapper that knows its episode's length reserves it
+        at reset, outside the steps (issue #11's 1 ms budget). A no-op without ``record=True`` or
+        when the record is already that long.
+
+        Parameters
+        ----------
+        n : int
+            Measurements per row to make room for.
+        """
+        if self.record and n > self._rec_z.shape[0]:
+            self._grow_record(int(n))
+
+    def _grow_record(self, capacity: int) -> None:
+        n = self._rec_n
+        z, u = np.empty((capacity,) + self._rec_z.shape[1:]), np.empty((capacity,) + self._rec_u.shape[1:])
+        z.fill(0.0), u.fill(0.0)  # the pages are touched here, not at their first write in a step (np.zeros defers it)
+        z[:n], u[: max(n - 1, 0)] = self._rec_z[:n], self._rec_u[: max(n - 1, 0)]
+        self._rec_z, self._rec_u = z, u
+
     def _append(self, z: Array, u: Array | None) -> None:
         if self._rec_n >= self._rec_z.shape[0]:
-            self._rec_z = np.concatenate([self._rec_z, np.zeros_like(self._rec_z)])
-            self._rec_u = np.concatenate([self._rec_u, np.zeros_like(self._rec_u)])
+            self._grow_record(2 * self._rec_z.shape[0])
         self._rec_z[self._rec_n] = z
         if u is not None:
             self._rec_u[self._rec_n - 1] = u

@@ -240,8 +240,16 @@ class CLOEWrapper(EstimatorWrapper):
     def _reset_estimator(self, info: dict, *, reset_parameters: bool) -> None:
         self._excitation.reset(self.env.unwrapped.np_random)
         self._tau_table.clear()
+        max_steps = getattr(self.spec, "max_episode_steps", None)
+        if max_steps:  # the record sized now, not doubled (a copy of the flight) in a step
+            self.estimator.reserve_record(max_steps + 1)
         if self.refinement is not None:
             self.refinement.reset()
+            if max_steps:  # the online fit's 1 ms step budget (issue #11): no step tabulates
+                self.refinement.reserve(max_steps + 1)
+                self._tau_table.prefill(max_steps + 1)
+                if hasattr(self.env.unwrapped, "tabulate_reference"):
+                    self.env.unwrapped.tabulate_reference(max_steps + 1)
         tau = self._tau_at(info)
         self.estimator.reset(info["measurement"][None], x_d=info["reference"][None], tau=tau[None], reset_theta=reset_parameters)
         if self._tau_on_input:

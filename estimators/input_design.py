@@ -417,6 +417,7 @@ def fly_cloe_flights(
     import f16_env  # noqa: F401  (registers the env)
     from estimators.cloe_wrapper import CLOEWrapper
     from estimators.excitation import NoExcitation
+    from f16_env.flight import fly
 
     if len(seeds) == 0:
         raise ValueError("`seeds` must not be empty")
@@ -431,22 +432,15 @@ def fly_cloe_flights(
                        max_episode_steps=steps, disable_env_checker=True)  # fmt: skip
         tau = copy.deepcopy(excitation) if excitation is not None else NoExcitation(N_INPUT)
         env = CLOEWrapper(env, case="E", excitation=tau, observation="flat")
-        _, info = env.reset(seed=int(seed))
-        for k in range(steps + 1):
-            states[i, k], x_ref[i, k] = info["state"], info["reference"]
-            if k > 0:
-                inputs[i, k - 1] = info["applied_action"]  # held over [t_{k-1}, t_k]
-            if k == steps:
-                break
-            action = np.clip(-(info["x_hat"] - info["reference"]) @ k_gain.T / limits, -1.0, 1.0)
-            _, _, terminated, _, info = env.step(action.astype(np.float32))
-            if terminated:
-                lost[i], n_steps[i] = True, k + 1
-                states[i, k + 1], x_ref[i, k + 1] = info["state"], info["reference"]
-                inputs[i, k] = info["applied_action"]
-                break
-        inputs[i, n_steps[i]] = inputs[i, n_steps[i] - 1]  # the last entry repeats the one before
+        obs, info = env.reset(seed=int(seed))
+        lqr = lambda obs, info: np.clip(-(info["x_hat"] - info["reference"]) @ k_gain.T / limits, -1.0, 1.0).astype(np.float32)  # noqa: E731
+        flight = fly(env, lqr, obs, info, steps=steps, keys=("state", "reference", "applied_action"))
         env.close()
+        m = flight.n_steps
+        lost[i], n_steps[i] = flight.terminated, m
+        states[i, : m + 1], x_ref[i, : m + 1] = flight.info["state"], flight.info["reference"]
+        inputs[i, :m] = flight.info["applied_action"][1:]  # entry k + 1 is held over [t_k, t_{k+1}]
+        inputs[i, m] = inputs[i, m - 1]  # the last entry repeats the one before
     return FlightBatch(states=states, inputs=inputs, reference=x_ref, lost=lost, n_steps=n_steps, dt=0.01)
 
 

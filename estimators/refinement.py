@@ -44,6 +44,7 @@ N_FIT: Final = N_THETA + N_STATE  # the fitted vector [Theta, x_0]
 STATE_LIMIT: Final = 100.0  # rad, rad/s: a simulated state beyond this has diverged (the env ends at |beta| = 1 rad)
 WORK_PER_STEP: Final = 600  # OnlineRefinement's default work units per env step (BENCHMARKS.md §11)
 DETERMINED_FRACTION: Final = 0.30  # a fit determines a parameter whose standard error is under 30 % of it (DESIGN.md)
+PINV_RCOND: Final = 1e-12  # relative cut-off of the fit's pseudo-inverse (a singular Fisher matrix only)
 SENSITIVITY_UNITS: Final = 10  # work units of a sample with sensitivities (a plain simulation step is 1): measured ratio
 
 
@@ -170,7 +171,7 @@ def output_error_fit(
     noise_cov: npt.ArrayLike,
     g_sign: float = -1.0,
     iters: int = 30,
-    rcond: float = 1e-12,
+    rcond: float = PINV_RCOND,
     prior_precision: npt.ArrayLike = 0.0,
     prior_mean: npt.ArrayLike = 0.0,
     chunk: int | None = None,
@@ -244,13 +245,34 @@ def output_error_fit(
     if int(chunk) < 1:
         raise ValueError(f"`chunk` must be a positive number of samples or None, got {chunk!r}")
     chunk = int(chunk)
-    root = np.linalg.cholesky(np.linalg.inv(np.asarray(noise_cov, dtype=np.float64))).T  # root^T root = R^-1
+    root = _whitening_root(noise_cov)
     prec = np.array(np.broadcast_to(np.asarray(prior_precision, dtype=np.float64), (N_THETA,)))
     mean = np.array(np.broadcast_to(np.asarray(prior_mean, dtype=np.float64), (N_THETA,)))
-    work, x_next = sensitivity_work(N_FIT), np.empty(N_STATE)
-    dt, g_sign, gain = float(dt), float(g_sign), float(gain)
-    if not 0.0 <= gain < 1.0:
+    if not 0.0 <= float(gain) < 1.0:
         raise ValueError(f"`gain` must be in [0, 1), got {gain!r}")
+    return (
+        yield from _fit(z, u, theta, x0, dt=float(dt), g_sign=float(g_sign), root=root, prior_precision=prec, prior_mean=mean, iters=int(iters),
+                        rcond=float(rcond), chunk=chunk, tol=float(tol), mu=float(mu), gain=float(gain))
+    )  # fmt: skip
+
+
+def _whitening_root(noise_cov: npt.ArrayLike) -> Array:
+    """``root`` with ``root^T root = R^-1``: whitens a residual ``z - x`` (``root (z - x)``)."""
+    return np.linalg.cholesky(np.linalg.inv(np.asarray(noise_cov, dtype=np.float64))).T
+
+
+def _fit(
+    z: Array, u: Array, theta: Array, x0: Array, *, dt: float, g_sign: float, root: Array, prior_precision: Array, prior_mean: Array,
+    iters: int, rcond: float, chunk: int, tol: float, mu: float, gain: float,
+) -> Work:  # fmt: skip
+    """:func:`output_error_fit` on arguments already checked and converted (contiguous float64
+    arrays of the right shapes, ``root`` of :func:`_whitening_root`, the prior as (22,) arrays).
+    :class:`OnlineRefinement` calls it directly: those checks and conversions, a dozen numpy
+    calls, cost 0.06 ms per fit (measured on a loaded machine) in the step that starts it (issue
+    #11's 1 ms budget)."""
+    n = z.shape[0]
+    prec, mean = prior_precision, prior_mean
+    work, x_next = sensitivity_work(N_FIT), np.empty(N_STATE)
 
     def data_cost(th: Array, x_init: Array) -> Generator[int, None, float]:
         x, cost = x_init.copy(), 0.0
@@ -281,9 +303,9 @@ def output_error_fit(
     cost = (yield from data_cost(theta, x0)) + prior(theta)
     if not np.isfinite(cost):  # the starting model cannot even be simulated: nothing to refine
         return FitResult(theta, x0, np.full((N_FIT, N_FIT), np.nan), float(cost), 0, float(mu))
-    mu, accepted_steps = float(mu), 0
+    accepted_steps = 0
     with np.errstate(over="ignore", invalid="ignore"):  # trial steps may simulate a diverging model
-        for _ in range(int(iters)):
+        for _ in range(iters):
             fisher, grad, at = yield from normal_equations(theta, x0)
             if not np.isfinite(at):  # cannot happen at a point whose cost was finite; stop if it does
                 break
@@ -539,6 +561,7 @@ class OnlineRefinement:
         self.noise_cov = np.array(noise_cov, dtype=np.float64)
         self.theta0 = np.broadcast_to(np.asarray(theta0, dtype=np.float64), (N_THETA,)).copy()
         self.prior_std = float(prior_std)
+        self._root, self._prior_precision = _whitening_root(self.noise_cov), np.full(N_THETA, 1.0 / self.prior_std**2)  # _fit's, once
         self.first_steps = int(round(first_s / dt))
         self.period_steps = max(1, int(round(period_s / dt)))
         self.work_per_step, self.chunk = int(work_per_step), int(chunk)
@@ -549,6 +572,8 @@ class OnlineRefinement:
             raise ValueError(f"`load_min_determined` must be an integer in [0, {N_THETA}], got {load_min_determined!r}")
         self.load_min_determined = int(load_min_determined)
         _load_fit_kernels()
+        self._z, self._u, self._n_copied = np.empty((0, N_STATE)), np.empty((0, 2)), 0  # the fit's copy of the flight
+        self.reserve(1024)
         self.reset()
 
     def reset(self) -> None:
@@ -564,6 +589,44 @@ class OnlineRefinement:
         self._cycle: Generator[int, None, bool] | None = None
         self._cycle_n = 0
         self._next_n = self.first_steps
+        self._n_copied = 0  # measurements of the flight copied into _z (and their inputs into _u)
+
+    def reserve(self, n: int) -> None:
+        """Make room for a flight of ``n`` measurements now, outside the env steps.
+
+        The fit works on its own copy of the flight, which grows by doubling when full (a copy of
+        the flight so far, in one step). A user who knows the episode's length (``CLOEWrapper``
+        does) reserves it at reset.
+
+        Parameters
+        ----------
+        n : int
+            Measurements to make room for.
+        """
+        if n <= self._z.shape[0]:
+            return
+        m = self._n_copied
+        z, u = np.empty((int(n), N_STATE)), np.empty((int(n), 2))
+        z.fill(0.0), u.fill(0.0)  # the pages are touched here, not at their first write in a step (np.zeros defers it)
+        z[:m], u[: max(m - 1, 0)] = self._z[:m], self._u[: max(m - 1, 0)]
+        self._z, self._u = z, u
+
+    def _copy_flight(self, z: Array, u: Array) -> None:
+        """Copy the measurements (and inputs) recorded since the last cycle's start.
+
+        Only the new rows: a copy of the whole flight at every cycle start read up to 0.5 MB of
+        cold memory in one step (0.1 ms median, up to 0.4 ms, measured in flights on a loaded
+        machine; issue #11's budget). The rows copied before are checked at their last entry, so
+        a new flight passed without :meth:`reset` raises.
+        """
+        n, m = z.shape[0], self._n_copied
+        if m and not np.array_equal(z[m - 1], self._z[m - 1]):
+            raise ValueError("`z` differs from the flight passed before in its recorded rows: call reset() at a new flight")
+        if n > self._z.shape[0]:
+            self.reserve(max(n, 2 * self._z.shape[0]))
+        self._z[m:n] = z[m:n]
+        self._u[max(m - 1, 0) : n - 1] = u[max(m - 1, 0) : n - 1]
+        self._n_copied = n
 
     def __getstate__(self) -> dict:
         state = self.__dict__.copy()
@@ -597,17 +660,25 @@ class OnlineRefinement:
         Parameters
         ----------
         z : array of shape (n, 4)
-            The measurements recorded so far (read only when a cycle starts, and copied then).
+            The measurements recorded so far, an append-only record: read when a cycle starts,
+            when the rows added since the last cycle are copied (the rows before must not change).
         u : array of shape (n - 1, 2)
             The inputs applied between them.
         theta_recursive : array of shape (22,)
             The recursive estimate now (where a new challenger may start).
+
+        Raises
+        ------
+        ValueError
+            If a cycle starts on a ``z`` whose rows copied before changed (a new flight without
+            :meth:`reset`).
         """
         if self._cycle is None:
             n = z.shape[0]
             if n < self._next_n:
                 return False
-            self._cycle = self._run_cycle(np.array(z, dtype=np.float64), np.array(u, dtype=np.float64), np.array(theta_recursive, dtype=np.float64))
+            self._copy_flight(z, u)
+            self._cycle = self._run_cycle(self._z[:n], self._u[: n - 1], np.array(theta_recursive, dtype=np.float64))
             self._cycle_n = n
         spent = 0
         while spent < self.work_per_step:
@@ -622,10 +693,10 @@ class OnlineRefinement:
 
     def _continue(self, z: Array, u: Array, fit: FitResult, gain: float) -> Generator[int, None, FitResult]:
         """A few more iterations of ``fit`` on ``z`` with the predictor ``gain``."""
-        return output_error_fit(
-            z, u, fit.theta, fit.x0, dt=self.dt, noise_cov=self.noise_cov, g_sign=self.g_sign, iters=self.iters,
-            prior_precision=1.0 / self.prior_std**2, prior_mean=self.theta0, chunk=self.chunk, tol=self.tol,
-            mu=min(fit.mu, 1e2), gain=gain,  # a fit that stalled last cycle (mu at its cap) gets another chance
+        return _fit(
+            z, u, np.array(fit.theta), np.array(fit.x0), dt=self.dt, g_sign=self.g_sign, root=self._root, prior_precision=self._prior_precision,
+            prior_mean=self.theta0, iters=self.iters, rcond=PINV_RCOND, chunk=self.chunk, tol=self.tol,
+            mu=float(min(fit.mu, 1e2)), gain=float(gain),  # a fit that stalled last cycle (mu at its cap) gets another chance
         )  # fmt: skip
 
     def _run_cycle(self, z: Array, u: Array, theta_recursive: Array) -> Generator[int, None, bool]:

@@ -7,18 +7,18 @@ Contents
 
 The single :class:`~estimators.CLOEWrapper` draws its excitation's random part from the env's
 ``np_random`` at every reset and reads tau from a :class:`~f16_env.references.TabulatedSignal`
-(chunks of 1000 steps from t = 0). Row ``i`` of :class:`ExcitationRows` reproduces that number
+(chunks of ``TABLE_STEPS`` = 1000 steps from t = 0). Row ``i`` of :class:`ExcitationRows` reproduces that number
 for number:
 
 - a :class:`~estimators.excitation.MultiSine` (the default) is advanced by one compiled call per
   step over every row, with the recurrence of its tabulation (:func:`_multisine_rows`): a
   rotation through ``omega dt`` each step, re-started from the exact sine every 64 steps and at
-  every chunk of 1000, with the chunk's own ``dt``; its random time shifts are drawn for the
+  every chunk, with the chunk's own ``dt``; its random time shifts are drawn for the
   rows that reset, in row order, as ``uniform(0, period, (k, dim))`` (the numbers ``k``
   successive ``MultiSine.reset`` calls draw);
 - :class:`~estimators.excitation.NoExcitation` is zero and draws nothing;
 - any other signal gets one copy per row, reset with the env's generator in row order, and a
-  per-row table of the same 1000-step chunks (memory ``8 * dim * 1000`` bytes per row).
+  per-row table of the same chunks (memory ``8 * dim * TABLE_STEPS`` bytes per row).
 """
 
 from __future__ import annotations
@@ -32,12 +32,13 @@ import numpy as np
 import numpy.typing as npt
 
 from estimators.excitation import Excitation, MultiSine, NoExcitation
+from f16_env.references import TABLE_STEPS
 
 __all__ = ["ExcitationRows"]
 
 Array = npt.NDArray[np.float64]
 
-_CHUNK: Final = 1000  # steps per chunk of TabulatedSignal (the single wrapper's table)
+_CHUNK: Final = TABLE_STEPS  # steps per chunk of TabulatedSignal (the single wrapper's table)
 _RESTART: Final = 64  # _sum_of_sines re-starts each line from the exact sine every 64 grid points
 
 
@@ -113,7 +114,7 @@ class ExcitationRows:
             asked for gets the same value.
         """
         if self._kind == "multisine":
-            _multisine_rows(steps, self.dt, self._omega, self._phase0, self._channel, self._gain,
+            _multisine_rows(steps, self.dt, _CHUNK, self._omega, self._phase0, self._channel, self._gain,
                             self._sin, self._cos, self._rot, self._last, self._value)  # fmt: skip
         elif self._kind == "table":
             chunk = steps // _CHUNK
@@ -127,12 +128,12 @@ class ExcitationRows:
 
 
 @numba.njit(cache=True)
-def _multisine_rows(steps, dt, omega, phase0, channel, gain, s, c, rot, last, out):
+def _multisine_rows(steps, dt, chunk, omega, phase0, channel, gain, s, c, rot, last, out):
     """``out[i] = tau_i(steps[i] dt)``: :func:`estimators.excitation._sum_of_sines` row by row.
 
-    The tabulation of a chunk of 1000 steps from ``k0`` evaluates each line exactly at the
+    The tabulation of a chunk of ``chunk`` steps from ``k0`` evaluates each line exactly at the
     chunk's points ``j = 0, 64, 128, ...`` and rotates it through ``omega dt_chunk`` in between,
-    ``dt_chunk = (t_999 - t_0) / 999`` from the chunk's ends; here each row keeps its lines'
+    ``dt_chunk = (t_{chunk-1} - t_0) / (chunk - 1)`` from the chunk's ends; here each row keeps its lines'
     sine and cosine and does the same, one step at a time.
     """
     n_lines = omega.shape[0]
@@ -140,12 +141,12 @@ def _multisine_rows(steps, dt, omega, phase0, channel, gain, s, c, rot, last, ou
         k = steps[i]
         if k == last[i]:
             continue
-        j = k % 1000
+        j = k % chunk
         k0 = k - j
         sequential = k == last[i] + 1 and last[i] >= 0
         if j == 0 or not sequential:
             t_first = float(k0) * dt
-            dt_chunk = (float(k0 + 999) * dt - t_first) / 999.0
+            dt_chunk = (float(k0 + chunk - 1) * dt - t_first) / (chunk - 1)
             for l in range(n_lines):
                 rot[i, 0, l] = math.sin(omega[l] * dt_chunk)
                 rot[i, 1, l] = math.cos(omega[l] * dt_chunk)

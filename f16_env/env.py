@@ -193,6 +193,20 @@ class F16LateralEnv(gym.Env[np.ndarray, np.ndarray]):
         """Deflection in deg -> normalised action (not clipped)."""
         return np.asarray(u_deg, dtype=float) / self.config.action_limits
 
+    def tabulate_reference(self, steps: int) -> None:
+        """Tabulate the episode's reference for its first ``steps`` steps now, after :meth:`reset`.
+
+        The reference is tabulated 1000 steps at a time as the episode reaches them, each table
+        costing 0.1-0.35 ms in one step; a wrapper with a per-step budget (``CLOEWrapper``'s
+        online fit, issue #11) calls this at reset instead. The values are the same.
+
+        Parameters
+        ----------
+        steps : int
+            Steps to tabulate from t = 0 (an episode's length).
+        """
+        self._reference_table.prefill(steps)
+
     # -- Gymnasium API -----------------------------------------------------------------------
     def reset(self, *, seed: int | None = None, options: dict | None = None) -> tuple[np.ndarray, dict]:
         """Start an episode; ``options={"x0": 4-vector}`` sets the initial state exactly."""

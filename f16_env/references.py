@@ -53,6 +53,7 @@ __all__ = [
 ]
 
 ROLL = 1  # index of phi in the state
+TABLE_STEPS = 1000  # steps a TabulatedSignal evaluates at once by default
 
 
 class Reference:
@@ -363,7 +364,9 @@ class TabulatedSignal:
 
     Evaluating a closed-form signal (a prefiltered reference, a multi-sine) at every step would
     cost more than the aircraft's integration; a table of the next ``chunk`` steps makes the
-    per-step cost an index.
+    per-step cost an index. A chunk's cost lands on one step (0.1-0.35 ms for 1000 steps of a
+    prefiltered square wave inside a flight): a user with a step budget tabulates the episode at
+    its reset (:meth:`prefill`).
 
     Parameters
     ----------
@@ -375,7 +378,7 @@ class TabulatedSignal:
         Number of steps tabulated at once.
     """
 
-    def __init__(self, signal: Callable[[np.ndarray], np.ndarray], dt: float, chunk: int = 1000) -> None:
+    def __init__(self, signal: Callable[[np.ndarray], np.ndarray], dt: float, chunk: int = TABLE_STEPS) -> None:
         self.signal = signal
         self.dt = dt
         self.chunk = chunk
@@ -389,17 +392,36 @@ class TabulatedSignal:
     def _validate(self, k: int, values: np.ndarray) -> None:
         """Hook: raise if the tabulated values are not acceptable."""
 
+    def _tabulate(self, k: int) -> np.ndarray:
+        values = np.ascontiguousarray(self.signal((k + np.arange(self.chunk)) * self.dt), dtype=np.float64)
+        self._validate(k, values)
+        return values
+
     def at(self, k: int) -> np.ndarray:
         """The signal at step ``k`` (a read-only view)."""
         offset = k - self._start
         if not 0 <= offset < len(self._values):
             self._start = k
-            values = np.ascontiguousarray(self.signal((k + np.arange(self.chunk)) * self.dt), dtype=np.float64)
-            self._validate(k, values)
+            values = self._tabulate(k)
             values.setflags(write=False)
             self._values = values
             offset = 0
         return self._values[offset]
+
+    def prefill(self, n: int) -> None:
+        """Tabulate steps ``0 .. n - 1`` now (an episode's steps, at its reset), in the chunks that
+        :meth:`at` reads from step 0 on, so the values are the same bits; a step past them
+        tabulates as before. For a per-step budget: no step of the episode pays for a chunk.
+
+        Parameters
+        ----------
+        n : int
+            Steps to tabulate (rounded up to whole chunks).
+        """
+        chunks = [self._tabulate(k) for k in range(0, max(int(n), 1), self.chunk)]
+        values = np.concatenate(chunks) if len(chunks) > 1 else chunks[0]
+        values.setflags(write=False)
+        self._start, self._values = 0, values
 
 
 class ReferenceTable(TabulatedSignal):
@@ -414,10 +436,10 @@ class ReferenceTable(TabulatedSignal):
     envelope : array of shape (4,)
         The env's safe envelope; a reference outside it raises ``ValueError``.
     chunk : int
-        Number of steps tabulated at once.
+        Number of steps tabulated at once (the values do not depend on it).
     """
 
-    def __init__(self, reference: Reference, dt: float, envelope: np.ndarray, chunk: int = 1000) -> None:
+    def __init__(self, reference: Reference, dt: float, envelope: np.ndarray, chunk: int = TABLE_STEPS) -> None:
         super().__init__(reference, dt, chunk)
         self.reference = reference
         self.envelope = np.asarray(envelope, dtype=float)

@@ -115,6 +115,7 @@ class F16LateralVectorEnv(VectorEnv):
         self._reward = np.zeros(n)
         self._status = np.zeros(n, dtype=np.int64)
         self._work = np.zeros((n, N_STATE))
+        self._std_normal = np.zeros((n, N_STATE))  # the step's noise draws, drawn in place (the same numbers)
         self._steps = np.zeros(n, dtype=np.int64)
         self._autoreset = np.zeros(n, dtype=bool)
         self._kernel = KernelChooser()  # serial or parallel step, whichever is faster here
@@ -188,7 +189,7 @@ class F16LateralVectorEnv(VectorEnv):
         start = time.perf_counter()
         parallel = self._kernel.choose(self.num_envs)
         cfg = self.config
-        std_normal = self.np_random.standard_normal((self.num_envs, N_STATE))
+        std_normal = self.np_random.standard_normal(out=self._std_normal)
         batch_step(
             self._x, actions, limits=cfg.action_limits, dt=cfg.dt, theta=self.theta_rows, g_sign=cfg.g_sign,
             chol=cfg.noise_chol, std_normal=std_normal, x_ref=self._x_ref, q_cost=cfg.state_cost,

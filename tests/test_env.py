@@ -235,3 +235,17 @@ def test_rgb_render_draws_a_picture():
     assert frame.ndim == 3 and frame.shape[2] == 3 and frame.dtype == np.uint8
     assert frame.std() > 10  # not a blank canvas
     env.close()
+
+
+def test_reference_tabulated_at_reset_is_the_same():
+    # CLOEWrapper's online fit tabulates the episode's reference at reset (no step pays for a table)
+    from f16_env.model import ACTION_LIMITS_DEG, K_SEED
+
+    envs = [gym.make("F16Lateral-v0", reference="random", max_episode_steps=2500) for _ in range(2)]
+    infos = [env.reset(seed=7)[1] for env in envs]
+    envs[1].unwrapped.tabulate_reference(2501)
+    for _ in range(2500):  # across the lazily tabulated chunks of 1000 steps
+        action = np.clip(-(infos[0]["state"] - infos[0]["reference"]) @ K_SEED.T / np.array(ACTION_LIMITS_DEG), -1, 1)
+        infos = [env.step(action.astype(np.float32))[4] for env in envs]
+        np.testing.assert_array_equal(infos[0]["reference"], infos[1]["reference"])
+    assert infos[0]["time"] == pytest.approx(25.0)

@@ -2,7 +2,7 @@
 import numpy as np
 import pytest
 
-from f16_env.references import REFERENCE_NAMES, ReferenceTable, make_reference
+from f16_env.references import REFERENCE_NAMES, ReferenceTable, TabulatedSignal, make_reference
 
 
 def simulate_prefilter(levels, dt, bandwidth):
@@ -52,6 +52,32 @@ def test_table_matches_direct_evaluation_across_chunks():
     table = ReferenceTable(ref, 0.01, np.array([1, 3, 10, 10.0]), chunk=64)
     for k in [0, 63, 64, 500, 501, 2000]:
         np.testing.assert_allclose(table.at(k), ref(k * 0.01), atol=1e-14)
+
+
+@pytest.mark.parametrize("name", ["square", "doublet", "random", "sine"])
+def test_table_values_do_not_depend_on_the_chunk(name):
+    # the default chunk is short (the cost of a chunk lands on one step); the values are the same bits
+    tables = []
+    for chunk in (100, 1000, 37):
+        ref = make_reference(name)
+        ref.reset(np.random.default_rng(4))
+        tables.append(ReferenceTable(ref, 0.01, np.array([1, 3, 10, 10.0]), chunk=chunk))
+    for k in range(0, 3000, 7):
+        a = tables[0].at(k)
+        for t in tables[1:]:
+            np.testing.assert_array_equal(a, t.at(k))
+
+
+def test_prefilled_table_is_the_lazy_one():
+    # an episode tabulated at reset (CLOEWrapper's excitation) reads the same bits as chunk by chunk
+    from estimators.excitation import get_excitation
+
+    signal = get_excitation("multisine", dim=2, amplitude=3.0).reset(np.random.default_rng(1))
+    lazy, prefilled = TabulatedSignal(signal, 0.01), TabulatedSignal(signal, 0.01)
+    prefilled.prefill(2501)
+    assert len(prefilled._values) == 3000  # whole chunks
+    for k in range(4500):  # step by step, as the wrapper reads it, past the prefilled steps too
+        np.testing.assert_array_equal(lazy.at(k), prefilled.at(k))
 
 
 def test_errors():

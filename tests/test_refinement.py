@@ -153,6 +153,42 @@ def test_online_refinement_pickles_mid_cycle(flight):
     assert copy.fit is not None and copy.n_cycles >= 2
 
 
+def test_online_refinement_copies_only_new_rows_and_catches_a_new_flight(flight):
+    z, u, _, th = flight
+    kw = dict(dt=0.01, noise_cov=R, first_s=1.0, period_s=1.0)
+    whole, reserved = OnlineRefinement(**kw), OnlineRefinement(**kw)
+    reserved.reserve(3001)  # room for the flight at once: no copy of the flight in a step
+    small = OnlineRefinement(**kw)  # grows from 1024 rows by doubling, keeping the rows copied
+    for r in (whole, reserved, small):
+        _replay(r, z, u, th, 2501)
+    np.testing.assert_array_equal(whole.fit.theta, reserved.fit.theta)
+    np.testing.assert_array_equal(whole.fit.theta, small.fit.theta)
+    assert reserved._z.shape[0] == 3001 and small._z.shape[0] >= 2048
+    np.testing.assert_array_equal(small._z[: small._n_copied], z[: small._n_copied])
+    other = z + 0.01  # another flight, passed without reset(): caught when the next cycle copies
+    with pytest.raises(ValueError, match="reset"):
+        for k in range(2502, 3001):
+            small.step(other[:k], u[: k - 1], th[k - 1])
+    small.reset()
+    _replay(small, other, u, th, 500)  # after reset() the new flight is taken
+    assert small.n_cycles >= 1
+
+
+def test_estimator_record_reserved_at_reset_keeps_the_flight():
+    env = gym.make("F16Lateral-v0", noise_cov=0.1)
+    cloe = CLOEWrapper(env, case="E", identify="global")
+    cloe.reset(seed=0)
+    assert cloe.estimator._rec_z.shape[0] == 10001 and cloe.refinement._z.shape[0] == 10001  # the TimeLimit's 10000 steps
+    for _ in range(50):
+        cloe.step(np.zeros(2))
+    z, u = cloe.estimator.recorded()
+    cloe.estimator.reserve_record(20000)
+    z2, u2 = cloe.estimator.recorded()
+    np.testing.assert_array_equal(z, z2)
+    np.testing.assert_array_equal(u, u2)
+    assert z.shape == (51, 1, 4)
+
+
 @pytest.mark.parametrize(
     "kwargs, match",
     [({"period_s": 0}, "period_s"), ({"work_per_step": -1}, "work_per_step"), ({"first_s": 0.0}, "first_s"),
