@@ -50,8 +50,8 @@ class Recorder(np.random.Generator):
         self.log.append(("u", r.copy()))
         return low + (np.asarray(high) - low) * r  # numpy's uniform: low + (high - low) * next_double
 
-    def standard_normal(self, size=None):
-        r = np.asarray(super().standard_normal(size))
+    def standard_normal(self, size=None, dtype=np.float64, out=None):
+        r = np.asarray(super().standard_normal(size, dtype=dtype, out=out))
         self.log.append(("n", r.copy()))
         return r
 
