@@ -517,7 +517,7 @@ class CLOEEstimator:
     def reserve_record(self, n: int) -> None:
         """Make room in the record for ``n`` measurements per row, now rather than in a step.
 
-        The record doubles when it is full: a copy of the flight so far (about 0.5 ms at 8192
+        The record doubles when it is full: a copy of the flight so far (0.6 ms at 8192
         steps), which lands on one env step. A wrapper that knows its episode's length reserves it
         at reset, outside the steps (issue #11's 1 ms budget). A no-op without ``record=True`` or
         when the record is already that long.
