@@ -17,7 +17,6 @@ medians and the paired wins.
 from __future__ import annotations
 
 import argparse
-import csv
 import json
 import time
 from pathlib import Path
@@ -25,10 +24,13 @@ from typing import Sequence
 
 import numpy as np
 
+from benchmarks.csv_rows import write_csv
 from benchmarks.study import DEFAULT_AMPLITUDE_DEG, DESIGN_LOOP, DESIGN_SLICE_SEEDS, SEARCH_SEEDS, StudyRun, budget_rms_deg, fly_study_run
 from estimators.input_design import design
 
-__all__ = ["main"]
+__all__ = ["main", "ROW_FIELDS"]
+
+ROW_FIELDS = {"signal": str, "seed": int, "info_cost": float, "n_determined": int, "roll_rmse_settled": float, "lost": "bool", "tau_rms_deg": float}
 
 
 def main(argv: Sequence[str] | None = None) -> dict[str, np.ndarray]:
@@ -75,10 +77,7 @@ def main(argv: Sequence[str] | None = None) -> dict[str, np.ndarray]:
             row = fly_study_run(run, designs=table, seconds=seconds)
             rows.append({"signal": label, "seed": seed, "info_cost": row["info_cost"], "n_determined": row["n_determined"],
                          "roll_rmse_settled": row["roll_rmse_settled"], "lost": row["lost"], "tau_rms_deg": row["tau_rms_deg"]})  # fmt: skip
-    with open(out / "rows.csv", "w", newline="") as fh:
-        writer = csv.DictWriter(fh, fieldnames=list(rows[0]))
-        writer.writeheader()
-        writer.writerows(rows)
+    write_csv(out / "rows.csv", rows, ROW_FIELDS)
     cost = {label: np.array([r["info_cost"] for r in rows if r["signal"] == label]) for label in signals}
     print(f"R = {args.noise:g} I, search on {len(record['seeds'])} draws: search cost {record['cost']:.2f} (flat start {record['baseline_cost']:.2f})")
     for label, c in cost.items():

@@ -50,7 +50,7 @@ import numpy.typing as npt
 from estimators.cloe_kernels import BASES, FUSED_STEPS, INPUT_SOURCES, LAWS
 from estimators.cloe_state import config_dtype, state_dtype
 from estimators.laws import refine_output_error
-from estimators.refinement import CONTINUATION_GAINS, FitResult, output_error_fit, run_fit
+from estimators.refinement import CONTINUATION_GAINS, FitResult, _grown, output_error_fit, run_fit
 from f16_env.config import noise_covariance
 from f16_env.model import K_SEED, N_STATE
 from f16_env.simulation import PARALLEL_MIN_ROWS, KernelChooser
@@ -532,10 +532,7 @@ class CLOEEstimator:
 
     def _grow_record(self, capacity: int) -> None:
         n = self._rec_n
-        z, u = np.empty((capacity,) + self._rec_z.shape[1:]), np.empty((capacity,) + self._rec_u.shape[1:])
-        z.fill(0.0), u.fill(0.0)  # the pages are touched here, not at their first write in a step (np.zeros defers it)
-        z[:n], u[: max(n - 1, 0)] = self._rec_z[:n], self._rec_u[: max(n - 1, 0)]
-        self._rec_z, self._rec_u = z, u
+        self._rec_z, self._rec_u = _grown(self._rec_z, capacity, n), _grown(self._rec_u, capacity, max(n - 1, 0))
 
     def _append(self, z: Array, u: Array | None) -> None:
         if self._rec_n >= self._rec_z.shape[0]:

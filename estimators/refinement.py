@@ -331,7 +331,11 @@ def _fit(
 # numpy calls it cost 0.2-0.3 ms at the end of a fit, a large part of the slowest env steps of
 # ``identify="global"`` (issue #11's 1 ms budget; BENCHMARKS.md §11).
 @numba.njit(cache=True)
-def _add_prior_compiled(fisher, grad, theta, prior_precision, prior_mean):
+def _add_prior(fisher, grad, theta, prior_precision, prior_mean):
+    """The normal equations of the posterior, in place: mirror the upper triangle that a pass over
+    the data accumulates into ``fisher`` (26, 26), add the prior's precision to the parameters'
+    diagonal and its pull ``-precision (theta - mean)`` to ``grad`` (26,) (the initial state has
+    no prior). The prior's arrays are (22,) and contiguous (:func:`output_error_fit` makes them so once)."""
     n = fisher.shape[0]
     for a in range(n):
         for b in range(a + 1, n):
@@ -339,14 +343,6 @@ def _add_prior_compiled(fisher, grad, theta, prior_precision, prior_mean):
     for a in range(prior_precision.shape[0]):
         fisher[a, a] += prior_precision[a]
         grad[a] -= prior_precision[a] * (theta[a] - prior_mean[a])
-
-
-def _add_prior(fisher: Array, grad: Array, theta: Array, prior_precision: Array, prior_mean: Array) -> None:
-    """The normal equations of the posterior, in place: mirror the upper triangle that a pass over
-    the data accumulates into ``fisher`` (26, 26), add the prior's precision to the parameters'
-    diagonal and its pull ``-precision (theta - mean)`` to ``grad`` (26,) (the initial state has
-    no prior). The prior's arrays are (22,) and contiguous (:func:`output_error_fit` makes them so once)."""
-    _add_prior_compiled(fisher, grad, theta, prior_precision, prior_mean)
 
 
 @numba.njit(cache=True)
@@ -419,6 +415,26 @@ def _load_fit_kernels() -> None:
     not in the env steps of the first cycle, ten seconds into a flight."""
     z = np.zeros((3, N_STATE))
     run_fit(output_error_fit(z, np.zeros((2, 2)), np.zeros(N_THETA), z[0], dt=0.01, noise_cov=np.eye(N_STATE), iters=1, prior_precision=1.0))
+
+
+def _grown(rows: Array, capacity: int, keep: int) -> Array:
+    """A zero-filled copy of ``rows`` with ``capacity`` rows along its first axis, its first
+    ``keep`` rows kept: a growing flight record. The new memory is written here, so its pages are
+    faulted in now, not at their first write in an env step (``np.zeros`` defers that).
+
+    Parameters
+    ----------
+    rows : ndarray
+        The record so far.
+    capacity : int
+        Rows of the new array.
+    keep : int
+        Leading rows of ``rows`` to copy.
+    """
+    out = np.empty((capacity,) + rows.shape[1:])
+    out.fill(0.0)
+    out[:keep] = rows[:keep]
+    return out
 
 
 # ---- online: the fit of the data so far, spread over the env steps ------------------------------
@@ -606,10 +622,7 @@ class OnlineRefinement:
         if n <= self._z.shape[0]:
             return
         m = self._n_copied
-        z, u = np.empty((int(n), N_STATE)), np.empty((int(n), 2))
-        z.fill(0.0), u.fill(0.0)  # the pages are touched here, not at their first write in a step (np.zeros defers it)
-        z[:m], u[: max(m - 1, 0)] = self._z[:m], self._u[: max(m - 1, 0)]
-        self._z, self._u = z, u
+        self._z, self._u = _grown(self._z, int(n), m), _grown(self._u, int(n), max(m - 1, 0))
 
     def _copy_flight(self, z: Array, u: Array) -> None:
         """Copy the measurements (and inputs) recorded since the last cycle's start.

@@ -16,7 +16,7 @@ Examples
 >>> import f16_env  # registers the env
 >>> env = gym.make("F16Lateral-v0", max_episode_steps=50)
 >>> obs, info = env.reset(seed=0)
->>> flight = fly(env, lambda obs, info: [0.0, 0.0], obs, info, keys=("state", "time"))
+>>> flight = fly(env, lambda obs, info: [0.0, 0.0], obs, info, steps=50, keys=("state", "time"))
 >>> flight.n_steps, flight.info["state"].shape, flight.terminated
 (50, (51, 4), False)
 """
@@ -39,6 +39,8 @@ class Flight:
 
     Attributes
     ----------
+    n_steps : int
+        Steps flown (one fewer than the entries of each array).
     info : dict of str to ndarray
         Each recorded ``info`` entry, shape ``(n_steps + 1, ...)``, float64 (entry 0: the reset's).
     terminated : bool
@@ -49,15 +51,11 @@ class Flight:
         Wall-clock time of the loop (not of the reset), s.
     """
 
+    n_steps: int
     info: dict[str, np.ndarray]
     terminated: bool
     reason: str
     seconds_wall: float
-
-    @property
-    def n_steps(self) -> int:
-        """Steps flown (one fewer than the entries of each array)."""
-        return next(iter(self.info.values())).shape[0] - 1 if self.info else 0
 
 
 def numeric_keys(info: dict) -> list[str]:
@@ -77,7 +75,7 @@ def fly(
     obs: Any,
     info: dict,
     *,
-    steps: int | None = None,
+    steps: int,
     keys: Iterable[str] | None = None,
 ) -> Flight:
     """Step ``env``, just reset to ``(obs, info)``, with ``act(obs, info)`` until the episode ends.
@@ -90,9 +88,8 @@ def fly(
         The policy, given the last observation and ``info``.
     obs, info
         What the reset returned.
-    steps : int, optional
-        Stop after this many steps (default: only when the episode terminates or is truncated;
-        then the env must have a time limit).
+    steps : int
+        Stop after this many steps at most (earlier if the episode terminates or is truncated).
     keys : iterable of str, optional
         The ``info`` entries to record, each present at every step with the reset's shape
         (missing from a step: a ``KeyError`` naming it). Default: every numeric entry of the
@@ -107,18 +104,16 @@ def fly(
     Raises
     ------
     ValueError
-        If ``steps`` is given and not a positive integer, or a required key is not in the reset's
-        ``info``.
+        If ``steps`` is not a positive integer, or a required key is not in the reset's ``info``.
     """
-    if steps is not None and (int(steps) != steps or steps < 1):
-        raise ValueError(f"`steps` must be a positive integer or None, got {steps!r}")
+    if int(steps) != steps or steps < 1:
+        raise ValueError(f"`steps` must be a positive integer, got {steps!r}")
     required = keys is not None
     names = list(keys) if required else numeric_keys(info)
     missing = [k for k in names if k not in info]
     if missing:
         raise ValueError(f"`keys` {missing} are not in the reset's info (keys: {sorted(info)})")
-    capacity = 1024 if steps is None else int(steps) + 1
-    arrays = {k: np.empty((capacity,) + np.shape(info[k])) for k in names}
+    arrays = {k: np.empty((int(steps) + 1,) + np.shape(info[k])) for k in names}
     complete = dict.fromkeys(names, True)
 
     def record(j: int, info: dict) -> None:
@@ -137,17 +132,13 @@ def fly(
     record(0, info)
     terminated, reason, k = False, "", 0
     start = time.perf_counter()
-    while steps is None or k < steps:
+    while k < steps:
         obs, _, terminated, truncated, info = env.step(act(obs, info))
         k += 1
-        if k >= capacity:  # no step limit given: grow by doubling
-            capacity *= 2
-            for key, values in arrays.items():
-                arrays[key] = np.concatenate([values, np.empty_like(values)])
         record(k, info)
         if terminated or truncated:
             if terminated:
                 reason = str(info.get("termination_reason", "terminated"))
             break
     wall = time.perf_counter() - start
-    return Flight({key: values[: k + 1] for key, values in arrays.items() if complete[key]}, bool(terminated), reason, wall)
+    return Flight(k, {key: values[: k + 1] for key, values in arrays.items() if complete[key]}, bool(terminated), reason, wall)

@@ -522,7 +522,7 @@ class ReferenceBatch:
         n: int,
         dt: float,
         envelope: np.ndarray,
-        chunk: int = 1000,
+        chunk: int = TABLE_STEPS,
         max_table_bytes: int = 64 * 2**20,
     ) -> None:
         first = factory()

@@ -3,7 +3,7 @@ import gymnasium as gym
 import numpy as np
 import pytest
 
-import f16_env  # noqa: F401
+import f16_env  # noqa: F401  (registers the env)
 from f16_env.flight import fly
 from f16_env.model import ACTION_LIMITS_DEG, K_SEED
 
@@ -30,10 +30,10 @@ class _SometimesKey(gym.Wrapper):
         return obs, r, term, trunc, info
 
 
-def test_fly_until_the_time_limit_grows_and_keeps_complete_numeric_keys():
-    env = _SometimesKey(gym.make("F16Lateral-v0", max_episode_steps=1500, noise_cov=0.01))  # past the first 1024 rows
+def test_fly_until_the_time_limit_keeps_complete_numeric_keys():
+    env = _SometimesKey(gym.make("F16Lateral-v0", max_episode_steps=1500, noise_cov=0.01))
     obs, info = env.reset(seed=2)
-    flight = fly(env, _lqr, obs, info)
+    flight = fly(env, _lqr, obs, info, steps=2000)  # the time limit ends it first
     assert flight.n_steps == 1500 and not flight.terminated and flight.reason == ""
     assert "odd" not in flight.info and "label" not in flight.info  # missing at some steps; not numeric
     np.testing.assert_allclose(flight.info["time"], np.arange(1501) * 0.01)
@@ -49,4 +49,4 @@ def test_fly_ends_on_termination_with_the_reason():
     with pytest.raises(ValueError, match="steps"):
         fly(env, lambda obs, info: np.zeros(2), obs, info, steps=0)
     with pytest.raises(ValueError, match="nothing_here"):
-        fly(env, lambda obs, info: np.zeros(2), obs, info, keys=("nothing_here",))
+        fly(env, lambda obs, info: np.zeros(2), obs, info, steps=10, keys=("nothing_here",))

@@ -87,7 +87,7 @@ def test_building_the_refinement_loads_the_fit_code():
     code = (
         "import numpy as np\n"
         "from estimators import refinement as r\n"
-        "kernels = (r._normal_equations_chunk, r._cost_chunk, r._add_prior_compiled, r._damped_system, r._scaled_inverse)\n"
+        "kernels = (r._normal_equations_chunk, r._cost_chunk, r._add_prior, r._damped_system, r._scaled_inverse)\n"
         "assert not any(k.signatures for k in kernels)\n"
         "r.OnlineRefinement(dt=0.01, noise_cov=0.1 * np.eye(4))\n"
         "assert all(k.signatures for k in kernels), [k.__name__ for k in kernels if not k.signatures]\n"
