@@ -6,7 +6,8 @@ reference; every agent is scored on the same held-out 100 s flights (seeds from
 :data:`agents.evaluation.EVAL_SEED_BASE`). A noise sweep repeats ``raw``, ``cloe`` and
 ``oracle`` at R = 0.01 I and 0.5 I.
 
-Runs are independent tasks in a process pool (one torch, BLAS and numba thread each). Each
+Runs are independent tasks in a process pool (:func:`benchmarks.task_pool.run_tasks`; one torch,
+BLAS and numba thread each, one process per run even with one worker). Each
 finished run is appended to ``results.csv`` as it arrives; a re-run skips finished runs and
 resumes interrupted ones from their checkpoints, so the study can be completed in chunks.
 Outputs in ``--out``: ``results.csv`` (one row per run), ``report.md`` (a table per source x
@@ -33,14 +34,13 @@ import json
 import os
 import sys
 import time
-from concurrent.futures import ProcessPoolExecutor, as_completed
 from dataclasses import asdict, dataclass
 from pathlib import Path
 from typing import Any, Final, Sequence
 
 import numpy as np
 
-from benchmarks.task_pool import SINGLE_THREAD_ENV, single_threaded_children
+from benchmarks.task_pool import SINGLE_THREAD_ENV, check_pool_arguments, run_tasks
 
 __all__ = ["RunSpec", "BUDGETS", "plan", "run_task", "iqm", "bootstrap_ci", "summarise_runs", "main"]
 
@@ -163,8 +163,7 @@ def plan(budget: str, *, main_seeds: int | None = None, only: Sequence[str] = ()
 
 
 def _single_threaded() -> None:
-    """One torch, BLAS and numba thread per worker (the pool's initializer): the study's
-    parallelism is its processes."""
+    """One torch, BLAS and numba thread in this worker: the study's parallelism is its processes."""
     os.environ.update(SINGLE_THREAD_ENV)
     try:
         import torch
@@ -172,6 +171,17 @@ def _single_threaded() -> None:
         torch.set_num_threads(1)
     except ImportError:  # pragma: no cover - torch is in the rl extra
         pass
+
+
+def _worker_task(task: tuple[RunSpec, str, str, bool]) -> tuple[dict[str, Any] | None, str | None]:
+    """:func:`run_task` in a spawned worker; returns ``(row, None)``, or ``(None, error)`` so that one
+    failed run does not stop the others (``run_tasks`` would re-raise it and drop the queue)."""
+    spec, out, budget, reevaluate = task
+    _single_threaded()
+    try:
+        return run_task(spec, out, budget, reevaluate), None
+    except Exception as err:  # reported and logged by run_study; a re-run retries it
+        return None, f"{spec.key}: {type(err).__name__}: {err}"
 
 
 def _row(spec: RunSpec, metrics: dict[str, Any]) -> dict[str, Any]:
@@ -484,8 +494,7 @@ def run_study(
         After the other runs finished, if any run failed (listed in ``failures.log``).
     """
     specs = plan(budget, main_seeds=main_seeds, only=only)
-    if not isinstance(workers, int) or workers < 1:
-        raise ValueError(f"`workers` must be a positive integer, got {workers!r}")
+    check_pool_arguments(workers, "local")
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
     results = out / "results.csv"
@@ -510,28 +519,18 @@ def run_study(
 
         bar = tqdm(total=len(specs), initial=len(specs) - len(todo), desc="rl-study", unit="run")
     failures = []
-    if todo:
-        import multiprocessing
-
-        pool = ProcessPoolExecutor(max_workers=workers, mp_context=multiprocessing.get_context("spawn"),
-                                   initializer=_single_threaded)  # fmt: skip
-        try:
-            # The workers start with one thread each: they inherit these variables (a spawned
-            # worker may import numba before its initializer runs); this process keeps its own.
-            with single_threaded_children():
-                futures = {pool.submit(run_task, spec, str(out), budget, spec.key in redo): spec for spec in todo}
-            for future in as_completed(futures):
-                spec = futures[future]
-                try:
-                    _append(results, future.result())  # written as it arrives: an interruption loses no run
-                except Exception as err:  # one failed run must not stall the others; it is retried on a re-run
-                    failures.append(f"{spec.key}: {type(err).__name__}: {err}")
-                    with open(out / "failures.log", "a") as fh:
-                        fh.write(failures[-1] + "\n")
-                if bar is not None:
-                    bar.update(1)
-        finally:
-            pool.shutdown(wait=True, cancel_futures=True)
+    # Every run in a spawned single-threaded worker, even with one worker: a run's numbers must not
+    # depend on how many ran beside it (torch's thread count would change them).
+    tasks = [(spec, str(out), budget, spec.key in redo) for spec in todo]
+    for _, (row, error) in run_tasks(_worker_task, tasks, workers=workers, in_process=False):
+        if error is None:
+            _append(results, row)  # written as it arrives: an interruption loses no run
+        else:
+            failures.append(error)
+            with open(out / "failures.log", "a") as fh:
+                fh.write(error + "\n")
+        if bar is not None:
+            bar.update(1)
     if bar is not None:
         bar.close()
     rows = read_results(results)

@@ -4,7 +4,9 @@
 finishes, in the order they finish, so a caller writes results as they arrive (and a killed run
 loses only the tasks in flight). Three backends, the same tasks:
 
-- ``workers=1``, ``backend="local"``: in this process (easiest to debug).
+- ``workers=1``, ``backend="local"``: in this process (easiest to debug), or with
+  ``in_process=False`` in one spawned worker (for tasks that set process-wide state, such as
+  torch's thread count, or must run as they would beside others).
 - ``workers=N``, ``backend="local"``: a ``spawn`` process pool, one BLAS/numba thread per worker.
 - ``backend="ray"``: remote tasks on a Ray cluster (``pip install "f16lateral[ray]"``);
   ``address=None`` starts a local Ray instance with ``workers`` CPUs, ``address="auto"`` or
@@ -61,6 +63,7 @@ def run_tasks(
     workers: int = 1,
     backend: str = "local",
     address: str | None = None,
+    in_process: bool = True,
 ) -> Iterator[tuple[Any, Any]]:
     """Run ``function(task)`` for every task; yield ``(task, result)`` as each one finishes.
 
@@ -76,6 +79,9 @@ def run_tasks(
         Where the tasks run (module docstring).
     address : str, optional
         With ``backend="ray"``: the cluster to join (None: start a local instance).
+    in_process : bool
+        With ``workers=1`` and ``backend="local"``: run the tasks in this process (default) or in
+        one spawned single-threaded worker, as ``workers > 1`` runs them.
 
     Yields
     ------
@@ -95,7 +101,7 @@ def run_tasks(
         return
     if backend == "ray":
         yield from _run_ray(function, tasks, workers, address)
-    elif workers == 1:
+    elif workers == 1 and in_process:
         for task in tasks:
             yield task, function(task)
     else:

@@ -81,6 +81,7 @@ from estimators.crb import cramer_rao_bound
 from estimators.excitation import PRBS, Excitation, MultiSine
 from estimators.metrics import DETERMINED_CRB_PCT
 from f16_env.config import DEFAULT_ENVELOPE, noise_covariance
+from f16_env.control import check_matrix, state_feedback_action
 from f16_env.dynamics import as_theta_rows, rk4_step_into
 from f16_env.model import ACTION_LIMITS_DEG, G_SIGN_DEFAULT, K_SEED, N_INPUT, N_STATE, THETA_TRUE
 from f16_env.references import make_reference
@@ -337,9 +338,7 @@ def simulate_flights(
         raise ValueError("`seeds` must not be empty")
     if excitation is not None and excitation.dim != N_INPUT:
         raise ValueError(f"`excitation` must act on the {N_INPUT} surfaces (dim {N_INPUT}), got dim {excitation.dim}")
-    k_gain = np.asarray(gain, dtype=float)
-    if k_gain.shape != (N_INPUT, N_STATE) or not np.all(np.isfinite(k_gain)):
-        raise ValueError(f"`gain` must be a finite ({N_INPUT}, {N_STATE}) array, got shape {k_gain.shape}")
+    k_gain = check_matrix("gain", gain, (N_INPUT, N_STATE))
     if not (np.isfinite(feedback_noise) and 0.0 <= feedback_noise <= 1.0):
         raise ValueError(f"`feedback_noise` must be in [0, 1], got {feedback_noise!r}")
     r_cov = noise_covariance(noise_cov, definite=False)
@@ -370,7 +369,7 @@ def simulate_flights(
     for k in range(steps + 1):
         states[:, k] = x
         x_fb = x + feedback_noise * noise[:, k]
-        command = np.clip(-(x_fb - x_ref[:, k]) @ k_gain.T / limits, -1.0, 1.0)  # the agent's action
+        command = state_feedback_action(x_fb, x_ref[:, k], k_gain, limits)  # the agent's action
         u = np.clip(command + tau[:, k] / limits, -1.0, 1.0) * limits  # eq. (48), deg
         inputs[:, k] = u
         if k == steps:
@@ -421,7 +420,7 @@ def fly_cloe_flights(
 
     if len(seeds) == 0:
         raise ValueError("`seeds` must not be empty")
-    k_gain = np.asarray(gain, dtype=float)
+    k_gain = check_matrix("gain", gain, (N_INPUT, N_STATE))
     limits = np.asarray(ACTION_LIMITS_DEG, dtype=float)
     steps = int(round(seconds / 0.01))
     shape = (len(seeds), steps + 1)
@@ -433,7 +432,7 @@ def fly_cloe_flights(
         tau = copy.deepcopy(excitation) if excitation is not None else NoExcitation(N_INPUT)
         env = CLOEWrapper(env, case="E", excitation=tau, observation="flat")
         obs, info = env.reset(seed=int(seed))
-        lqr = lambda obs, info: np.clip(-(info["x_hat"] - info["reference"]) @ k_gain.T / limits, -1.0, 1.0).astype(np.float32)  # noqa: E731
+        lqr = lambda obs, info: state_feedback_action(info["x_hat"], info["reference"], k_gain, limits).astype(np.float32)  # noqa: E731
         flight = fly(env, lqr, obs, info, steps=steps, keys=("state", "reference", "applied_action"))
         env.close()
         m = flight.n_steps

@@ -40,6 +40,20 @@ def test_seed_gain_is_default_and_maps_to_normalised_action():
     assert batch.shape == (3, 2)
 
 
+def test_state_feedback_law_is_shared_and_batched():
+    # The env layer's law is what the policy and the excitation design fly: one function, batched.
+    from f16_env.control import state_feedback_action
+
+    rng = np.random.default_rng(3)
+    x, x_d = rng.normal(scale=0.3, size=(5, 4)), rng.normal(scale=0.3, size=(5, 4))
+    limits = np.array([21.5, 30.0])
+    expected = np.clip(-(x - x_d) @ K_SEED.T / limits, -1, 1)
+    np.testing.assert_array_equal(state_feedback_action(x, x_d, K_SEED, limits), expected)
+    assert np.any(np.abs(expected) == 1.0) and np.any(np.abs(expected) < 1.0)  # clipped and unclipped rows
+    np.testing.assert_array_equal(LQRPolicy()(x, x_d), expected.astype(np.float32))
+    np.testing.assert_array_equal(state_feedback_action(x[0], x_d[0], K_SEED, limits), expected[0])
+
+
 @pytest.mark.parametrize("K, message", [(np.zeros((4, 2)), r"`K` must have shape \(2, 4\)"), (np.full((2, 4), np.nan), "finite")])
 def test_bad_gain(K, message):
     with pytest.raises(ValueError, match=message):

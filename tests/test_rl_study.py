@@ -58,6 +58,16 @@ def test_iqm_and_bootstrap_against_scipy():
     assert bootstrap_ci([1.0, 1.0, 1.0]) == (1.0, 1.0)
 
 
+def test_a_failed_run_is_reported_not_raised_in_its_worker(tmp_path):
+    """One failed run must not stop the study's others: the worker returns it as an error."""
+    from benchmarks import rl_study
+    from benchmarks.task_pool import run_tasks
+
+    bad = rl_study.RunSpec(algo="ppo", obs="no_such_source", noise=0.1, seed=0, timesteps=64)
+    [(_, (row, error))] = list(run_tasks(rl_study._worker_task, [(bad, str(tmp_path), "smoke", False)], in_process=False))
+    assert row is None and error.startswith("ppo_no_such_source_R0.1_s0: ") and "no_such_source" in error[30:]
+
+
 def test_smoke_study_writes_its_outputs_and_resumes(tmp_path):
     rows = run_study(budget="smoke", out=tmp_path, workers=2, progress=False)
     assert len(rows) == len(plan("smoke"))

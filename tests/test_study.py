@@ -137,6 +137,15 @@ def test_a_failed_task_drops_the_queued_ones(tmp_path):
     assert len(list(tmp_path.iterdir())) < 20
 
 
+def test_one_worker_runs_in_this_process_or_in_a_single_threaded_child(monkeypatch):
+    import os
+
+    monkeypatch.setenv("OMP_NUM_THREADS", "7")
+    assert [r for _, r in run_tasks(os.getenv, ["OMP_NUM_THREADS"])] == ["7"]
+    assert [r for _, r in run_tasks(os.getenv, ["OMP_NUM_THREADS"], in_process=False)] == ["1"]
+    assert os.environ["OMP_NUM_THREADS"] == "7"  # the caller keeps its own
+
+
 def test_run_tasks_rejects_bad_arguments():
     with pytest.raises(ValueError, match="`workers`"):
         list(run_tasks(abs, [1], workers=0))
