@@ -29,15 +29,15 @@ def _print_summary(label: str, summary: dict[str, Any]) -> None:
     print(f"{label}: " + ", ".join(parts))
 
 
-def _hyperparams(items: Sequence[str]) -> dict[str, Any]:
-    """``key:value`` pairs as rl-zoo3's ``--hyperparams`` (values parsed as YAML)."""
+def _hyperparams(items: Sequence[str], *, flag: str = "--hyperparams") -> dict[str, Any]:
+    """``key:value`` pairs as rl-zoo3's ``--hyperparams`` and ``--env-kwargs`` (values parsed as YAML)."""
     import yaml
 
     out = {}
     for item in items:
         key, sep, value = item.partition(":")
         if not sep or not key:
-            raise SystemExit(f"--hyperparams entries must be key:value, got {item!r}")
+            raise SystemExit(f"{flag} entries must be key:value, got {item!r}")
         out[key] = yaml.safe_load(value)
     return out
 
@@ -69,6 +69,8 @@ def train_main(argv: Sequence[str] | None = None) -> int:
     p.add_argument("--resume", action="store_true", help="continue the run in --out from its checkpoint")
     p.add_argument("--hyperparams", nargs="*", default=[], metavar="KEY:VALUE", help="override YAML entries")
     p.add_argument("--conf", default=None, help="another rl-zoo3 YAML file")
+    p.add_argument("--env-kwargs", nargs="*", default=[], metavar="KEY:VALUE",
+                   help="env arguments over the YAML's env_kwargs, for training and evaluation (e.g. state_cost:[10,10,1,1])")
     p.add_argument("--eval-episodes", type=int, default=10)
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
     args = p.parse_args(argv)
@@ -77,7 +79,8 @@ def train_main(argv: Sequence[str] | None = None) -> int:
         metrics = train_agent(
             algo=args.algo, source=args.obs, out=out, timesteps=args.timesteps, seed=args.seed, n_envs=args.n_envs,
             noise=args.noise, resume=args.resume, hyperparams=_hyperparams(args.hyperparams),
-            hyperparams_file=args.conf, eval_episodes=args.eval_episodes, progress_bar=not args.no_progress,
+            hyperparams_file=args.conf, env_kwargs=_hyperparams(args.env_kwargs, flag="--env-kwargs"),
+            eval_episodes=args.eval_episodes, progress_bar=not args.no_progress,
         )  # fmt: skip
     except ValueError as err:
         print(f"f16-cloe train: {err}", file=sys.stderr)

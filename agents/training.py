@@ -458,6 +458,7 @@ def train_agent(
     resume: bool = False,
     hyperparams: dict[str, Any] | None = None,
     hyperparams_file: str | Path | None = None,
+    env_kwargs: dict[str, Any] | None = None,
     source_kwargs: dict | None = None,
     episode_steps: int | None = None,
     eval_episodes: int = 10,
@@ -493,6 +494,9 @@ def train_agent(
         Entries that override the YAML's (rl-zoo3's ``--hyperparams``).
     hyperparams_file : path, optional
         Another rl-zoo3 YAML file.
+    env_kwargs : dict, optional
+        Arguments of ``gym.make`` merged over the YAML's ``env_kwargs`` (rl-zoo3's ``--env-kwargs``),
+        for training and evaluation alike, e.g. ``{"state_cost": [10, 10, 1, 1]}``.
     source_kwargs : dict, optional
         Arguments of the source's wrapper.
     episode_steps : int, optional
@@ -538,7 +542,8 @@ def train_agent(
     run, algo_kwargs = _split_hyperparams(hp)
     n_envs = int(n_envs or run.get("n_envs", 1))
     total = int(timesteps or run["n_timesteps"])
-    env_kwargs = dict(run.get("env_kwargs") or {})
+    overrides = dict(env_kwargs or {})
+    env_kwargs = {**(run.get("env_kwargs") or {}), **overrides}
     if noise is not None:
         env_kwargs["noise_cov"] = float(noise)
     eval_env_kwargs = {k: v for k, v in env_kwargs.items() if k != "max_episode_steps"}

@@ -192,3 +192,19 @@ def test_cli_train_and_evaluate(tmp_path, capsys):
     assert main(["evaluate", "--model", str(tmp_path), "--episodes", "1"]) == 2
     assert main(["train", "--algo", "ppo", "--obs", "oracle", "--timesteps", "128", "--out", str(out)]) == 2
     assert "already holds a run" in capsys.readouterr().err
+
+
+def test_cli_env_kwargs_reach_training_and_evaluation(tmp_path, capsys):
+    """rl-zoo3's --env-kwargs: merged over the YAML's env_kwargs, recorded, and passed to the env."""
+    from benchmarks.main_cli import main
+
+    out = tmp_path / "run"
+    assert main(["train", "--algo", "ppo", "--obs", "oracle", "--timesteps", "128", "--out", str(out),
+                 "--hyperparams", "n_steps:64", "n_envs:2", "--eval-episodes", "1", "--no-progress",
+                 "--env-kwargs", "state_cost:[10, 10, 1, 1]", "action_cost:0.1"]) == 0  # fmt: skip
+    run = json.loads((out / "run.json").read_text())
+    assert run["env_kwargs"] == {"max_episode_steps": 2000, "state_cost": [10, 10, 1, 1], "action_cost": 0.1}
+    assert run["eval_env_kwargs"] == {"state_cost": [10, 10, 1, 1], "action_cost": 0.1}
+    assert main(["train", "--algo", "ppo", "--obs", "oracle", "--timesteps", "128", "--out", str(tmp_path / "bad"),
+                 "--hyperparams", "n_steps:64", "n_envs:2", "--no-progress", "--env-kwargs", "state_cost:[1, 1]"]) == 2
+    assert "state_cost" in capsys.readouterr().err
