@@ -236,6 +236,8 @@ class F16LateralVectorEnv(VectorEnv):
     def _termination_reasons(self, terminated: np.ndarray) -> tuple[np.ndarray, list[str]]:
         """The rows that terminated and, for each, :func:`~f16_env.simulation.termination_reason`."""
         rows = np.flatnonzero(terminated)
+        if rows.size == 0:  # most steps: no reason to format
+            return rows, []
         return rows, termination_reasons(self._status[rows], self._x[rows], self.config.envelope, STATE_NAMES)
 
     def _observation(self) -> np.ndarray:
