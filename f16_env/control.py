@@ -9,6 +9,8 @@ Contents
 - :func:`effective_input_matrix` -- ``B + g_sign g`` at a frozen ``gamma``, the input matrix an LQR sees.
 - :func:`lqr_gain` -- ``K = R^-1 B^T S``, S from the continuous algebraic Riccati equation (scipy).
 - :func:`state_feedback_action` -- ``clip(-K (x - x_d) / limits, -1, 1)``, the env's normalised action.
+- :func:`reward_optimal_hold` -- the steady state and action that cost least, per the env's reward,
+  while the roll reference holds: what the reward asks of a settled controller.
 
 Examples
 --------
@@ -26,9 +28,10 @@ import numpy as np
 import numpy.typing as npt
 from scipy.linalg import solve_continuous_are
 
-from f16_env.model import B_MATRIX, G_SIGN_DEFAULT, N_INPUT, N_STATE, check_g_sign
+from f16_env.config import DEFAULT_ACTION_COST, DEFAULT_STATE_COST
+from f16_env.model import ACTION_LIMITS_DEG, B_MATRIX, G_SIGN_DEFAULT, N_INPUT, N_STATE, THETA_TRUE, check_g_sign
 
-__all__ = ["check_matrix", "effective_input_matrix", "lqr_gain", "state_feedback_action"]
+__all__ = ["check_matrix", "effective_input_matrix", "lqr_gain", "reward_optimal_hold", "state_feedback_action"]
 
 
 def check_matrix(name: str, value: Any, shape: tuple[int, int]) -> np.ndarray:
@@ -109,3 +112,63 @@ def state_feedback_action(x: npt.ArrayLike, x_d: npt.ArrayLike, gain: np.ndarray
     """
     command_deg = -(np.asarray(x, dtype=float) - np.asarray(x_d, dtype=float)) @ gain.T
     return np.clip(command_deg / action_limits, -1.0, 1.0)
+
+
+def reward_optimal_hold(
+    roll_reference: float,
+    *,
+    state_cost: npt.ArrayLike = DEFAULT_STATE_COST,
+    action_cost: float | npt.ArrayLike = DEFAULT_ACTION_COST,
+    theta: npt.ArrayLike = THETA_TRUE,
+    g_sign: float = G_SIGN_DEFAULT,
+    action_limits: npt.ArrayLike = ACTION_LIMITS_DEG,
+) -> dict[str, Any]:
+    """The equilibrium that the env's reward prefers while the roll reference holds at a value.
+
+    Minimises the per-step cost of the reward ``exp(-cost)``, ``(x - x_d)^T diag(state_cost)
+    (x - x_d) + action_cost |a|^2`` with ``x_d = (0, roll_reference, 0, 0)``, over the steady
+    states ``f(x, a) = 0`` of the true dynamics (a normalised action ``a`` in [-1, 1]): the best
+    a settled controller can do for that reward. Holding a bank needs some yaw rate and surface,
+    so the optimum may trade roll error against them; where it does not, a steady roll offset of
+    a learned policy is its own, not the reward's.
+
+    Parameters
+    ----------
+    roll_reference : float
+        The held roll reference, rad.
+    state_cost, action_cost, theta, g_sign, action_limits
+        The env's (``F16LateralEnv`` arguments of the same names).
+
+    Returns
+    -------
+    dict
+        ``state`` (4,), ``action`` (2,) normalised, ``cost`` and ``reward`` per step.
+
+    Raises
+    ------
+    ValueError
+        If ``roll_reference`` is not finite, or no steady state is found.
+    """
+    from scipy.optimize import minimize
+
+    from f16_env.dynamics import state_derivative
+
+    if not np.isfinite(roll_reference):
+        raise ValueError(f"`roll_reference` must be finite, got {roll_reference!r}")
+    q = np.broadcast_to(np.asarray(state_cost, dtype=float), (N_STATE,))
+    r = np.broadcast_to(np.asarray(action_cost, dtype=float), (N_INPUT,))
+    limits = np.asarray(action_limits, dtype=float)
+    th = np.asarray(theta, dtype=float)
+    x_d = np.array([0.0, float(roll_reference), 0.0, 0.0])
+
+    def cost(v: np.ndarray) -> float:
+        return float(q @ (v[:N_STATE] - x_d) ** 2 + r @ v[N_STATE:] ** 2)
+
+    def steady(v: np.ndarray) -> np.ndarray:
+        return state_derivative(v[None, :N_STATE], (v[N_STATE:] * limits)[None], th, g_sign)[0]
+
+    res = minimize(cost, np.r_[x_d, 0.0, 0.0], method="SLSQP", constraints=[{"type": "eq", "fun": steady}],
+                   bounds=[(None, None)] * N_STATE + [(-1.0, 1.0)] * N_INPUT, options={"maxiter": 500, "ftol": 1e-14})  # fmt: skip
+    if not res.success or np.max(np.abs(steady(res.x))) > 1e-9:
+        raise ValueError(f"no steady state found for `roll_reference` {roll_reference!r}: {res.message}")
+    return {"state": res.x[:N_STATE].copy(), "action": res.x[N_STATE:].copy(), "cost": float(res.fun), "reward": float(np.exp(-res.fun))}

@@ -6,8 +6,9 @@ flew it: the agents, the estimators' excitation design and the benchmarks all us
 Contents
 --------
 - :func:`settled_mask` -- the second half of each hold of the roll reference.
-- :func:`tracking_metrics` -- ``roll_rmse``, ``roll_rmse_settled``, ``surface_rate_rms_deg``
-  (and per surface), ``saturation_fraction`` of one recorded flight.
+- :func:`tracking_metrics` -- ``roll_rmse``, ``roll_rmse_settled`` (and its split into a steady
+  offset and a jitter), ``surface_rate_rms_deg`` (and per surface), ``saturation_fraction`` of one
+  recorded flight.
 
 Roll RMSE over a whole flight is dominated by the +-1 rad steps of the square wave (0.614 rad
 with the seed's LQR on the true state, 0.617 on the raw measurement): it cannot show what
@@ -41,6 +42,8 @@ ROLL: Final = 1  # index of the roll angle in the state
 TRACKING_KEYS: Final = (
     "roll_rmse",
     "roll_rmse_settled",
+    "roll_offset_settled",
+    "roll_jitter_settled",
     "surface_rate_rms_deg",
     "aileron_rate_rms_deg",
     "rudder_rate_rms_deg",
@@ -101,6 +104,9 @@ def tracking_metrics(
     -------
     dict
         ``roll_rmse`` (rad, every entry), ``roll_rmse_settled`` (rad, :func:`settled_mask`),
+        its split ``roll_offset_settled`` (RMS of each hold's mean settled error: a steady offset
+        the controller holds) and ``roll_jitter_settled`` (RMS about that mean: what the noise and
+        the controller's motion add), with ``offset**2 + jitter**2 = settled**2``,
         ``surface_rate_rms_deg`` (RMS change of a surface per step, pooled over both, deg),
         ``aileron_rate_rms_deg``, ``rudder_rate_rms_deg``, ``saturation_fraction`` (fraction of
         step-surface pairs at a limit). NaN where the flight is too short.
@@ -113,12 +119,25 @@ def tracking_metrics(
     settled = settled_mask(ref[:, ROLL])
     rates = np.diff(u, axis=0)
     nan = float("nan")
+    offset, jitter = _settled_split(err, settled) if settled.any() else (nan, nan)
     return {
         "roll_rmse": float(np.sqrt(np.mean(err**2))),
         "roll_rmse_settled": float(np.sqrt(np.mean(err[settled] ** 2))) if settled.any() else nan,
+        "roll_offset_settled": offset,
+        "roll_jitter_settled": jitter,
         "surface_rate_rms_deg": float(np.sqrt(np.mean(rates**2))) if rates.size else nan,
         "aileron_rate_rms_deg": float(np.sqrt(np.mean(rates[:, 0] ** 2))) if rates.size else nan,
         "rudder_rate_rms_deg": float(np.sqrt(np.mean(rates[:, 1] ** 2))) if rates.size else nan,
         # at a limit to within rounding: the env clips to +-1 and scales by the limit
         "saturation_fraction": float(np.mean(np.abs(u) >= limits * (1.0 - 1e-9))) if u.size else nan,
     }
+
+
+def _settled_split(err: np.ndarray, settled: np.ndarray) -> tuple[float, float]:
+    """RMS of each settled stretch's mean error, and RMS of the error about it (entries weighted)."""
+    stretch = np.cumsum(settled & ~np.r_[False, settled[:-1]])[settled]  # 1, 2, ...: one per hold
+    e = err[settled]
+    counts = np.bincount(stretch)[1:]
+    means = np.bincount(stretch, weights=e)[1:] / counts
+    about = e - means[stretch - 1]
+    return float(np.sqrt(np.sum(counts * means**2) / e.size)), float(np.sqrt(np.mean(about**2)))

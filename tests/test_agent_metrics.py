@@ -27,9 +27,24 @@ def test_tracking_metrics_by_hand():
     u[1:, 0] = np.where(np.arange(1, n) % 2, 21.5, -21.5)  # the aileron bangs between its limits
     m = tracking_metrics(state, ref, u, [21.5, 30.0])
     assert m["roll_rmse"] == pytest.approx(0.1) and m["roll_rmse_settled"] == pytest.approx(0.1)
+    assert m["roll_offset_settled"] == pytest.approx(0.1) and m["roll_jitter_settled"] == pytest.approx(0.0, abs=1e-12)
     assert m["aileron_rate_rms_deg"] == pytest.approx(43.0) and m["rudder_rate_rms_deg"] == 0.0
     assert m["surface_rate_rms_deg"] == pytest.approx(43.0 / np.sqrt(2))
     assert m["saturation_fraction"] == pytest.approx(0.5)  # aileron always, rudder never
+
+
+def test_settled_error_splits_into_each_holds_offset_and_a_jitter():
+    t = np.arange(0, 20.0, 0.01)
+    ref = np.zeros((t.size, 4))
+    ref[:, 1] = np.where((t // 5) % 2 == 0, 1.0, -1.0)
+    offsets = np.array([-0.3, 0.1, -0.2, 0.05])  # one steady offset per 5 s hold
+    wiggle = 0.02 * np.where(np.arange(t.size) % 2, 1.0, -1.0)  # +-0.02 about it, every other step
+    state = ref.copy()
+    state[:, 1] += offsets[(t // 5).astype(int)] + wiggle
+    m = tracking_metrics(state, ref, np.zeros((t.size, 2)), [21.5, 30.0])
+    assert m["roll_offset_settled"] == pytest.approx(np.sqrt(np.mean(offsets**2)), rel=1e-3)
+    assert m["roll_jitter_settled"] == pytest.approx(0.02, rel=1e-2)
+    assert m["roll_offset_settled"] ** 2 + m["roll_jitter_settled"] ** 2 == pytest.approx(m["roll_rmse_settled"] ** 2)
 
 
 def test_metrics_tell_the_seeds_lqr_on_state_from_on_measurement():

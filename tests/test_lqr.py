@@ -80,3 +80,19 @@ def test_noise_free_lqr_tracks_the_square_wave():
     for phi, phi_d in late:
         assert abs(phi_d) == pytest.approx(1.0, abs=1e-6)
         assert abs(phi - phi_d) < 0.03 * abs(phi_d)  # within 3 %
+
+
+def test_reward_optimal_hold_is_a_steady_state_that_trades_only_when_told():
+    from f16_env.control import reward_optimal_hold
+    from f16_env.dynamics import state_derivative
+    from f16_env.model import G_SIGN_DEFAULT, THETA_TRUE
+
+    hold = reward_optimal_hold(1.0)
+    x, a = hold["state"], hold["action"]
+    assert np.abs(state_derivative(x[None], (a * [21.5, 30.0])[None], THETA_TRUE, G_SIGN_DEFAULT)).max() < 1e-9
+    assert abs(x[1] - 1.0) < 0.01 and hold["reward"] == pytest.approx(np.exp(-hold["cost"])) and hold["reward"] > 0.999
+    # a heavy weight on the rates makes holding the bank's yaw rate dear: the optimum gives up roll for it
+    costly_rates = reward_optimal_hold(1.0, state_cost=(1, 1, 10, 10))
+    assert abs(costly_rates["state"][3]) < abs(x[3]) and abs(costly_rates["state"][1] - 1.0) > 10 * abs(x[1] - 1.0)
+    with pytest.raises(ValueError, match="`roll_reference`"):
+        reward_optimal_hold(float("nan"))
