@@ -105,8 +105,8 @@ def tracking_metrics(
     dict
         ``roll_rmse`` (rad, every entry), ``roll_rmse_settled`` (rad, :func:`settled_mask`),
         its split ``roll_offset_settled`` (RMS of each hold's mean settled error: a steady offset
-        the controller holds) and ``roll_jitter_settled`` (RMS about that mean: what the noise and
-        the controller's motion add), with ``offset**2 + jitter**2 = settled**2``,
+        the controller holds) and ``roll_jitter_settled`` (RMS about that mean: the noise let
+        through, and a convergence still under way), with ``offset**2 + jitter**2 = settled**2``,
         ``surface_rate_rms_deg`` (RMS change of a surface per step, pooled over both, deg),
         ``aileron_rate_rms_deg``, ``rudder_rate_rms_deg``, ``saturation_fraction`` (fraction of
         step-surface pairs at a limit). NaN where the flight is too short.
