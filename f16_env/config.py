@@ -133,6 +133,8 @@ class EnvConfig:
         Half-width of the uniform initial state, safe envelope, reward weights of the state.
     action_cost : array (2,)
         Reward weights of the normalised action.
+    action_rate_cost : array (2,)
+        Reward weights of the normalised action's change over a step (0: off).
     """
 
     dt: float
@@ -147,6 +149,7 @@ class EnvConfig:
     envelope: np.ndarray
     state_cost: np.ndarray
     action_cost: np.ndarray
+    action_rate_cost: np.ndarray
 
 
 def make_config(
@@ -162,6 +165,7 @@ def make_config(
     envelope: Any = DEFAULT_ENVELOPE,
     state_cost: Any = DEFAULT_STATE_COST,
     action_cost: Any = DEFAULT_ACTION_COST,
+    action_rate_cost: Any = 0.0,
 ) -> EnvConfig:
     """Validate the environment's arguments; every error names the argument and the value.
 
@@ -169,7 +173,7 @@ def make_config(
     ----------
     dt, noise_cov, reference, reference_kwargs, action_limits, g_sign, theta
         See :class:`f16_env.env.F16LateralEnv` (its Arguments table).
-    initial_state_range, envelope, state_cost, action_cost
+    initial_state_range, envelope, state_cost, action_cost, action_rate_cost
         See :class:`f16_env.env.F16LateralEnv`.
 
     Returns
@@ -203,4 +207,5 @@ def make_config(
         envelope=_positive_vector("envelope", envelope, N_STATE),
         state_cost=_positive_vector("state_cost", state_cost, N_STATE, allow_zero=True),
         action_cost=_positive_vector("action_cost", action_cost, 2, allow_zero=True),
+        action_rate_cost=_positive_vector("action_rate_cost", action_rate_cost, 2, allow_zero=True),
     )

@@ -72,10 +72,13 @@ class F16LateralEnv(gym.Env[np.ndarray, np.ndarray]):
 
     ## Rewards
 
-    ``r_k = exp(-c_k)``, ``c_k = sum_i Q_i (x_i - x_d,i)^2 + sum_j R_j a_j^2``: the quadratic
-    tracking cost of the true pre-step state against the reference at the same time, plus the
-    cost of the clipped normalised action (Gymnasium's classic-control order), with
-    ``Q = state_cost = (1, 1, 0.1, 0.1)`` per rad^2 (rad/s)^2 and ``R = action_cost = 0.01``.
+    ``r_k = exp(-c_k)``, ``c_k = sum_i Q_i (x_i - x_d,i)^2 + sum_j R_j a_j^2 + sum_j W_j (a_j -
+    a_j,prev)^2``: the quadratic tracking cost of the true pre-step state against the reference at
+    the same time, plus the cost of the clipped normalised action (Gymnasium's classic-control
+    order), with ``Q = state_cost = (1, 1, 0.1, 0.1)`` per rad^2 (rad/s)^2 and ``R = action_cost
+    = 0.01``, plus (off by default, ``W = action_rate_cost = 0``) the cost of its change since the
+    previous step's clipped action (0 after a reset): a reward that charges surface motion, which
+    the action's size alone does not (BENCHMARKS.md §8d).
     ``0 < r_k <= 1``: 1 for perfect tracking at zero deflection, and every step flown inside the
     envelope earns a positive reward, so ending the episode by leaving the envelope never pays
     (a negative per-step reward would make crashing at once the best policy). Lower cost still
@@ -112,13 +115,14 @@ class F16LateralEnv(gym.Env[np.ndarray, np.ndarray]):
     | `initial_state_range` | 0.05 | half-width of the uniform initial state |
     | `envelope` | (1, 3, 10, 10) | safe envelope of the true state |
     | `state_cost`, `action_cost` | (1, 1, 0.1, 0.1), 0.01 | reward weights |
+    | `action_rate_cost` | 0 | reward weight of the action's change per step (scalar or per surface) |
     | `render_mode` | None | "rgb_array" or "human" |
 
     ## Version History
 
     * v0: initial version. Reward changed from ``-c_k`` to ``exp(-c_k)`` (same id): with a
       negative reward, agents learned to leave the envelope at once, since termination ends the
-      penalties.
+      penalties. Added ``action_rate_cost`` (default 0: the same rewards).
 
     Parameters
     ----------
@@ -240,7 +244,7 @@ class F16LateralEnv(gym.Env[np.ndarray, np.ndarray]):
             self._x, actions, limits=cfg.action_limits, dt=cfg.dt, theta=cfg.theta_rows, g_sign=cfg.g_sign,
             chol=cfg.noise_chol, std_normal=self.np_random.standard_normal((1, N_STATE)),
             x_ref=self._reference_table.at(self._step_index)[None], q_cost=cfg.state_cost, r_cost=cfg.action_cost,
-            envelope=cfg.envelope, u_out=self._u, z_out=self._z, reward_out=self._reward,
+            rate_cost=cfg.action_rate_cost, envelope=cfg.envelope, u_out=self._u, z_out=self._z, reward_out=self._reward,
             status_out=self._status, work=self._work,
         )  # fmt: skip
         self._step_index += 1

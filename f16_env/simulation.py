@@ -52,7 +52,7 @@ def _first_bad_action(actions):
 
 @numba.njit(cache=True)
 def _step_rows(
-    lo, hi, x, actions, limits, dt, theta, g_sign, chol, std_normal, x_ref, q_cost, r_cost, envelope,
+    lo, hi, x, actions, limits, dt, theta, g_sign, chol, std_normal, x_ref, q_cost, r_cost, rate_cost, envelope,
     u_out, z_out, reward_out, status_out, x_next,
 ):  # fmt: skip
     """Rows ``lo <= i < hi`` of :func:`batch_step`, one aircraft after the other."""
@@ -63,12 +63,14 @@ def _step_rows(
     k4 = np.empty(N_STATE)
     tmp = np.empty(N_STATE)
     for i in range(lo, hi):
-        # Reward exp(-cost) from the pre-step state and the clipped action.
+        # Reward exp(-cost) from the pre-step state, the clipped action and its change: u_out
+        # still holds the deflection of the previous step (zeros after a reset).
         cost = 0.0
         for j in range(N_INPUT):
             a = min(1.0, max(-1.0, actions[i, j]))
+            change = a - u_out[i, j] / limits[j]
             u_out[i, j] = a * limits[j]
-            cost += r_cost[j] * a * a
+            cost += r_cost[j] * a * a + rate_cost[j] * change * change
         for j in range(N_STATE):
             err = x[i, j] - x_ref[i, j]
             cost += q_cost[j] * err * err
@@ -98,18 +100,18 @@ def _step_rows(
 
 @numba.njit(cache=True)
 def _batch_step(
-    x, actions, limits, dt, theta, g_sign, chol, std_normal, x_ref, q_cost, r_cost, envelope,
+    x, actions, limits, dt, theta, g_sign, chol, std_normal, x_ref, q_cost, r_cost, rate_cost, envelope,
     u_out, z_out, reward_out, status_out, x_next,
 ):  # fmt: skip
     _step_rows(
         0, x.shape[0], x, actions, limits, dt, theta, g_sign, chol, std_normal, x_ref, q_cost, r_cost,
-        envelope, u_out, z_out, reward_out, status_out, x_next,
+        rate_cost, envelope, u_out, z_out, reward_out, status_out, x_next,
     )  # fmt: skip
 
 
 @numba.njit(cache=True, parallel=True)
 def _batch_step_parallel(
-    x, actions, limits, dt, theta, g_sign, chol, std_normal, x_ref, q_cost, r_cost, envelope,
+    x, actions, limits, dt, theta, g_sign, chol, std_normal, x_ref, q_cost, r_cost, rate_cost, envelope,
     u_out, z_out, reward_out, status_out, x_next, n_blocks,
 ):  # fmt: skip
     # The rows are independent: one contiguous block of rows per thread.
@@ -117,7 +119,7 @@ def _batch_step_parallel(
     for b in numba.prange(n_blocks):
         _step_rows(
             b * n // n_blocks, (b + 1) * n // n_blocks, x, actions, limits, dt, theta, g_sign, chol, std_normal,
-            x_ref, q_cost, r_cost, envelope, u_out, z_out, reward_out, status_out, x_next,
+            x_ref, q_cost, r_cost, rate_cost, envelope, u_out, z_out, reward_out, status_out, x_next,
         )  # fmt: skip
 
 
@@ -236,6 +238,7 @@ def batch_step(
     x_ref: np.ndarray,
     q_cost: np.ndarray,
     r_cost: np.ndarray,
+    rate_cost: np.ndarray,
     envelope: np.ndarray,
     u_out: np.ndarray,
     z_out: np.ndarray,
@@ -266,12 +269,14 @@ def batch_step(
         Standard normal draws for the measurement noise at ``t + dt``.
     x_ref : array (n, 4)
         Reference at ``t`` (the cost uses the pre-step state, as Gymnasium's classic envs do).
-    q_cost, r_cost : arrays (4,), (2,)
-        Weights of the tracking cost (per rad^2) and of the normalised action.
+    q_cost, r_cost, rate_cost : arrays (4,), (2,), (2,)
+        Weights of the tracking cost (per rad^2), of the normalised action and of its change
+        since the previous step (read from ``u_out`` before it is overwritten).
     envelope : array (4,)
         Safe envelope, |x_i| <= envelope_i.
     u_out, z_out, reward_out, status_out, work
-        Outputs: applied input (deg), measurement, reward, status (``STATUS_*``); scratch (n, 4).
+        Outputs: applied input (deg; holds the previous step's on entry, zeros after a reset),
+        measurement, reward, status (``STATUS_*``); scratch (n, 4).
     parallel : bool, optional
         Split the rows over numba's threads; default: from :data:`PARALLEL_MIN_ROWS` rows on (see
         :class:`KernelChooser`). The numbers are the same either way.
@@ -281,12 +286,12 @@ def batch_step(
     n_threads = numba.get_num_threads() if parallel else 1
     if n_threads > 1:
         _batch_step_parallel(
-            x, actions, limits, dt, theta, g_sign, chol, std_normal, x_ref, q_cost, r_cost, envelope,
+            x, actions, limits, dt, theta, g_sign, chol, std_normal, x_ref, q_cost, r_cost, rate_cost, envelope,
             u_out, z_out, reward_out, status_out, work, n_threads,
         )  # fmt: skip
     else:
         _batch_step(
-            x, actions, limits, dt, theta, g_sign, chol, std_normal, x_ref, q_cost, r_cost, envelope,
+            x, actions, limits, dt, theta, g_sign, chol, std_normal, x_ref, q_cost, r_cost, rate_cost, envelope,
             u_out, z_out, reward_out, status_out, work,
         )  # fmt: skip
 

@@ -193,8 +193,8 @@ class F16LateralVectorEnv(VectorEnv):
         batch_step(
             self._x, actions, limits=cfg.action_limits, dt=cfg.dt, theta=self.theta_rows, g_sign=cfg.g_sign,
             chol=cfg.noise_chol, std_normal=std_normal, x_ref=self._x_ref, q_cost=cfg.state_cost,
-            r_cost=cfg.action_cost, envelope=cfg.envelope, u_out=self._u, z_out=self._z, reward_out=self._reward,
-            status_out=self._status, work=self._work, parallel=parallel,
+            r_cost=cfg.action_cost, rate_cost=cfg.action_rate_cost, envelope=cfg.envelope, u_out=self._u, z_out=self._z,
+            reward_out=self._reward, status_out=self._status, work=self._work, parallel=parallel,
         )  # fmt: skip
         self._steps += 1
         terminated = self._status != STATUS_OK

@@ -249,3 +249,24 @@ def test_reference_tabulated_at_reset_is_the_same():
         infos = [env.step(action.astype(np.float32))[4] for env in envs]
         np.testing.assert_array_equal(infos[0]["reference"], infos[1]["reference"])
     assert infos[0]["time"] == pytest.approx(25.0)
+
+
+def test_action_rate_cost_charges_the_change_of_the_clipped_action():
+    """c_k gains W |a_k - a_{k-1}|^2 (clipped, normalised; a_{-1} = 0 after a reset); W = 0 is the old reward."""
+    actions = [np.array([0.5, -0.2]), np.array([0.5, -0.2]), np.array([-2.0, 0.3]), np.array([0.1, 0.3])]
+    plain, rated = make(noise_cov=0.0), make(noise_cov=0.0, action_rate_cost=[2.0, 0.5])
+    default = make(noise_cov=0.0, action_rate_cost=0.0)
+    for env in (plain, rated, default):
+        env.reset(seed=4)
+    previous = np.zeros(2)
+    for a in actions:
+        r_plain, r_rated, r_default = (env.step(a)[1] for env in (plain, rated, default))
+        change = np.clip(a, -1, 1) - previous
+        assert r_rated == pytest.approx(r_plain * np.exp(-(2.0 * change[0] ** 2 + 0.5 * change[1] ** 2)), rel=1e-12)
+        assert r_default == r_plain  # bit for bit
+        previous = np.clip(a, -1, 1)
+    rated.reset(seed=4)  # the previous action restarts at zero
+    plain.reset(seed=4)
+    assert rated.step(actions[0])[1] == pytest.approx(plain.step(actions[0])[1] * np.exp(-(2.0 * 0.25 + 0.5 * 0.04)), rel=1e-12)
+    with pytest.raises(ValueError, match="`action_rate_cost`"):
+        make(action_rate_cost=[-1.0, 0.0])

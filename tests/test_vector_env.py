@@ -35,6 +35,27 @@ def test_batched_equals_looped_single_envs():
             np.testing.assert_array_equal(o, obs[i])
 
 
+def test_action_rate_cost_per_row_restarts_at_an_autoreset():
+    # Each row charges the change from its own previous clipped action, which an autoreset zeroes
+    # (as a single env's reset does); the dynamics do not depend on the weight.
+    kwargs = dict(noise_cov=0.0, max_episode_steps=3)
+    rated, plain = F16LateralVectorEnv(2, action_rate_cost=[1.5, 0.5], **kwargs), F16LateralVectorEnv(2, **kwargs)
+    for env in (rated, plain):
+        env.reset(seed=0)
+    rng = np.random.default_rng(5)
+    previous = np.zeros((2, 2))
+    for k in range(7):  # steps 1-3, the reset step 4, steps 5-7
+        actions = rng.uniform(-1.5, 1.5, size=(2, 2))
+        r_rated, r_plain = rated.step(actions)[1], plain.step(actions)[1]
+        if k == 3:  # NEXT_STEP's reset step: no transition, reward 0; the previous action is zero again
+            np.testing.assert_array_equal(r_rated, 0.0)
+            previous[:] = 0.0
+            continue
+        change = np.clip(actions, -1, 1) - previous
+        np.testing.assert_allclose(r_rated, r_plain * np.exp(-(change**2 @ [1.5, 0.5])), rtol=1e-12)
+        previous = np.clip(actions, -1, 1)
+
+
 def test_next_step_autoreset_and_truncation():
     vec = F16LateralVectorEnv(2, max_episode_steps=3)
     vec.reset(seed=0)
