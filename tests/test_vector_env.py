@@ -125,17 +125,18 @@ def test_parallel_kernel_equals_the_serial_one():
     from f16_env.config import make_config
 
     n = 3 * simulation.PARALLEL_MIN_ROWS + 1
-    cfg = make_config()
+    cfg = make_config(action_rate_cost=0.7)  # every term of the reward in play
     rng = np.random.default_rng(0)
     x0, actions, noise, x_ref = rng.normal(size=(n, 4)) * 0.1, rng.uniform(-1, 1, (n, 2)), rng.normal(size=(n, 4)), rng.normal(size=(n, 4)) * 0.1
     outputs = []
     for kernel in (simulation.batch_step, simulation._batch_step):
-        x, u, z, reward, status = x0.copy(), np.zeros((n, 2)), np.zeros((n, 4)), np.zeros(n), np.zeros(n, dtype=np.int64)
+        x, z, reward, status = x0.copy(), np.zeros((n, 4)), np.zeros(n), np.zeros(n, dtype=np.int64)
+        u = np.full((n, 2), 5.0)  # the previous step's deflection, deg
         args = (x, actions, cfg.action_limits, cfg.dt, cfg.theta_rows, cfg.g_sign, cfg.noise_chol, noise, x_ref,
-                cfg.state_cost, cfg.action_cost, cfg.envelope, u, z, reward, status, np.zeros((n, 4)))  # fmt: skip
+                cfg.state_cost, cfg.action_cost, cfg.action_rate_cost, cfg.envelope, u, z, reward, status, np.zeros((n, 4)))  # fmt: skip
         if kernel is simulation.batch_step:
-            names = ("limits", "dt", "theta", "g_sign", "chol", "std_normal", "x_ref", "q_cost", "r_cost", "envelope",
-                     "u_out", "z_out", "reward_out", "status_out", "work")  # fmt: skip
+            names = ("limits", "dt", "theta", "g_sign", "chol", "std_normal", "x_ref", "q_cost", "r_cost", "rate_cost",
+                     "envelope", "u_out", "z_out", "reward_out", "status_out", "work")  # fmt: skip
             kernel(x, actions, **dict(zip(names, args[2:])))
         else:
             kernel(*args)
