@@ -35,7 +35,17 @@ __all__ = ["check_matrix", "effective_input_matrix", "lqr_gain", "reward_optimal
 
 
 def check_matrix(name: str, value: Any, shape: tuple[int, int]) -> np.ndarray:
-    """``value`` as a finite float array of ``shape``; raises ``ValueError`` naming ``name`` otherwise."""
+    """``value`` as a finite float array of ``shape``; raises ``ValueError`` naming ``name`` otherwise.
+
+    Parameters
+    ----------
+    name : str
+        The argument's name, for the message.
+    value : array_like
+        The matrix.
+    shape : tuple of int
+        Its required shape.
+    """
     arr = np.array(value, dtype=float, ndmin=2)
     if arr.shape != shape:
         raise ValueError(f"`{name}` must have shape {shape}, got {arr.shape}")
