@@ -20,8 +20,9 @@ from typing import Any, Sequence
 
 __all__ = ["main", "train_main", "evaluate_main"]
 
-_SUMMARY_KEYS = ("mean_return", "std_return", "roll_rmse", "roll_rmse_settled", "roll_offset_settled", "roll_jitter_settled", "surface_rate_rms_deg",
-                 "saturation_fraction", "terminated_fraction", "attenuation", "within_3crb")  # fmt: skip
+_SUMMARY_KEYS = ("mean_return", "std_return", "roll_rmse", "roll_rmse_settled", "roll_offset_settled",
+                 "roll_jitter_settled", "surface_rate_rms_deg", "saturation_fraction", "terminated_fraction",
+                 "attenuation", "within_3crb")  # fmt: skip
 
 
 def _print_summary(label: str, summary: dict[str, Any]) -> None:

@@ -542,8 +542,7 @@ def train_agent(
     run, algo_kwargs = _split_hyperparams(hp)
     n_envs = int(n_envs or run.get("n_envs", 1))
     total = int(timesteps or run["n_timesteps"])
-    overrides = dict(env_kwargs or {})
-    env_kwargs = {**(run.get("env_kwargs") or {}), **overrides}
+    env_kwargs = {**(run.get("env_kwargs") or {}), **(env_kwargs or {})}
     if noise is not None:
         env_kwargs["noise_cov"] = float(noise)
     eval_env_kwargs = {k: v for k, v in env_kwargs.items() if k != "max_episode_steps"}

@@ -28,7 +28,7 @@ import numpy as np
 import numpy.typing as npt
 from scipy.linalg import solve_continuous_are
 
-from f16_env.config import DEFAULT_ACTION_COST, DEFAULT_STATE_COST
+from f16_env.config import DEFAULT_ACTION_COST, DEFAULT_STATE_COST, make_config
 from f16_env.model import ACTION_LIMITS_DEG, B_MATRIX, G_SIGN_DEFAULT, N_INPUT, N_STATE, THETA_TRUE, check_g_sign
 
 __all__ = ["check_matrix", "effective_input_matrix", "lqr_gain", "reward_optimal_hold", "state_feedback_action"]
@@ -138,9 +138,10 @@ def reward_optimal_hold(
     Minimises the per-step cost of the reward ``exp(-cost)``, ``(x - x_d)^T diag(state_cost)
     (x - x_d) + action_cost |a|^2`` with ``x_d = (0, roll_reference, 0, 0)``, over the steady
     states ``f(x, a) = 0`` of the true dynamics (a normalised action ``a`` in [-1, 1]): the best
-    a settled controller can do for that reward. Holding a bank needs some yaw rate and surface,
-    so the optimum may trade roll error against them; where it does not, a steady roll offset of
-    a learned policy is its own, not the reward's.
+    a settled controller can do for that reward (``action_rate_cost`` plays no part: a steady
+    state does not move its surfaces). Holding a bank needs some yaw rate and surface, so the
+    optimum may trade roll error against them; where it does not, a steady roll offset of a
+    learned policy is its own, not the reward's.
 
     Parameters
     ----------
@@ -157,7 +158,8 @@ def reward_optimal_hold(
     Raises
     ------
     ValueError
-        If ``roll_reference`` is not finite, or no steady state is found.
+        If ``roll_reference`` is not finite, an env argument is invalid (as the env says), or no
+        steady state is found.
     """
     from scipy.optimize import minimize
 
@@ -165,17 +167,16 @@ def reward_optimal_hold(
 
     if not np.isfinite(roll_reference):
         raise ValueError(f"`roll_reference` must be finite, got {roll_reference!r}")
-    q = np.broadcast_to(np.asarray(state_cost, dtype=float), (N_STATE,))
-    r = np.broadcast_to(np.asarray(action_cost, dtype=float), (N_INPUT,))
-    limits = np.asarray(action_limits, dtype=float)
-    th = np.asarray(theta, dtype=float)
+    # The env's own validation and broadcasting of its arguments.
+    cfg = make_config(state_cost=state_cost, action_cost=action_cost, theta=theta, g_sign=g_sign, action_limits=action_limits)
+    q, r, limits, th, g = cfg.state_cost, cfg.action_cost, cfg.action_limits, cfg.theta, cfg.g_sign
     x_d = np.array([0.0, float(roll_reference), 0.0, 0.0])
 
     def cost(v: np.ndarray) -> float:
         return float(q @ (v[:N_STATE] - x_d) ** 2 + r @ v[N_STATE:] ** 2)
 
     def steady(v: np.ndarray) -> np.ndarray:
-        return state_derivative(v[None, :N_STATE], (v[N_STATE:] * limits)[None], th, g_sign)[0]
+        return state_derivative(v[None, :N_STATE], (v[N_STATE:] * limits)[None], th, g)[0]
 
     res = minimize(cost, np.r_[x_d, 0.0, 0.0], method="SLSQP", constraints=[{"type": "eq", "fun": steady}],
                    bounds=[(None, None)] * N_STATE + [(-1.0, 1.0)] * N_INPUT, options={"maxiter": 500, "ftol": 1e-14})  # fmt: skip

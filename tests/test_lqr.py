@@ -96,3 +96,5 @@ def test_reward_optimal_hold_is_a_steady_state_that_trades_only_when_told():
     assert abs(costly_rates["state"][3]) < abs(x[3]) and abs(costly_rates["state"][1] - 1.0) > 10 * abs(x[1] - 1.0)
     with pytest.raises(ValueError, match="`roll_reference`"):
         reward_optimal_hold(float("nan"))
+    with pytest.raises(ValueError, match="`state_cost`"):  # the env's own check of its arguments
+        reward_optimal_hold(1.0, state_cost=(-1, 1, 1, 1))
