@@ -32,15 +32,12 @@ def _print_summary(label: str, summary: dict[str, Any]) -> None:
 
 def _hyperparams(items: Sequence[str], *, flag: str = "--hyperparams") -> dict[str, Any]:
     """``key:value`` pairs as rl-zoo3's ``--hyperparams`` and ``--env-kwargs`` (values parsed as YAML)."""
-    import yaml
+    from agents.training import parse_key_values
 
-    out = {}
-    for item in items:
-        key, sep, value = item.partition(":")
-        if not sep or not key:
-            raise SystemExit(f"{flag} entries must be key:value, got {item!r}")
-        out[key] = yaml.safe_load(value)
-    return out
+    try:
+        return parse_key_values(items, flag=flag)
+    except ValueError as err:
+        raise SystemExit(str(err)) from None
 
 
 def train_main(argv: Sequence[str] | None = None) -> int:

@@ -34,7 +34,7 @@ import shutil
 import time
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any, Callable, Final
+from typing import Any, Callable, Final, Sequence
 
 import gymnasium as gym
 import numpy as np
@@ -49,6 +49,7 @@ __all__ = [
     "TRAIN_EPISODE_STEPS",
     "Algo",
     "load_hyperparams",
+    "parse_key_values",
     "train_agent",
     "read_monitor",
     "plot_learning_curve",
@@ -134,6 +135,35 @@ def load_hyperparams(algo: str, source: str, *, path: str | Path | None = None) 
     if key not in table:
         raise ValueError(f"`path` {str(path)!r} has no entry for {key!r} (entries: {sorted(table)})")
     return dict(table[key])
+
+
+def parse_key_values(items: Sequence[str], *, flag: str = "--hyperparams") -> dict[str, Any]:
+    """``key:value`` pairs as rl-zoo3's ``--hyperparams`` and ``--env-kwargs`` take them.
+
+    Parameters
+    ----------
+    items : sequence of str
+        Entries ``"key:value"``; each value is parsed as YAML (``"state_cost:[10, 10, 1, 1]"``,
+        ``"action_rate_cost:0.1"``).
+    flag : str
+        The command-line flag, named in the error.
+
+    Returns
+    -------
+    dict
+
+    Raises
+    ------
+    ValueError
+        On an entry without ``:`` or without a key.
+    """
+    out = {}
+    for item in items:
+        key, sep, value = item.partition(":")
+        if not sep or not key:
+            raise ValueError(f"{flag} entries must be key:value, got {item!r}")
+        out[key] = yaml.safe_load(value)
+    return out
 
 
 def _schedule(value: Any) -> Any:

@@ -18,6 +18,10 @@ Usage::
 
     f16-cloe rl-study --budget smoke --out results/rl_study_smoke    # CI, under 2 minutes
     f16-cloe rl-study --budget full --out results/rl_study --workers 2
+    f16-cloe rl-study --budget full --env-kwargs action_rate_cost:0.1 --out results/rl_rate   # another reward
+
+``--env-kwargs`` (rl-zoo3's flag) sets env arguments for every run, trained agents and the LQR
+alike, training and evaluation; a study folder holds one set (``study.json``).
 
 Interquartile means and their percentile-bootstrap intervals are computed here (the method of
 rliable, Agarwal et al. 2021: scipy's 25 % trimmed mean over runs, resampled over runs); the
@@ -42,7 +46,7 @@ import numpy as np
 
 from benchmarks.task_pool import SINGLE_THREAD_ENV, check_pool_arguments, run_tasks
 
-__all__ = ["RunSpec", "BUDGETS", "plan", "run_task", "iqm", "bootstrap_ci", "summarise_runs", "main"]
+__all__ = ["RunSpec", "BUDGETS", "plan", "run_task", "check_env_kwargs", "iqm", "bootstrap_ci", "summarise_runs", "main"]
 
 COLUMNS: Final = (
     "algo", "obs", "noise", "seed", "timesteps", "wall_s", "mean_return", "std_return", "roll_rmse",
@@ -113,7 +117,9 @@ SWEEP_NOISE: Final = (0.01, 0.5)
 NOISE: Final = 0.1
 
 
-def plan(budget: str, *, main_seeds: int | None = None, only: Sequence[str] = ()) -> list[RunSpec]:
+def plan(
+    budget: str, *, main_seeds: int | None = None, only: Sequence[str] = (), noise: Sequence[float] = (),
+) -> list[RunSpec]:
     """Every run of the study at ``budget``, the LQR references first (they take seconds).
 
     Parameters
@@ -127,6 +133,8 @@ def plan(budget: str, *, main_seeds: int | None = None, only: Sequence[str] = ()
     only : sequence of str
         Keep only these agents, each ``"ALGO:OBS"`` (e.g. ``"ppo:cloe"``, ``"recurrent_ppo:raw"``);
         empty: every run.
+    noise : sequence of float
+        Keep only the runs at these noise levels (e.g. ``[0.1]``: no noise sweep); empty: all.
 
     Returns
     -------
@@ -136,7 +144,7 @@ def plan(budget: str, *, main_seeds: int | None = None, only: Sequence[str] = ()
     ------
     ValueError
         If ``budget`` is not a key of :data:`BUDGETS`, ``main_seeds`` is not a positive integer,
-        or an entry of ``only`` names no run of the plan.
+        or an entry of ``only`` or ``noise`` names no run of the plan.
     """
     if budget not in BUDGETS:
         raise ValueError(f"`budget` must be one of {list(BUDGETS)}, got {budget!r}")
@@ -159,6 +167,12 @@ def plan(budget: str, *, main_seeds: int | None = None, only: Sequence[str] = ()
         if unknown:
             raise ValueError(f"`only` entries {unknown} name no run; the plan has {sorted(agents)}")
         runs = [r for r in runs if f"{r.algo}:{r.obs}" in keep]
+    if len(noise):
+        levels = {float(r) for r in noise}
+        unknown = sorted(levels - {r.noise for r in runs})
+        if unknown:
+            raise ValueError(f"`noise` levels {unknown} name no run; the plan has {sorted({r.noise for r in runs})}")
+        runs = [r for r in runs if r.noise in levels]
     return runs
 
 
@@ -173,13 +187,13 @@ def _single_threaded() -> None:
         pass
 
 
-def _worker_task(task: tuple[RunSpec, str, str, bool]) -> tuple[dict[str, Any] | None, str | None]:
+def _worker_task(task: tuple[RunSpec, str, str, bool, dict]) -> tuple[dict[str, Any] | None, str | None]:
     """:func:`run_task` in a spawned worker; returns ``(row, None)``, or ``(None, error)`` so that one
     failed run does not stop the others (``run_tasks`` would re-raise it and drop the queue)."""
-    spec, out, budget, reevaluate = task
+    spec, out, budget, reevaluate, env_kwargs = task
     _single_threaded()
     try:
-        return run_task(spec, out, budget, reevaluate), None
+        return run_task(spec, out, budget, reevaluate, env_kwargs=env_kwargs), None
     except Exception as err:  # reported and logged by run_study; a re-run retries it
         return None, f"{spec.key}: {type(err).__name__}: {err}"
 
@@ -195,7 +209,9 @@ def _row(spec: RunSpec, metrics: dict[str, Any]) -> dict[str, Any]:
     return row
 
 
-def run_task(spec: RunSpec, out: str, budget: str, reevaluate: bool = False) -> dict[str, Any]:
+def run_task(
+    spec: RunSpec, out: str, budget: str, reevaluate: bool = False, *, env_kwargs: dict[str, Any] | None = None,
+) -> dict[str, Any]:
     """Run one task (train and evaluate, or fly the LQR) and return its ``results.csv`` row.
 
     Parameters
@@ -209,12 +225,16 @@ def run_task(spec: RunSpec, out: str, budget: str, reevaluate: bool = False) -> 
     reevaluate : bool
         Score a finished trained run again from its saved model (the evaluation changed), without
         training.
+    env_kwargs : dict, optional
+        Env arguments of the run (:func:`check_env_kwargs`), for training and evaluation; the
+        run's noise level is ``spec.noise``.
 
     Returns
     -------
     dict
     """
     b = BUDGETS[budget]
+    env_kwargs = dict(env_kwargs or {})
     if spec.algo == "lqr":
         from agents.evaluation import EVAL_SEED_BASE, evaluate_policy
         from agents.lqr import LQRPolicy
@@ -222,7 +242,7 @@ def run_task(spec: RunSpec, out: str, budget: str, reevaluate: bool = False) -> 
         start = time.perf_counter()
         seeds = [EVAL_SEED_BASE + k for k in range(b.eval_episodes)]
         res = evaluate_policy(LQRPolicy(), source=spec.obs, seeds=seeds, seconds=b.eval_seconds,
-                              env_kwargs={"noise_cov": spec.noise})  # fmt: skip
+                              env_kwargs={**_evaluation_kwargs(env_kwargs), "noise_cov": spec.noise})  # fmt: skip
         return _row(spec, {**res["summary"], "wall_s": round(time.perf_counter() - start, 1)})
     from agents.training import score_run, train_agent
 
@@ -233,10 +253,46 @@ def run_task(spec: RunSpec, out: str, budget: str, reevaluate: bool = False) -> 
                                     episodes=b.eval_episodes, seconds=b.eval_seconds))  # fmt: skip
     metrics = train_agent(
         algo=spec.algo, source=spec.obs, out=Path(out) / "runs" / spec.key, timesteps=spec.timesteps,
-        seed=spec.seed, noise=spec.noise, resume=True, hyperparams=b.hyperparams, eval_episodes=b.eval_episodes,
-        eval_seconds=b.eval_seconds,
+        seed=spec.seed, noise=spec.noise, resume=True, hyperparams=b.hyperparams, env_kwargs=env_kwargs,
+        eval_episodes=b.eval_episodes, eval_seconds=b.eval_seconds,
     )  # fmt: skip
     return _row(spec, metrics)
+
+
+def check_env_kwargs(env_kwargs: dict[str, Any] | None) -> dict[str, Any]:
+    """The study's env arguments, checked by the env's own validation before any run starts.
+
+    Parameters
+    ----------
+    env_kwargs : dict, optional
+        Arguments of ``gym.make("F16Lateral-v0", ...)`` for every run (e.g.
+        ``{"action_rate_cost": 0.1}``); ``max_episode_steps`` sets the training episodes only.
+
+    Returns
+    -------
+    dict
+        A copy, as JSON reads it back (so that ``study.json`` compares equal).
+
+    Raises
+    ------
+    ValueError
+        On ``noise_cov`` (each run's noise is the plan's), or an argument the env rejects (the
+        message names it).
+    """
+    from f16_env.config import make_config
+
+    env_kwargs = json.loads(json.dumps(dict(env_kwargs or {})))
+    if "noise_cov" in env_kwargs:
+        raise ValueError("`env_kwargs` must not set noise_cov: the study sets each run's noise (its plan's R)")
+    try:
+        make_config(**_evaluation_kwargs(env_kwargs))
+    except TypeError as err:  # an unknown argument
+        raise ValueError(f"`env_kwargs`: {err}") from None
+    return env_kwargs
+
+
+def _evaluation_kwargs(env_kwargs: dict[str, Any]) -> dict[str, Any]:
+    return {k: v for k, v in env_kwargs.items() if k != "max_episode_steps"}  # evaluation flies 100 s
 
 
 def read_results(path: Path) -> list[dict[str, Any]]:
@@ -362,15 +418,31 @@ def _fmt(triple: tuple[float, float, float], spec: str) -> str:
     return f"{mid:{spec}} [{lo:{spec}}, {hi:{spec}}]"
 
 
-def report(rows: list[dict[str, Any]], *, budget: str) -> str:
-    """The study's markdown report: a table per noise level, a row per source x algorithm."""
+def report(rows: list[dict[str, Any]], *, budget: str, env_kwargs: dict[str, Any] | None = None) -> str:
+    """The study's markdown report: a table per noise level, a row per source x algorithm.
+
+    Parameters
+    ----------
+    rows : list of dict
+        Rows of ``results.csv`` (:func:`read_results`).
+    budget : str
+        A key of :data:`BUDGETS`.
+    env_kwargs : dict, optional
+        The study's env arguments, named in the header.
+
+    Returns
+    -------
+    str
+    """
     b = BUDGETS[budget]
+    env_line = (f"Env arguments of every run: `{json.dumps(env_kwargs)}` (returns are not comparable with a study "
+                "under other rewards)." if env_kwargs else "The env's default arguments.")  # fmt: skip
     lines = [
         f"# RL study ({budget} budget)", "",
         f"PPO on every observation source, {b.timesteps} steps per run, the seed's LQR as a fixed reference; "
         f"{b.eval_episodes} held-out flights of {b.eval_seconds:g} s per run. Interquartile mean over the training "
         "seeds, with its 95 % percentile-bootstrap interval (resampling runs). Estimator sources are scored warm "
-        "(the training's theta_hat loaded); the `cold` columns start each flight from theta_hat = 0.", "",
+        "(the training's theta_hat loaded); the `cold` columns start each flight from theta_hat = 0. " + env_line, "",
     ]  # fmt: skip
     by_noise: dict[float, list[dict[str, Any]]] = {}
     for entry in summarise_runs(rows):
@@ -466,7 +538,8 @@ def learning_curves(out: Path, rows: list[dict[str, Any]], path: Path, *, n_bins
 
 def run_study(
     *, budget: str, out: str | Path, workers: int = 2, progress: bool = True, reevaluate: Sequence[str] = (),
-    main_seeds: int | None = None, only: Sequence[str] = (),
+    main_seeds: int | None = None, only: Sequence[str] = (), noise: Sequence[float] = (),
+    env_kwargs: dict[str, Any] | None = None,
 ) -> list[dict[str, Any]]:
     """Run (or complete) the study; returns every row of ``results.csv``.
 
@@ -483,25 +556,34 @@ def run_study(
     reevaluate : sequence of str
         Observation sources whose finished trained runs are scored again from their saved
         models (after a change of the evaluation), their rows replaced.
-    main_seeds, only
-        Of :func:`plan`: more seeds for the main agents, or only some agents.
+    main_seeds, only, noise
+        Of :func:`plan`: more seeds for the main agents, only some agents or noise levels.
+    env_kwargs : dict, optional
+        Env arguments of every run (:func:`check_env_kwargs`), recorded in ``study.json``.
 
     Raises
     ------
     ValueError
-        On an unknown budget or a non-positive ``workers``.
+        On an unknown budget, a non-positive ``workers``, bad ``env_kwargs``, or an ``out`` that
+        holds a study of another budget or other env arguments.
     RuntimeError
         After the other runs finished, if any run failed (listed in ``failures.log``).
     """
-    specs = plan(budget, main_seeds=main_seeds, only=only)
+    specs = plan(budget, main_seeds=main_seeds, only=only, noise=noise)
     check_pool_arguments(workers, "local")
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
     results = out / "results.csv"
     meta = out / "study.json"
-    if meta.exists() and json.loads(meta.read_text())["budget"] != budget:
-        raise ValueError(f"`out` {str(out)!r} holds a study of another budget; use another folder")
-    meta.write_text(json.dumps({"budget": budget}))
+    env_kwargs = check_env_kwargs(env_kwargs)
+    if meta.exists():
+        saved = json.loads(meta.read_text())
+        if saved["budget"] != budget:
+            raise ValueError(f"`out` {str(out)!r} holds a study of another budget; use another folder")
+        if saved.get("env_kwargs", {}) != env_kwargs:  # its runs were trained under another reward or env
+            raise ValueError(f"`out` {str(out)!r} holds a study with env_kwargs {saved.get('env_kwargs', {})}, "
+                             f"not {env_kwargs}; use another folder")  # fmt: skip
+    meta.write_text(json.dumps({"budget": budget, "env_kwargs": env_kwargs}))
     rows = read_results(results)
     again = [s for s in specs if s.algo != "lqr" and s.obs in set(reevaluate) and s.key in _done_keys(rows)]
     if again:  # their rows go; the tasks below write the new ones
@@ -521,7 +603,7 @@ def run_study(
     failures = []
     # Every run in a spawned single-threaded worker, even with one worker: a run's numbers must not
     # depend on how many ran beside it (torch's thread count would change them).
-    tasks = [(spec, str(out), budget, spec.key in redo) for spec in todo]
+    tasks = [(spec, str(out), budget, spec.key in redo, env_kwargs) for spec in todo]
     for _, (row, error) in run_tasks(_worker_task, tasks, workers=workers, in_process=False):
         if error is None:
             _append(results, row)  # written as it arrives: an interruption loses no run
@@ -534,7 +616,7 @@ def run_study(
     if bar is not None:
         bar.close()
     rows = read_results(results)
-    (out / "report.md").write_text(report(rows, budget=budget))
+    (out / "report.md").write_text(report(rows, budget=budget, env_kwargs=env_kwargs))
     learning_curves(out, rows, out / "learning_curves.png")
     if failures:
         raise RuntimeError(f"{len(failures)} run(s) failed (see {out / 'failures.log'}; a re-run retries them): "
@@ -566,11 +648,19 @@ def main(argv: Sequence[str] | None = None) -> int:
                    help="training seeds of the main agents (default: the budget's); a larger N extends a finished study")
     p.add_argument("--only", nargs="*", default=[], metavar="ALGO:OBS",
                    help="only these agents, e.g. ppo:cloe recurrent_ppo:raw")
+    p.add_argument("--noise", nargs="*", type=float, default=[], metavar="R",
+                   help="only the runs at these noise levels, e.g. 0.1 (no noise sweep)")
+    p.add_argument("--env-kwargs", nargs="*", default=[], metavar="KEY:VALUE",
+                   help="env arguments of every run, e.g. action_rate_cost:0.1 (values parsed as YAML)")
     args = p.parse_args(argv)
     out = args.out or f"results/rl_study_{args.budget}"
     try:
+        from agents.training import parse_key_values
+
+        env_kwargs = parse_key_values(args.env_kwargs, flag="--env-kwargs")
         rows = run_study(budget=args.budget, out=out, workers=args.workers, progress=not args.no_progress,
-                         reevaluate=args.reevaluate, main_seeds=args.seeds, only=args.only)  # fmt: skip
+                         reevaluate=args.reevaluate, main_seeds=args.seeds, only=args.only,
+                         noise=args.noise, env_kwargs=env_kwargs)  # fmt: skip
     except ValueError as err:
         print(f"f16-cloe rl-study: {err}", file=sys.stderr)
         return 2

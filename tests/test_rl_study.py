@@ -93,3 +93,32 @@ def test_smoke_study_writes_its_outputs_and_resumes(tmp_path):
         run_study(budget="full", out=tmp_path, workers=1, progress=False)
     with pytest.raises(ValueError, match="`workers`"):
         run_study(budget="smoke", out=tmp_path, workers=0)
+
+
+def test_plan_keeps_only_some_noise_levels():
+    some = plan("full", only=["ppo:cloe", "lqr:cloe"], noise=[0.1])
+    assert {r.noise for r in some} == {0.1} and {(r.algo, r.obs) for r in some} == {("ppo", "cloe"), ("lqr", "cloe")}
+    assert sum(r.algo == "ppo" for r in some) == 5  # the sweep's runs at 0.01 and 0.5 are gone
+    with pytest.raises(ValueError, match=r"`noise` levels \[0.2\] name no run"):
+        plan("full", noise=[0.2])
+
+
+def test_study_env_kwargs_reach_every_run_and_pin_the_folder(tmp_path):
+    """A study under another reward: the LQR's return changes, the folder remembers the arguments."""
+    from benchmarks.rl_study import check_env_kwargs, main
+
+    only = dict(only=["lqr:oracle"], noise=[0.1], workers=1, progress=False)
+    [plain] = run_study(budget="smoke", out=tmp_path / "plain", **only)
+    [rated] = run_study(budget="smoke", out=tmp_path / "rated", env_kwargs={"action_rate_cost": 5.0}, **only)
+    assert rated["mean_return"] < plain["mean_return"]  # the LQR moves its surfaces: the rate is charged
+    assert rated["roll_rmse"] == plain["roll_rmse"]  # the same flight, only its reward differs
+    assert '"action_rate_cost": 5.0' in (tmp_path / "rated" / "report.md").read_text()
+    with pytest.raises(ValueError, match="holds a study with env_kwargs"):
+        run_study(budget="smoke", out=tmp_path / "rated", **only)
+    with pytest.raises(ValueError, match="must not set noise_cov"):
+        check_env_kwargs({"noise_cov": 0.5})
+    with pytest.raises(ValueError, match="`action_rate_cost` must be"):
+        check_env_kwargs({"action_rate_cost": -1.0})
+    with pytest.raises(ValueError, match="unexpected keyword argument 'bogus'"):
+        check_env_kwargs({"bogus": 1})
+    assert main(["--budget", "smoke", "--out", str(tmp_path / "bad"), "--env-kwargs", "action_rate_cost"]) == 2
