@@ -297,7 +297,7 @@ class CLOEEstimator:
         # rows over the cores: fixed, or chosen step by step by measured time (large batches only)
         self.parallel = parallel if parallel is None else bool(parallel)
         self._chooser = KernelChooser() if parallel is None and self.n_batch >= PARALLEL_MIN_ROWS else None
-        self._fused = FUSED_STEPS.get((basis.name, law))  # stages 2 and 3 in one call (serial)
+        self._fused = FUSED_STEPS.get((basis.name, law))  # stages 2 and 3 in one call
         self.reset_theta()
 
     # ------------------------------------------------------------------ settings
@@ -503,8 +503,9 @@ class CLOEEstimator:
         if self._source.kernel is not None:
             s = self._s
             self._source.kernel(config, state, u, s)
-        if self._fused is not None and not parallel:
-            self._fused(config, state, s, self._source.follows_model, self.reset_times, z_next, tau_measurement, x_d, tau_input, adapt)
+        if self._fused is not None:
+            fused = self._fused.parallel if parallel else self._fused.serial
+            fused(config, state, s, self._source.follows_model, self.reset_times, z_next, tau_measurement, x_d, tau_input, adapt)
             return
         if self._law.regressor == "sensitivity":  # y^-_{k+1}, Phi, M, G
             prediction = self._basis_kernels.prediction_parallel if parallel else self._basis_kernels.prediction

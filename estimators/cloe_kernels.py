@@ -48,7 +48,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
-from typing import Callable, Final
+from typing import Callable, Final, NamedTuple
 
 import numba
 import numpy as np
@@ -74,6 +74,8 @@ __all__ = [
     "LAWS",
     "register_law",
     "FUSED_STEPS",
+    "FusedStep",
+    "physical_rpem_row",
     "filter_law_rows",
     "no_end_of_step",
 ]
@@ -625,21 +627,58 @@ def rpem_step_parallel(config, state, reset_times, z_next, tau_measurement_next,
 
 
 # ---- stages 2 and 3 in one call, for the configuration most steps run ----------------------
+@numba.njit(cache=True, inline="always")
+def physical_rpem_row(config, row, s, follows_model, reset_times, z_next, tau_measurement_next, x_d_next, tau_input_next, adapt):
+    """Stages 2 and 3 of one row, physical basis and ``"rpem"`` law (cases A and E): the RK4
+    prediction with its sensitivities (:func:`prediction_row`), then :func:`rpem_row`."""
+    prediction_row(physical_regressor_row, physical_model_rhs, physical_model_jacobian, config, row, s, follows_model)
+    rpem_row(config, row, reset_times, z_next, tau_measurement_next, x_d_next, tau_input_next, adapt)
+
+
 @numba.njit(cache=True)
 def physical_rpem_step(config, state, s, follows_model, reset_times, z_next, tau_measurement_next, x_d_next, tau_input_next, adapt):
-    """:func:`physical_prediction` then :func:`rpem_step` (cases A and E with the default law) in
-    one compiled call: a call from Python costs about as much as a row's arithmetic, and a
-    single env pays it every step (:data:`FUSED_STEPS`)."""
+    """:func:`physical_rpem_row` for every row, one after the other: stages 2 and 3 in one
+    compiled call (a call from Python costs about as much as a row's arithmetic, and a single env
+    pays it every step)."""
     cfg = config[0]
     for i in range(state.shape[0]):
-        row = state[i]
-        prediction_row(physical_regressor_row, physical_model_rhs, physical_model_jacobian, cfg, row, s[i], follows_model)
-        rpem_row(cfg, row, reset_times, z_next[i], tau_measurement_next[i], x_d_next[i], tau_input_next[i], adapt)
+        physical_rpem_row(cfg, state[i], s[i], follows_model, reset_times, z_next[i], tau_measurement_next[i], x_d_next[i], tau_input_next[i], adapt)
 
 
-# (basis, law) -> the two stages fused; the estimator uses it for small batches. A pair without
-# an entry runs its stages one call each: the same numbers.
-FUSED_STEPS: Final = {("physical", "rpem"): physical_rpem_step}
+@numba.njit(cache=True)
+def _physical_rpem_row_of(config, state, i, s, follows_model, reset_times, z_next, tau_measurement_next, x_d_next, tau_input_next, adapt):
+    physical_rpem_row(config[0], state[i], s[i], follows_model, reset_times, z_next[i], tau_measurement_next[i], x_d_next[i], tau_input_next[i], adapt)
+
+
+@numba.njit(cache=True, parallel=True)
+def physical_rpem_step_parallel(config, state, s, follows_model, reset_times, z_next, tau_measurement_next, x_d_next, tau_input_next, adapt):
+    """:func:`physical_rpem_step` with the rows spread over the cores (``prange``). Each row's
+    record (22 KB) is read once a step, stage 3 while stage 2 left it in cache: at thousands of
+    rows the state is far larger than the caches, and two passes over it cost a second trip to
+    memory."""
+    for i in numba.prange(state.shape[0]):  # rows by index: a parfor cannot hand a record to its workers
+        _physical_rpem_row_of(config, state, i, s, follows_model, reset_times, z_next, tau_measurement_next, x_d_next, tau_input_next, adapt)
+
+
+class FusedStep(NamedTuple):
+    """Stages 2 and 3 of a (basis, law) pair in one kernel.
+
+    Parameters
+    ----------
+    serial : numba function
+        ``(config, state, s, follows_model, reset_times, z_next, tau_measurement_next, x_d_next,
+        tau_input_next, adapt) -> None``: the rows one after the other.
+    parallel : numba function
+        The same with the rows spread over the cores (``prange``).
+    """
+
+    serial: Callable
+    parallel: Callable
+
+
+# (basis, law) -> the two stages fused (the same numbers as one call each). A pair without an
+# entry runs its stages one call each.
+FUSED_STEPS: Final = {("physical", "rpem"): FusedStep(physical_rpem_step, physical_rpem_step_parallel)}
 
 
 @dataclass(frozen=True)

@@ -162,6 +162,12 @@ class EstimatorVectorWrapper(VectorWrapper, gym.utils.RecordConstructorArgs):
         """Absorb one env step in every row but ``skip`` (whose estimator state stays as it was)."""
         raise NotImplementedError
 
+    def _update_and_observe(self, info: dict, skip: Mask | None, obs: np.ndarray) -> None:
+        """:meth:`_update_rows`, then every row's observation (:meth:`_observe`); a subclass may
+        do both in one pass over its rows."""
+        self._update_rows(info, skip)
+        self._observe(info, self._all, obs)
+
     def _outputs(self) -> tuple[Array, Array]:
         """``x_hat`` (N, 4) and ``theta_hat`` (N, p) (p may be 0)."""
         raise NotImplementedError
@@ -223,8 +229,7 @@ class EstimatorVectorWrapper(VectorWrapper, gym.utils.RecordConstructorArgs):
         if self.autoreset_mode == AutoresetMode.SAME_STEP and "final_info" in info:
             ended = np.asarray(info["_final_obs"], dtype=bool)
             final = info["final_info"]
-            self._update_rows(final, None)  # the ended rows' last step is a real transition
-            self._observe(final, self._all, obs)
+            self._update_and_observe(final, None, obs)  # the ended rows' last step is a real transition
             self._publish(final, ended)
             final_obs = np.full(self.num_envs, None, dtype=object)
             for i in np.flatnonzero(ended):
@@ -234,12 +239,11 @@ class EstimatorVectorWrapper(VectorWrapper, gym.utils.RecordConstructorArgs):
             self._observe(info, ended, obs)  # the new episodes' first observation
         elif self.autoreset_mode == AutoresetMode.NEXT_STEP and self._autoreset.any():
             restart = self._autoreset  # their transition is the dummy autoreset step: restart, no update
-            self._update_rows(info, restart)
+            self._update_and_observe(info, restart, obs)
             self._reset_rows(info, restart, reset_parameters=False)
-            self._observe(info, self._all, obs)
+            self._observe(info, restart, obs)  # their new episodes' first observation
         else:
-            self._update_rows(info, None)
-            self._observe(info, self._all, obs)
+            self._update_and_observe(info, None, obs)
         self._publish(info, self._all)
         if self.autoreset_mode == AutoresetMode.NEXT_STEP:
             self._autoreset = np.asarray(terminated, dtype=bool) | np.asarray(truncated, dtype=bool)

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import os
+import time
 from typing import Any, Final
 
 import numba
@@ -11,12 +12,14 @@ import numpy.typing as npt
 from gymnasium.vector import VectorEnv
 
 from estimators.cases import DEFAULT_LAW, get_case, make_estimator
+from estimators.cloe_kernels import physical_rpem_row, physical_rpem_step
 from estimators.cloe_wrapper import CLOEWrapper, observe_row
 from estimators.excitation import Excitation
 from estimators.pe_monitor import PEMonitor, window_add_finite
 from estimators.vector_base import EstimatorVectorWrapper, Mask, vector_env_config
 from estimators.wrapper_base import load_learned, noise_floor, save_learned
 from estimators.vector_excitation import ExcitationRows
+from f16_env.simulation import KernelChooser
 
 __all__ = ["CLOEVectorWrapper"]
 
@@ -118,6 +121,14 @@ class CLOEVectorWrapper(EstimatorVectorWrapper):
         self._no_skip = np.zeros(n, dtype=bool)
         # the gradient laws' theta_std is a pseudo-inverse of the information, computed in Python
         self._std_in_kernel: Final = estimator._law.covariance != "information"
+        # The default law on the physical basis with the applied input (case E): the estimator's
+        # step, the PE window and the observation in one pass over the rows (_absorb_and_observe_rows).
+        fused = estimator._fused
+        self._one_pass: Final = (fused is not None and fused.serial is physical_rpem_step and estimator._source.kernel is None
+                                 and not estimator._source.follows_model)  # fmt: skip
+        self._absorb_all = np.ones(n, dtype=bool)
+        self._no_tau = np.zeros((n, 2 if self._tau_on_input else 4))  # the other site's tau: none
+        self._chooser = KernelChooser() if estimator.parallel is None else None
 
     # -- estimator hooks -----------------------------------------------------------------------
     @property
@@ -159,6 +170,29 @@ class CLOEVectorWrapper(EstimatorVectorWrapper):
         if kept is not None:
             est.state[skip] = kept
         _window_rows(est.state, self._pe.window_state, self._pe.scale, self._no_skip if skip is None else skip)
+
+    def _update_and_observe(self, info: dict, skip: Mask | None, obs: np.ndarray) -> None:
+        """The estimator's step, the PE window and the observation of every row in one compiled
+        pass (:func:`_absorb_and_observe_rows`; the same numbers as :meth:`_update_rows` then
+        :meth:`_observe`): each row's 22 KB record is read once a step, while it is in cache."""
+        if not self._one_pass:
+            super()._update_and_observe(info, skip, obs)
+            return
+        est = self.estimator
+        tau = self._tau_rows.at(self._steps(info))
+        z = est._batch("z_next", info["measurement"], 4)
+        u = est._batch("u", info["applied_action"], 2)
+        x_d = est._batch("x_d", info["reference"], 4)
+        tau_input, tau_measurement = (tau, self._no_tau) if self._tau_on_input else (self._no_tau, tau)
+        absorb = self._absorb_all if skip is None else ~skip
+        parallel = self._chooser.choose(self.num_envs) if self._chooser is not None else bool(est.parallel)
+        start = time.perf_counter()
+        kernel = _absorb_and_observe_rows_parallel if parallel else _absorb_and_observe_rows
+        kernel(est.config, est.state, est.reset_times, (u, z, x_d, tau_measurement, tau_input), absorb, self.training,
+               (self._pe.window_state, self._pe.scale), (tau, self._limits, self._high),
+               (self._last_finite, self._status, obs, self._out, self._tau_units))  # fmt: skip
+        if self._chooser is not None:
+            self._chooser.record(parallel, time.perf_counter() - start)
 
     def _env_actions(self, actions: Any) -> Any:
         """eq. (48): every row's action clipped to [-1, 1] plus its tau (in action units).
@@ -213,6 +247,41 @@ def _window_rows(state, window, scale, skip):
     for i in range(state.shape[0]):
         if not skip[i]:
             window_add_finite(window[i], state[i].phi, scale)
+
+
+@numba.njit(cache=True)
+def _absorb_and_observe_row_of(config, state, i, reset_times, step_inputs, absorb, adapt, pe, observation_inputs, outputs):
+    """Row ``i`` of the one-pass step: unless ``absorb[i]`` is False (a NEXT_STEP autoreset's
+    dummy transition), :func:`estimators.cloe_kernels.physical_rpem_row` (eq. 10, 16, 25 and the
+    ``rpem`` update) and the PE window of eq. (49); then :func:`observe_row`.
+
+    ``step_inputs = (u, z_next, x_d_next, tau_measurement_next, tau_input_next)``, ``pe = (window,
+    scale)``, ``observation_inputs = (tau, limits, high)``, ``outputs = (last_finite, status, obs,
+    out, tau_units)``: the arguments of the two calls, by row.
+    """
+    u, z_next, x_d_next, tau_measurement_next, tau_input_next = step_inputs
+    window, scale = pe
+    tau, limits, high = observation_inputs
+    last_finite, status, obs, out, tau_units = outputs
+    row = state[i]
+    if absorb[i]:
+        physical_rpem_row(config[0], row, u[i], False, reset_times, z_next[i], tau_measurement_next[i], x_d_next[i], tau_input_next[i], adapt)
+        window_add_finite(window[i], row.phi, scale)
+    status[i] = observe_row(row, window[i], tau[i], limits, tau_units[i], high, last_finite[i], obs[i], out[i])
+
+
+@numba.njit(cache=True)
+def _absorb_and_observe_rows(config, state, reset_times, step_inputs, absorb, adapt, pe, observation_inputs, outputs):
+    """:func:`_absorb_and_observe_row_of` for every row, one after the other."""
+    for i in range(state.shape[0]):
+        _absorb_and_observe_row_of(config, state, i, reset_times, step_inputs, absorb, adapt, pe, observation_inputs, outputs)
+
+
+@numba.njit(cache=True, parallel=True)
+def _absorb_and_observe_rows_parallel(config, state, reset_times, step_inputs, absorb, adapt, pe, observation_inputs, outputs):
+    """:func:`_absorb_and_observe_rows` with the rows spread over the cores (``prange``)."""
+    for i in numba.prange(state.shape[0]):  # rows by index: a parfor cannot hand a record to its workers
+        _absorb_and_observe_row_of(config, state, i, reset_times, step_inputs, absorb, adapt, pe, observation_inputs, outputs)
 
 
 @numba.njit(cache=True)

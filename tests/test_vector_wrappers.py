@@ -291,3 +291,32 @@ def test_joint_ekf_keeps_theta_across_an_autoreset():
     np.testing.assert_array_equal(info["theta_hat"], theta)
     np.testing.assert_array_equal(info["x_hat"], info["measurement"])
     np.testing.assert_array_equal(info["innovation"], 0.0)
+
+
+@pytest.mark.parametrize("mode", ["NextStep", "SameStep"])
+@pytest.mark.parametrize("case", ["E", "A"])
+def test_cloe_one_pass_step_is_the_estimator_step_then_the_observation(case, mode):
+    """The one compiled pass (estimator step, PE window, observation) on one core or on all,
+    against the estimator's own step followed by the observation: the same numbers, bit for bit."""
+    def run(parallel, one_pass):
+        envs = make_envs(N, max_episode_steps=MAX_STEPS, autoreset_mode=mode, **ENV_KWARGS)
+        wrapper = CLOEVectorWrapper(envs, case=case, observation="flat", parallel=parallel)
+        if not one_pass:
+            wrapper._one_pass = False
+        rng = np.random.default_rng(3)
+        out = [wrapper.reset(seed=SEED)]
+        for _ in range(STEPS):
+            out.append(wrapper.step(actions_for(rng)))
+        return wrapper, out
+
+    reference_wrapper, reference = run(parallel=False, one_pass=False)
+    assert reference_wrapper.estimator._fused is not None  # the pair the one pass fuses
+    for parallel in (False, True):
+        wrapper, got = run(parallel=parallel, one_pass=True)
+        assert wrapper._one_pass == (case == "E")  # case A's basis input comes from its model (a kernel)
+        for t, (a, b) in enumerate(zip(reference, got)):
+            obs_a, info_a, obs_b, info_b = a[0], a[-1], b[0], b[-1]
+            np.testing.assert_array_equal(obs_a, obs_b, err_msg=f"step {t}")
+            for key in ("x_hat", "theta_hat", "theta_std", "error", "pe_level", "tau"):
+                np.testing.assert_array_equal(info_a[key], info_b[key], err_msg=f"step {t}: {key}")
+        assert sum(np.asarray(s[2]).sum() for s in got[1:]) > 0  # rows left the envelope: autoresets were crossed
