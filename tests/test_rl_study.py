@@ -64,7 +64,7 @@ def test_a_failed_run_is_reported_not_raised_in_its_worker(tmp_path):
     from benchmarks.task_pool import run_tasks
 
     bad = rl_study.RunSpec(algo="ppo", obs="no_such_source", noise=0.1, seed=0, timesteps=64)
-    [(_, (row, error))] = list(run_tasks(rl_study._worker_task, [(bad, str(tmp_path), "smoke", False)], in_process=False))
+    [(_, (row, error))] = list(run_tasks(rl_study._worker_task, [(bad, str(tmp_path), "smoke", False, {})], in_process=False))
     assert row is None and error.startswith("ppo_no_such_source_R0.1_s0: ") and "no_such_source" in error[30:]
 
 
