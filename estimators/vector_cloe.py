@@ -127,7 +127,8 @@ class CLOEVectorWrapper(EstimatorVectorWrapper):
         self._one_pass: Final = (fused is not None and fused.serial is physical_rpem_step and estimator._source.kernel is None
                                  and not estimator._source.follows_model)  # fmt: skip
         self._absorb_all = np.ones(n, dtype=bool)
-        self._no_tau = np.zeros((n, 2 if self._tau_on_input else 4))  # the other site's tau: none
+        # tau at the site it is not on: none (measurement-site rows are 4 wide, input-site rows 2)
+        self._no_tau = np.zeros((n, 4 if self._tau_on_input else 2))
         self._chooser = KernelChooser() if estimator.parallel is None else None
 
     # -- estimator hooks -----------------------------------------------------------------------
