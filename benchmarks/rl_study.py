@@ -46,7 +46,7 @@ import numpy as np
 
 from benchmarks.task_pool import SINGLE_THREAD_ENV, check_pool_arguments, run_tasks
 
-__all__ = ["RunSpec", "BUDGETS", "plan", "run_task", "check_env_kwargs", "iqm", "bootstrap_ci", "summarise_runs", "main"]
+__all__ = ["RunSpec", "BUDGETS", "plan", "run_task", "check_env_kwargs", "iqm", "bootstrap_ci", "probability_of_improvement", "summarise_runs", "main"]
 
 COLUMNS: Final = (
     "algo", "obs", "noise", "seed", "timesteps", "wall_s", "mean_return", "std_return", "roll_rmse",
@@ -382,6 +382,52 @@ def bootstrap_ci(values: Sequence[float], *, reps: int = 2000, seed: int = 0, le
     return float(np.quantile(stats, alpha)), float(np.quantile(stats, 1.0 - alpha))
 
 
+def probability_of_improvement(
+    x: Sequence[float], y: Sequence[float], *, reps: int = 2000, seed: int = 0, level: float = 0.95,
+) -> tuple[float, float, float]:
+    """rliable's probability of improvement ``P(X > Y)``, with a percentile-bootstrap interval.
+
+    The chance that a run of X scores above a run of Y (ties count a half: the Mann-Whitney U
+    statistic over ``len(x) len(y)``). rliable (Agarwal et al. 2021) calls the improvement
+    statistically meaningful when the interval's lower end is above 0.5. The interval resamples
+    the runs of each side independently.
+
+    Parameters
+    ----------
+    x, y : sequence of float
+        One score per run of each agent; non-finite entries are dropped.
+    reps : int
+        Bootstrap resamples.
+    seed : int
+        Seed of the resampling.
+    level : float
+        Coverage of the interval.
+
+    Returns
+    -------
+    (p, low, high) : tuple of float
+        NaN when a side has no finite score.
+
+    Examples
+    --------
+    >>> probability_of_improvement([3.0, 4.0], [1.0, 3.0])[0]
+    0.875
+    """
+    a, b = (np.asarray(v, dtype=np.float64) for v in (x, y))
+    a, b = a[np.isfinite(a)], b[np.isfinite(b)]
+    if a.size == 0 or b.size == 0:
+        return float("nan"), float("nan"), float("nan")
+
+    def p_of(xs: np.ndarray, ys: np.ndarray) -> np.ndarray:  # (reps, n), (reps, m) -> (reps,)
+        diff = xs[:, :, None] - ys[:, None, :]
+        return np.mean((diff > 0) + 0.5 * (diff == 0), axis=(1, 2))
+
+    rng = np.random.default_rng(seed)
+    resampled = p_of(a[rng.integers(0, a.size, size=(reps, a.size))], b[rng.integers(0, b.size, size=(reps, b.size))])
+    alpha = (1.0 - level) / 2.0
+    return float(p_of(a[None], b[None])[0]), float(np.quantile(resampled, alpha)), float(np.quantile(resampled, 1.0 - alpha))
+
+
 def summarise_runs(rows: list[dict[str, Any]]) -> list[dict[str, Any]]:
     """One entry per (algo, obs, noise): the IQM and 95 % CI of each reported metric over seeds.
 
@@ -461,6 +507,7 @@ def report(rows: list[dict[str, Any]], *, budget: str, env_kwargs: dict[str, Any
                 f"{_fmt(e['cold_roll_rmse_settled'], '.3f')} |"
             )
         lines.append("")
+    lines += improvement_table(rows)
     lines += [
         "## The estimator under the policy that flies", "",
         "Each estimator's attenuation RMSE(x_hat - x) / RMSE(z - x) over the second half of each flight and, "
@@ -485,6 +532,40 @@ def report(rows: list[dict[str, Any]], *, budget: str, env_kwargs: dict[str, Any
             )
     lines.append("")
     return "\n".join(lines)
+
+
+def improvement_table(rows: list[dict[str, Any]], *, source: str = "cloe") -> list[str]:
+    """Markdown lines: PPO on ``source`` against every other trained agent at R = 0.1 I, by
+    rliable's probability of improvement of the return (:func:`probability_of_improvement`).
+
+    Parameters
+    ----------
+    rows : list of dict
+        Rows of ``results.csv``.
+    source : str
+        The PPO source compared with the others.
+
+    Returns
+    -------
+    list of str
+        Empty when ``source`` has no PPO run at R = 0.1 I.
+    """
+    def returns(algo: str, obs: str) -> list[float]:
+        return [r["mean_return"] for r in rows if r["algo"] == algo and r["obs"] == obs and r["noise"] == NOISE]
+
+    mine = returns("ppo", source)
+    others = sorted({(r["algo"], r["obs"]) for r in rows if r["algo"] != "lqr" and r["noise"] == NOISE} - {("ppo", source)})
+    if not mine or not others:
+        return []
+    lines = [f"## Is PPO on `{source}` ahead? (R = {NOISE:g} I, return)", "",
+             f"P(X > Y): the chance that a run of PPO on `{source}` returns more than a run of the other agent "
+             "(rliable's probability of improvement), with its 95 % bootstrap interval; an interval above 0.5 is a "
+             "statistically meaningful improvement.", "",
+             "| other agent | runs (theirs / ours) | P(ours > theirs) |", "|---|---|---|"]  # fmt: skip
+    for algo, obs in others:
+        theirs = returns(algo, obs)
+        lines.append(f"| {algo} on {obs} | {len(theirs)} / {len(mine)} | {_fmt(probability_of_improvement(mine, theirs), '.2f')} |")
+    return lines + [""]
 
 
 def learning_curves(out: Path, rows: list[dict[str, Any]], path: Path, *, n_bins: int = 20) -> None:

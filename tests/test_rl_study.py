@@ -122,3 +122,25 @@ def test_study_env_kwargs_reach_every_run_and_pin_the_folder(tmp_path):
     with pytest.raises(ValueError, match="unexpected keyword argument 'bogus'"):
         check_env_kwargs({"bogus": 1})
     assert main(["--budget", "smoke", "--out", str(tmp_path / "bad"), "--env-kwargs", "action_rate_cost"]) == 2
+
+
+def test_probability_of_improvement_is_the_mann_whitney_fraction():
+    from scipy.stats import mannwhitneyu
+
+    from benchmarks.rl_study import improvement_table, probability_of_improvement
+
+    rng = np.random.default_rng(1)
+    x, y = rng.normal(1.0, 1.0, 12), rng.normal(0.0, 1.0, 9)
+    p, lo, hi = probability_of_improvement(x, y)
+    assert p == pytest.approx(mannwhitneyu(x, y).statistic / (x.size * y.size))
+    assert lo < p < hi and lo > 0.5  # a clear improvement: the interval is above a coin toss
+    assert probability_of_improvement([1.0, 2.0], [1.0, 2.0])[0] == 0.5  # ties count a half
+    assert probability_of_improvement([5.0, 6.0, 7.0], [1.0, 2.0])[:2] == (1.0, 1.0)
+    p_same, lo_same, hi_same = probability_of_improvement(y, y[::-1])
+    assert p_same == 0.5 and lo_same < 0.5 < hi_same
+    assert np.isnan(probability_of_improvement([np.nan], [1.0])[0])
+    rows = [{"algo": a, "obs": o, "noise": 0.1, "mean_return": v} for a, o, vals in
+            (("ppo", "cloe", (9.0, 8.0)), ("ppo", "stack", (1.0, 2.0)), ("lqr", "cloe", (5.0,))) for v in vals]
+    table = "\n".join(improvement_table(rows))
+    assert "| ppo on stack | 2 / 2 | 1.00 |" in table and "lqr" not in table.split("|---|")[-1]
+    assert improvement_table([r for r in rows if r["obs"] != "cloe"]) == []
