@@ -396,12 +396,8 @@ def probability_of_improvement(
     ----------
     x, y : sequence of float
         One score per run of each agent; non-finite entries are dropped.
-    reps : int
-        Bootstrap resamples.
-    seed : int
-        Seed of the resampling.
-    level : float
-        Coverage of the interval.
+    reps, seed, level
+        Of the bootstrap, as :func:`bootstrap_ci`'s.
 
     Returns
     -------
