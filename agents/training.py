@@ -50,6 +50,7 @@ __all__ = [
     "Algo",
     "load_hyperparams",
     "parse_key_values",
+    "evaluation_env_kwargs",
     "train_agent",
     "read_monitor",
     "plot_learning_curve",
@@ -164,6 +165,18 @@ def parse_key_values(items: Sequence[str], *, flag: str = "--hyperparams") -> di
             raise ValueError(f"{flag} entries must be key:value, got {item!r}")
         out[key] = yaml.safe_load(value)
     return out
+
+
+def evaluation_env_kwargs(env_kwargs: dict[str, Any]) -> dict[str, Any]:
+    """A run's env arguments for its evaluation flights: ``max_episode_steps`` (the training
+    episodes' length) dropped, since evaluation flies full flights of its own length.
+
+    Parameters
+    ----------
+    env_kwargs : dict
+        Arguments of ``gym.make`` for training.
+    """
+    return {k: v for k, v in env_kwargs.items() if k != "max_episode_steps"}
 
 
 def _schedule(value: Any) -> Any:
@@ -575,7 +588,7 @@ def train_agent(
     env_kwargs = {**(run.get("env_kwargs") or {}), **(env_kwargs or {})}
     if noise is not None:
         env_kwargs["noise_cov"] = float(noise)
-    eval_env_kwargs = {k: v for k, v in env_kwargs.items() if k != "max_episode_steps"}
+    eval_env_kwargs = evaluation_env_kwargs(env_kwargs)
     if episode_steps is not None:
         env_kwargs["max_episode_steps"] = int(episode_steps)
     env_kwargs.setdefault("max_episode_steps", TRAIN_EPISODE_STEPS)

@@ -238,11 +238,12 @@ def run_task(
     if spec.algo == "lqr":
         from agents.evaluation import EVAL_SEED_BASE, evaluate_policy
         from agents.lqr import LQRPolicy
+        from agents.training import evaluation_env_kwargs
 
         start = time.perf_counter()
         seeds = [EVAL_SEED_BASE + k for k in range(b.eval_episodes)]
         res = evaluate_policy(LQRPolicy(), source=spec.obs, seeds=seeds, seconds=b.eval_seconds,
-                              env_kwargs={**_evaluation_kwargs(env_kwargs), "noise_cov": spec.noise})  # fmt: skip
+                              env_kwargs={**evaluation_env_kwargs(env_kwargs), "noise_cov": spec.noise})  # fmt: skip
         return _row(spec, {**res["summary"], "wall_s": round(time.perf_counter() - start, 1)})
     from agents.training import score_run, train_agent
 
@@ -279,20 +280,17 @@ def check_env_kwargs(env_kwargs: dict[str, Any] | None) -> dict[str, Any]:
         On ``noise_cov`` (each run's noise is the plan's), or an argument the env rejects (the
         message names it).
     """
+    from agents.training import evaluation_env_kwargs
     from f16_env.config import make_config
 
     env_kwargs = json.loads(json.dumps(dict(env_kwargs or {})))
     if "noise_cov" in env_kwargs:
         raise ValueError("`env_kwargs` must not set noise_cov: the study sets each run's noise (its plan's R)")
     try:
-        make_config(**_evaluation_kwargs(env_kwargs))
+        make_config(**evaluation_env_kwargs(env_kwargs))
     except TypeError as err:  # an unknown argument
         raise ValueError(f"`env_kwargs`: {err}") from None
     return env_kwargs
-
-
-def _evaluation_kwargs(env_kwargs: dict[str, Any]) -> dict[str, Any]:
-    return {k: v for k, v in env_kwargs.items() if k != "max_episode_steps"}  # evaluation flies 100 s
 
 
 def read_results(path: Path) -> list[dict[str, Any]]:

@@ -47,7 +47,7 @@ from typing import Final
 import numpy as np
 import numpy.typing as npt
 
-from estimators.cloe_kernels import BASES, FUSED_STEPS, INPUT_SOURCES, LAWS
+from estimators.cloe_kernels import BASES, FUSED_STEPS, INPUT_SOURCES, LAWS, physical_rpem_step
 from estimators.cloe_state import config_dtype, state_dtype
 from estimators.laws import refine_output_error
 from estimators.refinement import CONTINUATION_GAINS, FitResult, _grown, output_error_fit, run_fit
@@ -298,6 +298,10 @@ class CLOEEstimator:
         self.parallel = parallel if parallel is None else bool(parallel)
         self._chooser = KernelChooser() if parallel is None and self.n_batch >= PARALLEL_MIN_ROWS else None
         self._fused = FUSED_STEPS.get((basis.name, law))  # stages 2 and 3 in one call
+        # A step is physical_rpem_row on the applied input (case E, default law): the one row
+        # function the wrappers can run in their own compiled call, with their observation.
+        self._steps_by_physical_rpem_row = (self._fused is not None and self._fused.serial is physical_rpem_step
+                                            and self._source.kernel is None and not self._source.follows_model)  # fmt: skip
         self.reset_theta()
 
     # ------------------------------------------------------------------ settings

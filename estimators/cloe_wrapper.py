@@ -186,7 +186,7 @@ class CLOEWrapper(EstimatorWrapper):
         # the gradient laws' theta_std is a pseudo-inverse of the information, computed in Python
         self._std_in_kernel: Final = estimator._law.covariance != "information"
         # case E with the default law, the configuration most steps run: one compiled call a step
-        self._one_call: Final = estimator._fused is not None and estimator._fused.serial is physical_rpem_step and estimator._source.kernel is None and estimator._chooser is None
+        self._one_call: Final = estimator._steps_by_physical_rpem_row and estimator._chooser is None
 
     @staticmethod
     def _make_excitation(tau_site: str, dim: int, excitation: Any, kwargs: dict | None) -> Excitation:

@@ -12,7 +12,7 @@ import numpy.typing as npt
 from gymnasium.vector import VectorEnv
 
 from estimators.cases import DEFAULT_LAW, get_case, make_estimator
-from estimators.cloe_kernels import physical_rpem_row, physical_rpem_step
+from estimators.cloe_kernels import physical_rpem_row
 from estimators.cloe_wrapper import CLOEWrapper, observe_row
 from estimators.excitation import Excitation
 from estimators.pe_monitor import PEMonitor, window_add_finite
@@ -123,9 +123,7 @@ class CLOEVectorWrapper(EstimatorVectorWrapper):
         self._std_in_kernel: Final = estimator._law.covariance != "information"
         # The default law on the physical basis with the applied input (case E): the estimator's
         # step, the PE window and the observation in one pass over the rows (_absorb_and_observe_rows).
-        fused = estimator._fused
-        self._one_pass: Final = (fused is not None and fused.serial is physical_rpem_step and estimator._source.kernel is None
-                                 and not estimator._source.follows_model)  # fmt: skip
+        self._one_pass: Final = estimator._steps_by_physical_rpem_row
         self._absorb_all = np.ones(n, dtype=bool)
         # tau at the site it is not on: none (measurement-site rows are 4 wide, input-site rows 2)
         self._no_tau = np.zeros((n, 4 if self._tau_on_input else 2))
