@@ -40,6 +40,7 @@ from __future__ import annotations
 import argparse
 import datetime as _dt
 import hashlib
+import math
 import subprocess
 import sys
 import time
@@ -56,6 +57,7 @@ from benchmarks.harness import Episode, run_episode, time_to_converge
 from benchmarks.machine import machine_line
 from estimators import CLOEWrapper
 from estimators.crb import CRBResult, cramer_rao_bound, identifiable_directions
+from estimators.fit_guard import GUARD_THRESHOLD
 from estimators.refinement import WORK_PER_STEP, OnlineRefinement
 from estimators.metrics import DETERMINED_CRB_PCT, calibration_within_std, determined_within_crb, directions_within_crb
 from f16_env.model import THETA_TRUE
@@ -104,7 +106,7 @@ FIELDS: Final = {
     "n_within_3std": int, "std_over_crb": float, "n_directions": int, "n_dir_within_3": int, "frac_dir_3": float,
     "t_conv_tight_s": float, "t_conv_3crb_s": float, "median_err_det_pct": float, "crb_median_pct": float,
     "n_guard": int, "step_median_us": float, "step_p999_us": float, "step_max_us": float, "step_cpu_p999_us": float,
-    "step_cpu_max_us": float, "flight_wall_s": float, "identify": str, "work_per_step": int, "load_min_determined": int, "refine_cycles": int, "refine_replaced": int,
+    "step_cpu_max_us": float, "flight_wall_s": float, "identify": str, "work_per_step": int, "load_min_determined": int, "guard_threshold": float, "guard_rollbacks": int, "refine_cycles": int, "refine_replaced": int,
     "crb_wall_s": float, "code": str, "theta_hat": "array", "theta_std": "array", "crb_std": "array",
 }  # fmt: skip
 
@@ -270,6 +272,7 @@ def fly_run(
     identify: str = "recursive",
     work_per_step: int | None = None,
     load_min_determined: int = 0,
+    guard_threshold: float | None = None,
 ) -> list[dict[str, Any]]:
     """Fly one run of the grid and score it at each of ``score_times``.
 
@@ -293,6 +296,9 @@ def fly_run(
     load_min_determined : int
         With ``identify="global"``: the fit is loaded into the recursive law only once it
         determines this many parameters (``OnlineRefinement``'s ``load_min_determined``).
+    guard_threshold : float, optional
+        With ``identify="global"``: the threshold of the guard that rolls a loaded fit back
+        (:class:`estimators.fit_guard.FitGuard`; default the package's, ``math.inf`` off).
 
     Returns
     -------
@@ -316,6 +322,8 @@ def fly_run(
         options = {"work_per_step": work_per_step} if work_per_step is not None else {}
         if load_min_determined:
             options["load_min_determined"] = load_min_determined
+        if guard_threshold is not None:
+            options["guard_threshold"] = guard_threshold
         kwargs = {"identify_kwargs": options} if options else {}
         cloe = CLOEWrapper(env, case="E", identify=identify, **kwargs)
         holder["timer"] = _StepTimer(cloe, cloe, steps)
@@ -338,6 +346,9 @@ def fly_run(
         refinement = timer.cloe.refinement
         row["work_per_step"] = refinement.work_per_step if refinement is not None else 0
         row["load_min_determined"] = refinement.load_min_determined if refinement is not None else 0
+        guard = timer.cloe.fit_guard
+        row["guard_threshold"] = guard.threshold if guard is not None else math.inf
+        row["guard_rollbacks"] = sum(t <= t_s for t in guard.rollbacks) if guard is not None else 0
         row["refine_cycles"] = refinement.n_cycles if refinement is not None else 0
         row["refine_replaced"] = refinement.n_replaced if refinement is not None else 0
         used = durations_us[: min(k, durations_us.size)]
@@ -373,7 +384,8 @@ def read_rows(path: str | Path) -> list[dict[str, Any]]:
     list of dict
         Rows with the types of :data:`FIELDS`.
     """
-    absent = {f: ("recursive" if f == "identify" else _BLANK[kind]()) for f, kind in FIELDS.items()}
+    absent = {f: _BLANK[kind]() for f, kind in FIELDS.items()}
+    absent.update(identify="recursive", guard_threshold=math.inf)  # written before the columns existed: no guard
     return [row for row in read_csv(path, FIELDS, absent=absent) if row["theta_hat"].shape == THETA_TRUE.shape]
 
 
@@ -384,7 +396,7 @@ def _write_csv(path: Path, rows: list[dict[str, Any]]) -> None:
 def _run_key(row: dict[str, Any]) -> tuple:
     # the estimator's configuration too: a folder resumed with another one re-flies, never mixes
     return (row["reference"], float(row["noise_cov"]), int(row["seed"]), float(row["seconds"]), row["identify"], int(row["work_per_step"]),
-            int(row["load_min_determined"]))  # fmt: skip
+            int(row["load_min_determined"]), float(row["guard_threshold"]))  # fmt: skip
 
 
 def _effective_work(identify: str, work_per_step: int | None) -> int:
@@ -392,6 +404,13 @@ def _effective_work(identify: str, work_per_step: int | None) -> int:
     if identify != "global":
         return 0
     return WORK_PER_STEP if work_per_step is None else int(work_per_step)
+
+
+def _effective_guard(identify: str, guard_threshold: float | None) -> float:
+    """The guard threshold a run flies with (``math.inf``: no guard)."""
+    if identify != "global":
+        return math.inf
+    return GUARD_THRESHOLD if guard_threshold is None else float(guard_threshold)
 
 
 def _finished(rows: list[dict[str, Any]], score_times: Sequence[float]) -> set[tuple]:
@@ -414,9 +433,9 @@ def _warm_up(identify: str = "recursive") -> None:
 
 
 def _job(args: tuple) -> list[dict[str, Any]]:
-    reference, noise_cov, seed, seconds, score_times, identify, work_per_step, load_min_determined = args
+    reference, noise_cov, seed, seconds, score_times, identify, work_per_step, load_min_determined, guard_threshold = args
     return fly_run(reference, noise_cov, seed, seconds=seconds, score_times=score_times, identify=identify, work_per_step=work_per_step,
-                   load_min_determined=load_min_determined)  # fmt: skip
+                   load_min_determined=load_min_determined, guard_threshold=guard_threshold)  # fmt: skip
 
 
 def run_grid(
@@ -431,6 +450,7 @@ def run_grid(
     identify: str = "recursive",
     work_per_step: int | None = None,
     load_min_determined: int = 0,
+    guard_threshold: float | None = None,
     command: str = "",
     log: Any = print,
 ) -> list[dict[str, Any]]:
@@ -462,6 +482,8 @@ def run_grid(
         With ``identify="global"``, the online fit's work units per step (:func:`fly_run`).
     load_min_determined : int
         With ``identify="global"``, the fit's loading gate (:func:`fly_run`).
+    guard_threshold : float, optional
+        With ``identify="global"``, the guard's threshold (:func:`fly_run`).
     command : str
         The command line, for the report.
     log : callable
@@ -485,16 +507,18 @@ def run_grid(
     work = _effective_work(identify, work_per_step)  # as the rows record it
     config = {"references": tuple(references), "noise_levels": tuple(float(r) for r in noise_levels), "seeds": tuple(seeds),
               "seconds": float(seconds), "score_times": tuple(float(t) for t in score_times), "workers": workers,
-              "identify": identify, "work_per_step": work, "load_min_determined": int(load_min_determined), "command": command, "started": _dt.datetime.now(_dt.timezone.utc).strftime("%Y-%m-%d %H:%M UTC")}  # fmt: skip
+              "identify": identify, "work_per_step": work, "load_min_determined": int(load_min_determined),
+              "guard_threshold": _effective_guard(identify, guard_threshold), "command": command, "started": _dt.datetime.now(_dt.timezone.utc).strftime("%Y-%m-%d %H:%M UTC")}  # fmt: skip
     code, diff = _code_state()
     if diff:  # the uncommitted changes the runs of this start fly with (the CSV's `code` column names them)
         (out / f"code-{code}.diff").write_bytes(diff)
     rows = read_rows(csv_path)
     done = _finished(rows, score_times)
     rows = [r for r in rows if _run_key(r) in done]  # drop the rows of a run that did not finish
-    jobs = [(ref, float(r), int(s), float(seconds), tuple(score_times), identify, work_per_step, int(load_min_determined))
+    jobs = [(ref, float(r), int(s), float(seconds), tuple(score_times), identify, work_per_step, int(load_min_determined), guard_threshold)
             for s in seeds for ref in references for r in noise_levels]  # fmt: skip
-    todo = [j for j in jobs if (*j[:4], identify, work, int(load_min_determined)) not in done]
+    guard = _effective_guard(identify, guard_threshold)
+    todo = [j for j in jobs if (*j[:4], identify, work, int(load_min_determined), guard) not in done]
     log(f"{len(jobs) - len(todo)} of {len(jobs)} runs already in {csv_path}; flying {len(todo)} with {workers} worker(s)")
     _write_csv(csv_path, rows)
     write_text(report_path, format_report(rows, config))
@@ -572,7 +596,7 @@ def cell_summary(rows: list[dict[str, Any]]) -> dict[str, Any]:
         determined parameters), ``median_n_dir`` and ``dir_within`` (pooled fraction of the
         identifiable directions within 3 sigma), ``t_conv_tight`` and ``t_crit`` (medians, s) with
         ``never_tight`` and ``never_crit`` (runs that never converge; for the former among the
-        ``with_tight`` runs that have a parameter with a CRB under 2 %), ``lost``, ``guard``,
+        ``with_tight`` runs that have a parameter with a CRB under 2 %), ``lost``, ``guard``, ``rollbacks`` (loaded fits rolled back),
         ``median_crb_pct``; ``lost`` counts the flights terminated by the scoring time.
     """
     scored = [r for r in rows if r["scored"]]
@@ -591,6 +615,7 @@ def cell_summary(rows: list[dict[str, Any]]) -> dict[str, Any]:
         "with_tight": sum(r["n_tight"] > 0 for r in scored),
         "t_crit": _med(r["t_conv_3crb_s"] for r in scored), "never_crit": sum(not np.isfinite(r["t_conv_3crb_s"]) for r in scored),
         "lost": sum(_lost_by(r) for r in rows), "guard": sum(int(r["n_guard"]) for r in rows),
+        "rollbacks": sum(int(r.get("guard_rollbacks", 0)) for r in rows),
         "median_crb_pct": _med(r["crb_median_pct"] for r in scored),
     }  # fmt: skip
 
@@ -598,7 +623,7 @@ def cell_summary(rows: list[dict[str, Any]]) -> dict[str, Any]:
 def _cell_table(rows: list[dict[str, Any]], t_s: float, references: Sequence[str], noise_levels: Sequence[float]) -> str:
     head = ["reference", "R", "runs", ">= 90 % det. in 3 CRB-sigma (runs)", "median fraction", "median n det.",
             "CRB < 2 % within 6 %: runs ok (runs with one)", "calibration 1/2/3 std (pooled)", "median std/CRB",
-            "directions < 30 %: median n; in 3 sigma (pooled)", "t conv. tight, s (never)", "t to criterion, s (never)", "lost", "guard"]  # fmt: skip
+            "directions < 30 %: median n; in 3 sigma (pooled)", "t conv. tight, s (never)", "t to criterion, s (never)", "lost", "guard", "fits rolled back"]  # fmt: skip
     lines = ["| " + " | ".join(head) + " |", "|" + "---|" * len(head)]
     for ref in references:
         for R in noise_levels:
@@ -612,7 +637,7 @@ def _cell_table(rows: list[dict[str, Any]], t_s: float, references: Sequence[str
                 f"| {ref} | {R:g} | {s['runs']} | {s['n_pass']}/{s['runs']} | {_f(s['median_frac'], '.2f')} | "
                 f"{_f(s['median_n_det'], '.0f')} | {s['n_tight_ok']}/{s['runs']} ({s['with_tight']}) | {cal} | {_f(s['std_over_crb'], '.2f')} | "
                 f"{_f(s['median_n_dir'], '.0f')}; {_f(s['dir_within'], '.2f')} | {_f(s['t_conv_tight'], '.1f')} ({s['never_tight']}) | "
-                f"{_f(s['t_crit'], '.1f')} ({s['never_crit']}) | {s['lost']} | {s['guard']} |"
+                f"{_f(s['t_crit'], '.1f')} ({s['never_crit']}) | {s['lost']} | {s['guard']} | {s['rollbacks']} |"
             )  # fmt: skip
     return "\n".join(lines)
 
@@ -668,7 +693,7 @@ def grid_verdicts(rows: list[dict[str, Any]], *, t_s: float, n_planned: int) -> 
         f"(median {_f(s['std_over_crb'], '.2f')}; per-run medians: median {_f(_med(r['std_over_crb'] for r in at), '.2f')})",
         f"- identifiable directions (relative CRB < 30 %): median {_f(s['median_n_dir'], '.0f')} per run; pooled fraction with the "
         f"projected error within 3 sigma {_f(s['dir_within'], '.2f')} (reported; the issue sets no target)",
-        f"- no lost flight: {mark(s['lost'] == 0)} ({s['lost']}/{s['runs']} flights terminated; guard activations {s['guard']})",
+        f"- no lost flight: {mark(s['lost'] == 0)} ({s['lost']}/{s['runs']} flights terminated; guard activations {s['guard']}; loaded fits rolled back {s['rollbacks']})",
         f"- no env step over 1 ms, wall time: {mark(over == 0)} (max {steps_max:.0f} us over all flights; {over}/{len(at)} flights with a step "
         f"over 1 ms; per-flight 99.9th percentile median {_med(p999):.0f} us, max {max(p999):.0f} us; median step "
         f"{_med(r['step_median_us'] for r in at):.0f} us); in the thread's CPU time (without the time the process "
@@ -719,6 +744,7 @@ def format_report(rows: list[dict[str, Any]], config: dict[str, Any]) -> str:
     work = _effective_work(identify, config.get("work_per_step"))
     mine = [r for r in rows if r["seconds"] == config["seconds"] and r["t_s"] in times and r["reference"] in refs
             and r["identify"] == identify and r["work_per_step"] == work and r["load_min_determined"] == config.get("load_min_determined", 0)
+            and r["guard_threshold"] == config.get("guard_threshold", _effective_guard(identify, None))
             and r["noise_cov"] in levels and r["seed"] in config["seeds"]]  # fmt: skip
     n_planned = len(refs) * len(levels) * len(config["seeds"])
     done = len({_run_key(r) for r in mine})
@@ -742,7 +768,7 @@ def format_report(rows: list[dict[str, Any]], config: dict[str, Any]) -> str:
         "projected relative error is within 3 sigma; t conv. tight = the latest time after which each parameter with a CRB "
         "under 2 % stays within 6 % (median over runs; never = runs with such a parameter where one does not); t to criterion = the time after which "
         ">= 90 % of the determined parameters stay within 3 CRB-sigma; lost = flights terminated by t; guard = the "
-        "estimator's guard activations up to t, summed.",
+        "estimator's guard activations up to t, summed; fits rolled back = the loaded fits `FitGuard` rolled back by t, summed.",
     ]  # fmt: skip
     for t_s in times:
         lines += ["", f"## At t = {t_s:g} s", "", _cell_table(mine, t_s, refs, levels)]
@@ -773,6 +799,8 @@ def main(argv: list[str] | None = None) -> None:
                     help="CLOEWrapper's identify: the recursive law alone (default) or with the online output-error fit")
     ap.add_argument("--load-min-determined", type=int, default=0,
                     help="with --identify global: load the online fit only once it determines this many parameters")
+    ap.add_argument("--guard-threshold", type=float, default=None,
+                    help="with --identify global: the threshold of the guard that rolls a loaded fit back (default 50; inf: off)")
     ap.add_argument("--work-per-step", type=int, default=None,
                     help="with --identify global: the online fit's work units per env step (default 600)")
     ap.add_argument("--report-only", action="store_true", help="rewrite report.md from grid.csv without flying")
@@ -799,6 +827,7 @@ def main(argv: list[str] | None = None) -> None:
                   seconds=base["seconds"], score_times=base["score_times"])  # fmt: skip
     if args.report_only:
         kwargs.update(identify=args.identify, work_per_step=args.work_per_step, load_min_determined=args.load_min_determined)
+        kwargs["guard_threshold"] = _effective_guard(args.identify, args.guard_threshold)
         config = {**{k: tuple(v) if isinstance(v, (list, tuple)) else v for k, v in kwargs.items()}, "workers": args.workers,
                   "command": command.strip(), "started": "(report only)"}  # fmt: skip
         config["noise_levels"] = tuple(float(r) for r in config["noise_levels"])
@@ -809,8 +838,10 @@ def main(argv: list[str] | None = None) -> None:
             ap.error(f"--work-per-step needs --identify global and a count >= 1, got {args.work_per_step}")
         if args.load_min_determined and args.identify != "global":
             ap.error(f"--load-min-determined needs --identify global, got {args.load_min_determined}")
+        if args.guard_threshold is not None and (args.identify != "global" or not args.guard_threshold > 0):
+            ap.error(f"--guard-threshold needs --identify global and a value > 0 (inf: off), got {args.guard_threshold}")
         run_grid(out, workers=args.workers, identify=args.identify, work_per_step=args.work_per_step,
-                 load_min_determined=args.load_min_determined, command=command.strip(),
+                 load_min_determined=args.load_min_determined, guard_threshold=args.guard_threshold, command=command.strip(),
                  log=lambda s: print(s, flush=True), **kwargs)  # fmt: skip
     print(f"results: {out / 'grid.csv'}, report: {out / 'report.md'}")
 

@@ -21,6 +21,7 @@ default ``CLOEWrapper`` and ``identify="global"``; give ``--steps`` of at least 
 from __future__ import annotations
 
 import argparse
+import math
 import time
 from typing import Callable, Sequence
 
@@ -88,6 +89,10 @@ def closed_loop_configurations() -> dict[str, Callable[[], gym.Env]]:
         "F16Lateral-v0 (raw)": lambda: gym.make("F16Lateral-v0"),
         "CLOEWrapper(case E, default law)": _wrapped(lambda e: CLOEWrapper(e, case="E")),
         "CLOEWrapper(case E, identify='global')": _wrapped(lambda e: CLOEWrapper(e, case="E", identify="global")),
+        # the fit guard's share of the step (its shadow estimator runs while a fit is loaded)
+        "CLOEWrapper(case E, identify='global', no fit guard)": _wrapped(
+            lambda e: CLOEWrapper(e, case="E", identify="global", identify_kwargs={"guard_threshold": math.inf})
+        ),
     }
 
 

@@ -9,6 +9,8 @@ Contents
 - :mod:`estimators.sensitivity` -- one RK4 step of the model with its exact sensitivities (the CRB
   and the joint EKF).
 - :mod:`estimators.crb` -- the Cramer-Rao bound of the identification.
+- :mod:`estimators.refinement`, :mod:`estimators.fit_guard` -- the online output-error fit of
+  ``identify="global"`` and the guard that rolls a loaded fit back.
 - :mod:`estimators.kalman`, :mod:`estimators.ekf_models`, :mod:`estimators.smoother`,
   :mod:`estimators.lowpass` -- the Kalman-filter baselines.
 - The Gymnasium wrappers, one output contract (:mod:`estimators.wrapper_base`):

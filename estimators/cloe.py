@@ -728,6 +728,24 @@ class CLOEEstimator:
         if off:  # the filter's own state estimate is kept; its covariance re-opened to R
             self._P[row, :off, :off] = self.noise_cov
 
+    def copy_row(self, row: int, source: CLOEEstimator, source_row: int = 0) -> None:
+        """Make ``row`` continue exactly as ``source``'s ``source_row`` would: its whole state.
+
+        The state of a row (model, filters, ``Theta_hat``, covariance) is one record of
+        :attr:`state`; ``source`` must be an estimator of the same configuration (what
+        :class:`estimators.fit_guard.FitGuard` keeps beside a loaded fit). The record of the
+        episode (``record=True``) is not copied.
+
+        Raises
+        ------
+        ValueError
+            If ``source`` keeps another state layout.
+        """
+        if source.state.dtype != self.state.dtype:
+            raise ValueError("`source` must be an estimator of the same case, law and input source")
+        self.state[row] = source.state[source_row]
+        self._std_cache = None
+
     # ------------------------------------------------------------------ outputs
     @property
     def y(self) -> Array:

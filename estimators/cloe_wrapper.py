@@ -15,6 +15,7 @@ from estimators.cloe_kernels import physical_rpem_step
 from estimators.excitation import Excitation, get_excitation
 from estimators.cloe import REFINE_PRIOR_STD
 from estimators.pe_monitor import PEMonitor, window_add_finite
+from estimators.fit_guard import FitGuard
 from estimators.refinement import OnlineRefinement
 from estimators.wrapper_base import (
     EstimatorWrapper, _divergence_reason, _pack_observation, env_noise_covariance, load_learned, save_learned,
@@ -104,6 +105,9 @@ class CLOEWrapper(EstimatorWrapper):
         10 s on, spread over the steps (:class:`estimators.refinement.OnlineRefinement`, a fixed
         amount of work per step); each accepted fit is loaded into the recursive law, which
         continues from it. Online (data up to t only), but a step costs more (BENCHMARKS.md §11).
+        A loaded fit whose output errors become less likely than those of the recursive law run
+        alone beside it is rolled back (:attr:`fit_guard`, :class:`estimators.fit_guard.FitGuard`;
+        ``identify_kwargs={"guard_threshold": math.inf}`` turns that off).
     identify_kwargs : dict, optional
         Arguments of :class:`estimators.refinement.OnlineRefinement` (``first_s``, ``period_s``,
         ``work_per_step``, ...) for ``identify="global"``.
@@ -170,6 +174,11 @@ class CLOEWrapper(EstimatorWrapper):
                 dt=base.dt, noise_cov=estimator.noise_cov, g_sign=base.g_sign, theta0=estimator.theta0,
                 prior_std=REFINE_PRIOR_STD, **(identify_kwargs or {}),
             )  # fmt: skip
+        # identify="global" loading its fits: the recursive law alone beside them, to roll one back
+        self.fit_guard: FitGuard | None = None
+        if self.refinement is not None and self.refinement.feed_back and math.isfinite(self.refinement.guard_threshold):
+            shadow = make_estimator(case, law=law, dt=base.dt, g_sign=base.g_sign, noise_cov=r, **{**gains, "record": False})
+            self.fit_guard = FitGuard(shadow, dt=base.dt, threshold=self.refinement.guard_threshold, window_s=self.refinement.guard_window_s)
         self.case: Final = case
         self.law: Final = law
         self.estimator = estimator
@@ -227,10 +236,17 @@ class CLOEWrapper(EstimatorWrapper):
         return self.estimator.theta_std[0]
 
     @property
+    def _loads_fit(self) -> bool:
+        """The accepted fit is to be loaded: the refinement's gate, and the guard's after a rollback."""
+        refinement, guard = self.refinement, self.fit_guard
+        return refinement is not None and refinement.loads_fit and (guard is None or guard.allows(refinement.n_determined))
+
+    @property
     def _reports_fit(self) -> bool:
-        """``identify="global"`` with an accepted fit that is not loaded (``feed_back=False``, or
-        ``load_min_determined`` not reached yet): ``theta_hat`` is the fit."""
-        return self.refinement is not None and self.refinement.fit is not None and not self.refinement.loads_fit
+        """``identify="global"`` with an accepted fit that is not loaded (``feed_back=False``,
+        ``load_min_determined`` not reached yet, or no more determined than a fit the guard rolled
+        back): ``theta_hat`` is the fit."""
+        return self.refinement is not None and self.refinement.fit is not None and not self._loads_fit
 
     @property
     def excitation(self) -> Excitation:
@@ -245,6 +261,8 @@ class CLOEWrapper(EstimatorWrapper):
             self.estimator.reserve_record(max_steps + 1)
         if self.refinement is not None:
             self.refinement.reset()
+            if self.fit_guard is not None:
+                self.fit_guard.reset()
             if max_steps:  # the online fit's 1 ms step budget (issue #11): no step tabulates
                 self.refinement.reserve(max_steps + 1)
                 self._tau_table.prefill(max_steps + 1)
@@ -312,23 +330,32 @@ class CLOEWrapper(EstimatorWrapper):
                 raise RuntimeError(f"the excitation table does not reach t = {info['time']} s (info['time'])")
             if est.record:
                 est._append(z, u)
-                self._refine_online()
+                self._refine_online(z, u, x_d, info)
             return self._publish(info, obs, out), status
         tau = self._tau_at(info)[None]
         est._advance(z, u, x_d, tau, self.training)  # the estimator's step (validated above)
         if est.record:
             est._append(z, u)
-            self._refine_online()
+            self._refine_online(z, u, x_d, info)
         return self._observe(info, tau, update_window=True)
 
-    def _refine_online(self) -> None:
-        """``identify="global"``: this step's share of the online fit; load an accepted one."""
+    def _refine_online(self, z: np.ndarray, u: np.ndarray, x_d: np.ndarray, info: dict) -> None:
+        """``identify="global"``: this step's share of the online fit; load an accepted one.
+
+        With a fit loaded, the guard first steps the recursive law alone on the same data
+        (``z``, ``u``, ``x_d`` of shape (1, .), the step the estimator has just absorbed) and rolls
+        the fit back if the law alone predicts the flight better (:class:`FitGuard`).
+        """
         refinement = self.refinement
         if refinement is None or not self.training:
             return
-        est = self.estimator
+        est, guard = self.estimator, self.fit_guard
+        if guard is not None and guard.armed:
+            guard.step(est, 0, z, u, x_d, self._tau_at(info)[None], adapt=True, time=float(info["time"]))
         n = est._rec_n
-        if refinement.step(est._rec_z[:n, 0], est._rec_u[: n - 1, 0], est._theta[0]) and refinement.loads_fit:
+        if refinement.step(est._rec_z[:n, 0], est._rec_u[: n - 1, 0], est._theta[0]) and self._loads_fit:
+            if guard is not None:
+                guard.arm(est, 0, refinement.n_determined)
             est.load_fit(0, refinement.fit.theta, refinement.fit.covariance[: est.n_params, : est.n_params])
 
     def _finish(self, info: dict) -> tuple[Any, str]:

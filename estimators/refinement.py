@@ -31,6 +31,7 @@ import numba
 import numpy as np
 import numpy.typing as npt
 
+from estimators.fit_guard import GUARD_THRESHOLD, GUARD_WINDOW_S, check_guard_arguments
 from estimators.laws import _cholesky_solve
 from estimators.sensitivity import rk4_step_sensitivity, sensitivity_work
 from f16_env.dynamics import _rk4_row
@@ -533,13 +534,20 @@ class OnlineRefinement:
         parameters (standard error under 30 % of the estimate); until then it is reported as with
         ``feed_back=False`` (:attr:`loads_fit`). A fit of a short stretch of noisy data can be
         consistent with the noise and still a poor model to control with (issue #11's lost flight).
+    guard_threshold : float
+        With ``feed_back``: ``CLOEWrapper`` rolls a loaded fit back when its output errors are
+        less likely than those of the recursive law run alone by this much (twice the log of the
+        likelihood ratio over ``guard_window_s``; :class:`estimators.fit_guard.FitGuard`), and then
+        reports fits, not loads them, until one determines more parameters. ``math.inf``: never.
+    guard_window_s : float
+        The memory of that test, s.
 
     Raises
     ------
     ValueError
         On a non-positive ``dt``, ``period_s``, ``work_per_step``, ``chunk``, ``iters``,
-        ``challenger_cycles`` or ``prior_std``, a ``first_s`` under two steps, or ``gains`` not
-        decreasing in [0, 1) to 0.
+        ``challenger_cycles``, ``prior_std`` or ``guard_threshold``, a ``first_s`` under two steps,
+        a ``guard_window_s`` under one step, or ``gains`` not decreasing in [0, 1) to 0.
     """
 
     def __init__(
@@ -561,6 +569,8 @@ class OnlineRefinement:
         chi2_sigmas: float = 3.0,
         feed_back: bool = True,
         load_min_determined: int = 0,
+        guard_threshold: float = GUARD_THRESHOLD,
+        guard_window_s: float = GUARD_WINDOW_S,
     ) -> None:
         for name, value in (
             ("dt", dt), ("period_s", period_s), ("work_per_step", work_per_step), ("chunk", chunk),
@@ -587,6 +597,8 @@ class OnlineRefinement:
         if int(load_min_determined) != load_min_determined or not 0 <= load_min_determined <= N_THETA:
             raise ValueError(f"`load_min_determined` must be an integer in [0, {N_THETA}], got {load_min_determined!r}")
         self.load_min_determined = int(load_min_determined)
+        check_guard_arguments(guard_threshold, guard_window_s, dt)
+        self.guard_threshold, self.guard_window_s = float(guard_threshold), float(guard_window_s)
         _load_fit_kernels()
         self._z, self._u, self._n_copied = np.empty((0, N_STATE)), np.empty((0, 2)), 0  # the fit's copy of the flight
         self.reserve(1024)

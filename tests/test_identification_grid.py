@@ -4,6 +4,8 @@ alignment, the per-cell aggregation, and the ``--quick`` grid (CSV, report, resu
 
 import re
 
+import math
+
 import numpy as np
 import pytest
 
@@ -253,11 +255,15 @@ def test_resuming_a_folder_with_another_configuration_flies_it(tmp_path, monkeyp
     # the resume key holds the estimator's configuration: a recursive run does not stand in for a global one
     flown = []
 
-    def fake_fly(reference, noise_cov, seed, *, seconds, score_times, identify="recursive", work_per_step=None, load_min_determined=0):
-        flown.append((identify, grid._effective_work(identify, work_per_step)) + ((load_min_determined,) if load_min_determined else ()))
+    def fake_fly(reference, noise_cov, seed, *, seconds, score_times, identify="recursive", work_per_step=None, load_min_determined=0,
+                 guard_threshold=None):  # fmt: skip
+        guard = grid._effective_guard(identify, guard_threshold)
+        flown.append((identify, grid._effective_work(identify, work_per_step)) + ((load_min_determined,) if load_min_determined else ())
+                     + ((guard,) if guard != grid.GUARD_THRESHOLD and identify == "global" else ()))  # fmt: skip
         row = {f: grid._BLANK[kind]() for f, kind in grid.FIELDS.items()}
         row.update(reference=reference, noise_cov=noise_cov, seed=seed, seconds=seconds, t_s=score_times[0], scored=False,
-                   identify=identify, work_per_step=grid._effective_work(identify, work_per_step), load_min_determined=load_min_determined)  # fmt: skip
+                   identify=identify, work_per_step=grid._effective_work(identify, work_per_step), load_min_determined=load_min_determined,
+                   guard_threshold=guard)  # fmt: skip
         return [row]
 
     monkeypatch.setattr(grid, "fly_run", fake_fly)
@@ -269,5 +275,8 @@ def test_resuming_a_folder_with_another_configuration_flies_it(tmp_path, monkeyp
     grid.run_grid(tmp_path, identify="global", work_per_step=grid.WORK_PER_STEP, **kw)  # the default, named: done
     grid.run_grid(tmp_path, identify="global", work_per_step=300, **kw)
     grid.run_grid(tmp_path, identify="global", load_min_determined=5, **kw)  # another loading gate: flown too
-    assert flown == [("recursive", 0), ("global", grid.WORK_PER_STEP), ("global", 300), ("global", grid.WORK_PER_STEP, 5)]
-    assert len(grid.read_rows(tmp_path / "grid.csv")) == 4
+    grid.run_grid(tmp_path, identify="global", guard_threshold=grid.GUARD_THRESHOLD, **kw)  # the default guard, named: done
+    grid.run_grid(tmp_path, identify="global", guard_threshold=math.inf, **kw)  # no guard: flown
+    assert flown == [("recursive", 0), ("global", grid.WORK_PER_STEP), ("global", 300), ("global", grid.WORK_PER_STEP, 5),
+                     ("global", grid.WORK_PER_STEP, math.inf)]  # fmt: skip
+    assert len(grid.read_rows(tmp_path / "grid.csv")) == 5
