@@ -46,7 +46,7 @@ import numpy as np
 
 from benchmarks.task_pool import SINGLE_THREAD_ENV, check_pool_arguments, run_tasks
 
-__all__ = ["RunSpec", "BUDGETS", "plan", "run_task", "check_env_kwargs", "iqm", "bootstrap_ci", "probability_of_improvement", "summarise_runs", "main"]
+__all__ = ["RunSpec", "BUDGETS", "plan", "run_task", "check_env_kwargs", "iqm", "bootstrap_ci", "probability_of_improvement", "summarise_runs", "run_outcome", "outcome_table", "main"]
 
 COLUMNS: Final = (
     "algo", "obs", "noise", "seed", "timesteps", "wall_s", "mean_return", "std_return", "roll_rmse",
@@ -119,6 +119,7 @@ NOISE: Final = 0.1
 
 def plan(
     budget: str, *, main_seeds: int | None = None, only: Sequence[str] = (), noise: Sequence[float] = (),
+    timesteps: int | None = None,
 ) -> list[RunSpec]:
     """Every run of the study at ``budget``, the LQR references first (they take seconds).
 
@@ -135,6 +136,8 @@ def plan(
         empty: every run.
     noise : sequence of float
         Keep only the runs at these noise levels (e.g. ``[0.1]``: no noise sweep); empty: all.
+    timesteps : int, optional
+        Training steps of every trained run (rl-zoo3's ``--n-timesteps``); default the budget's.
 
     Returns
     -------
@@ -143,8 +146,8 @@ def plan(
     Raises
     ------
     ValueError
-        If ``budget`` is not a key of :data:`BUDGETS`, ``main_seeds`` is not a positive integer,
-        or an entry of ``only`` or ``noise`` names no run of the plan.
+        If ``budget`` is not a key of :data:`BUDGETS`, ``main_seeds`` or ``timesteps`` is not a
+        positive integer, or an entry of ``only`` or ``noise`` names no run of the plan.
     """
     if budget not in BUDGETS:
         raise ValueError(f"`budget` must be one of {list(BUDGETS)}, got {budget!r}")
@@ -153,6 +156,10 @@ def plan(
         if not isinstance(main_seeds, int) or isinstance(main_seeds, bool) or main_seeds < 1:
             raise ValueError(f"`main_seeds` must be a positive integer, got {main_seeds!r}")
         b = dataclasses.replace(b, main_seeds=main_seeds)
+    if timesteps is not None:
+        if not isinstance(timesteps, int) or isinstance(timesteps, bool) or timesteps < 1:
+            raise ValueError(f"`timesteps` must be a positive integer, got {timesteps!r}")
+        b = dataclasses.replace(b, timesteps=timesteps)
     runs = [RunSpec("lqr", obs, noise, 0, 0) for noise in (NOISE, *SWEEP_NOISE) for obs in (*SWEEP_SOURCES, "oracle")]
     for seed in range(b.main_seeds):  # seed-major, so that a partial study covers every source
         runs += [RunSpec("ppo", obs, NOISE, seed, b.timesteps) for obs in MAIN_SOURCES]
@@ -187,13 +194,13 @@ def _single_threaded() -> None:
         pass
 
 
-def _worker_task(task: tuple[RunSpec, str, str, bool, dict]) -> tuple[dict[str, Any] | None, str | None]:
+def _worker_task(task: tuple[RunSpec, str, str, bool, dict, dict]) -> tuple[dict[str, Any] | None, str | None]:
     """:func:`run_task` in a spawned worker; returns ``(row, None)``, or ``(None, error)`` so that one
     failed run does not stop the others (``run_tasks`` would re-raise it and drop the queue)."""
-    spec, out, budget, reevaluate, env_kwargs = task
+    spec, out, budget, reevaluate, env_kwargs, hyperparams = task
     _single_threaded()
     try:
-        return run_task(spec, out, budget, reevaluate, env_kwargs=env_kwargs), None
+        return run_task(spec, out, budget, reevaluate, env_kwargs=env_kwargs, hyperparams=hyperparams), None
     except Exception as err:  # reported and logged by run_study; a re-run retries it
         return None, f"{spec.key}: {type(err).__name__}: {err}"
 
@@ -211,6 +218,7 @@ def _row(spec: RunSpec, metrics: dict[str, Any]) -> dict[str, Any]:
 
 def run_task(
     spec: RunSpec, out: str, budget: str, reevaluate: bool = False, *, env_kwargs: dict[str, Any] | None = None,
+    hyperparams: dict[str, Any] | None = None,
 ) -> dict[str, Any]:
     """Run one task (train and evaluate, or fly the LQR) and return its ``results.csv`` row.
 
@@ -228,6 +236,8 @@ def run_task(
     env_kwargs : dict, optional
         Env arguments of the run (:func:`check_env_kwargs`), for training and evaluation; the
         run's noise level is ``spec.noise``.
+    hyperparams : dict, optional
+        Entries of the algorithm's YAML to override in a trained run (over the budget's own).
 
     Returns
     -------
@@ -254,7 +264,7 @@ def run_task(
                                     episodes=b.eval_episodes, seconds=b.eval_seconds))  # fmt: skip
     metrics = train_agent(
         algo=spec.algo, source=spec.obs, out=Path(out) / "runs" / spec.key, timesteps=spec.timesteps,
-        seed=spec.seed, noise=spec.noise, resume=True, hyperparams=b.hyperparams, env_kwargs=env_kwargs,
+        seed=spec.seed, noise=spec.noise, resume=True, hyperparams={**b.hyperparams, **(hyperparams or {})}, env_kwargs=env_kwargs,
         eval_episodes=b.eval_episodes, eval_seconds=b.eval_seconds,
     )  # fmt: skip
     return _row(spec, metrics)
@@ -449,6 +459,55 @@ def summarise_runs(rows: list[dict[str, Any]]) -> list[dict[str, Any]]:
     return out
 
 
+OUTCOMES: Final = ("tracks", "slack", "crash")
+SLACK_ROLL_RAD: Final = 0.5  # a settled roll error this large on 1 rad holds: the policy does not track
+
+
+def run_outcome(row: dict[str, Any]) -> str:
+    """How a run's evaluation flights end: ``"crash"``, ``"slack"`` or ``"tracks"``.
+
+    ``crash``: at least half of its flights leave the envelope. ``slack``: it flies, but its
+    settled roll error is over :data:`SLACK_ROLL_RAD` (the aircraft parked off the reference: a
+    local optimum PPO can stop in, since its surfaces then move, and cost, little). ``tracks``:
+    the rest.
+
+    Parameters
+    ----------
+    row : dict
+        A row of ``results.csv``.
+    """
+    if row["terminated_fraction"] >= 0.5:
+        return "crash"
+    return "slack" if row["roll_rmse_settled"] > SLACK_ROLL_RAD else "tracks"
+
+
+def outcome_table(rows: list[dict[str, Any]]) -> list[str]:
+    """Markdown lines: per trained agent and noise level, how many runs track, slack or crash (:func:`run_outcome`).
+
+    Parameters
+    ----------
+    rows : list of dict
+        Rows of ``results.csv``.
+    """
+    groups: dict[tuple, list[tuple[str, int]]] = {}
+    for r in rows:
+        if r["algo"] != "lqr":
+            groups.setdefault((r["noise"], r["algo"], r["obs"]), []).append((run_outcome(r), int(r["seed"])))
+    if not groups:
+        return []
+    lines = ["## How the runs end", "",
+             f"`crash`: half the evaluation flights or more leave the envelope; `slack`: no crash, but the settled roll "
+             f"error is over {SLACK_ROLL_RAD} rad (the aircraft parked off the reference); `tracks`: the rest. Seeds in brackets.", "",
+             "| R | algo | obs | runs | tracks | slack | crash |", "|---|---|---|---|---|---|---|"]  # fmt: skip
+    for (noise, algo, obs), runs in sorted(groups.items()):
+        cells = []
+        for outcome in OUTCOMES:
+            seeds = sorted(seed for o, seed in runs if o == outcome)
+            cells.append(f"{len(seeds)}" + (f" ({', '.join(map(str, seeds))})" if seeds and outcome != "tracks" else ""))
+        lines.append(f"| {noise:g} | {algo} | {obs} | {len(runs)} | " + " | ".join(cells) + " |")
+    return lines + [""]
+
+
 def _fmt(triple: tuple[float, float, float], spec: str) -> str:
     mid, lo, hi = triple
     if not np.isfinite(mid):
@@ -458,7 +517,8 @@ def _fmt(triple: tuple[float, float, float], spec: str) -> str:
     return f"{mid:{spec}} [{lo:{spec}}, {hi:{spec}}]"
 
 
-def report(rows: list[dict[str, Any]], *, budget: str, env_kwargs: dict[str, Any] | None = None) -> str:
+def report(rows: list[dict[str, Any]], *, budget: str, env_kwargs: dict[str, Any] | None = None, timesteps: int | None = None,
+           hyperparams: dict[str, Any] | None = None) -> str:
     """The study's markdown report: a table per noise level, a row per source x algorithm.
 
     Parameters
@@ -469,14 +529,22 @@ def report(rows: list[dict[str, Any]], *, budget: str, env_kwargs: dict[str, Any
         A key of :data:`BUDGETS`.
     env_kwargs : dict, optional
         The study's env arguments, named in the header.
+    timesteps : int, optional
+        Training steps per run, where the study set them (default the budget's).
+    hyperparams : dict, optional
+        The study's YAML overrides, named in the header.
 
     Returns
     -------
     str
     """
     b = BUDGETS[budget]
+    if timesteps is not None:
+        b = dataclasses.replace(b, timesteps=int(timesteps))
     env_line = (f"Env arguments of every run: `{json.dumps(env_kwargs)}` (returns are not comparable with a study "
                 "under other rewards)." if env_kwargs else "The env's default arguments.")  # fmt: skip
+    if hyperparams:
+        env_line += f" Hyper-parameters over the YAML files': `{json.dumps(hyperparams)}`."
     lines = [
         f"# RL study ({budget} budget)", "",
         f"PPO on every observation source, {b.timesteps} steps per run, the seed's LQR as a fixed reference; "
@@ -502,6 +570,7 @@ def report(rows: list[dict[str, Any]], *, budget: str, env_kwargs: dict[str, Any
             )
         lines.append("")
     lines += improvement_table(rows)
+    lines += outcome_table(rows)
     lines += [
         "## The estimator under the policy that flies", "",
         "Each estimator's attenuation RMSE(x_hat - x) / RMSE(z - x) over the second half of each flight and, "
@@ -614,7 +683,7 @@ def learning_curves(out: Path, rows: list[dict[str, Any]], path: Path, *, n_bins
 def run_study(
     *, budget: str, out: str | Path, workers: int = 2, progress: bool = True, reevaluate: Sequence[str] = (),
     main_seeds: int | None = None, only: Sequence[str] = (), noise: Sequence[float] = (),
-    env_kwargs: dict[str, Any] | None = None,
+    env_kwargs: dict[str, Any] | None = None, timesteps: int | None = None, hyperparams: dict[str, Any] | None = None,
 ) -> list[dict[str, Any]]:
     """Run (or complete) the study; returns every row of ``results.csv``.
 
@@ -631,8 +700,12 @@ def run_study(
     reevaluate : sequence of str
         Observation sources whose finished trained runs are scored again from their saved
         models (after a change of the evaluation), their rows replaced.
-    main_seeds, only, noise
-        Of :func:`plan`: more seeds for the main agents, only some agents or noise levels.
+    main_seeds, only, noise, timesteps
+        Of :func:`plan`: more seeds for the main agents, only some agents or noise levels, the
+        training steps of every run (recorded in ``study.json``).
+    hyperparams : dict, optional
+        YAML entries overridden in every trained run (rl-zoo3's ``--hyperparams``), recorded in
+        ``study.json``; not ``n_timesteps`` (``timesteps``) nor ``env_kwargs``.
     env_kwargs : dict, optional
         Env arguments of every run (:func:`check_env_kwargs`), recorded in ``study.json``.
 
@@ -640,17 +713,22 @@ def run_study(
     ------
     ValueError
         On an unknown budget, a non-positive ``workers``, bad ``env_kwargs``, or an ``out`` that
-        holds a study of another budget or other env arguments.
+        holds a study of another budget, other env arguments, training steps or hyper-parameters.
     RuntimeError
         After the other runs finished, if any run failed (listed in ``failures.log``).
     """
-    specs = plan(budget, main_seeds=main_seeds, only=only, noise=noise)
+    specs = plan(budget, main_seeds=main_seeds, only=only, noise=noise, timesteps=timesteps)
+    steps = BUDGETS[budget].timesteps if timesteps is None else int(timesteps)
     check_pool_arguments(workers, "local")
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
     results = out / "results.csv"
     meta = out / "study.json"
     env_kwargs = check_env_kwargs(env_kwargs)
+    hyperparams = json.loads(json.dumps(dict(hyperparams or {})))  # as study.json reads it back
+    for key, flag in (("n_timesteps", "timesteps"), ("env_kwargs", "env_kwargs")):
+        if key in hyperparams:
+            raise ValueError(f"`hyperparams` must not set {key}: use `{flag}`")
     if meta.exists():
         saved = json.loads(meta.read_text())
         if saved["budget"] != budget:
@@ -658,7 +736,13 @@ def run_study(
         if saved.get("env_kwargs", {}) != env_kwargs:  # its runs were trained under another reward or env
             raise ValueError(f"`out` {str(out)!r} holds a study with env_kwargs {saved.get('env_kwargs', {})}, "
                              f"not {env_kwargs}; use another folder")  # fmt: skip
-    meta.write_text(json.dumps({"budget": budget, "env_kwargs": env_kwargs}))
+        if saved.get("timesteps", BUDGETS[budget].timesteps) != steps:
+            raise ValueError(f"`out` {str(out)!r} holds a study of {saved.get('timesteps', BUDGETS[budget].timesteps)} "
+                             f"training steps per run, not {steps}; use another folder")  # fmt: skip
+        if saved.get("hyperparams", {}) != hyperparams:
+            raise ValueError(f"`out` {str(out)!r} holds a study with hyperparams {saved.get('hyperparams', {})}, "
+                             f"not {hyperparams}; use another folder")  # fmt: skip
+    meta.write_text(json.dumps({"budget": budget, "env_kwargs": env_kwargs, "timesteps": steps, "hyperparams": hyperparams}))
     rows = read_results(results)
     again = [s for s in specs if s.algo != "lqr" and s.obs in set(reevaluate) and s.key in _done_keys(rows)]
     if again:  # their rows go; the tasks below write the new ones
@@ -678,7 +762,7 @@ def run_study(
     failures = []
     # Every run in a spawned single-threaded worker, even with one worker: a run's numbers must not
     # depend on how many ran beside it (torch's thread count would change them).
-    tasks = [(spec, str(out), budget, spec.key in redo, env_kwargs) for spec in todo]
+    tasks = [(spec, str(out), budget, spec.key in redo, env_kwargs, hyperparams) for spec in todo]
     for _, (row, error) in run_tasks(_worker_task, tasks, workers=workers, in_process=False):
         if error is None:
             _append(results, row)  # written as it arrives: an interruption loses no run
@@ -691,7 +775,7 @@ def run_study(
     if bar is not None:
         bar.close()
     rows = read_results(results)
-    (out / "report.md").write_text(report(rows, budget=budget, env_kwargs=env_kwargs))
+    (out / "report.md").write_text(report(rows, budget=budget, env_kwargs=env_kwargs, timesteps=steps, hyperparams=hyperparams))
     learning_curves(out, rows, out / "learning_curves.png")
     if failures:
         raise RuntimeError(f"{len(failures)} run(s) failed (see {out / 'failures.log'}; a re-run retries them): "
@@ -725,6 +809,10 @@ def main(argv: Sequence[str] | None = None) -> int:
                    help="only these agents, e.g. ppo:cloe recurrent_ppo:raw")
     p.add_argument("--noise", nargs="*", type=float, default=[], metavar="R",
                    help="only the runs at these noise levels, e.g. 0.1 (no noise sweep)")
+    p.add_argument("--timesteps", type=int, default=None, metavar="N",
+                   help="training steps of every trained run (default: the budget's; pinned in study.json)")
+    p.add_argument("--hyperparams", nargs="*", default=[], metavar="KEY:VALUE",
+                   help="override YAML entries of every trained run, e.g. gamma:0.999 (pinned in study.json)")
     p.add_argument("--env-kwargs", nargs="*", default=[], metavar="KEY:VALUE",
                    help="env arguments of every run, e.g. action_rate_cost:0.1 (values parsed as YAML)")
     args = p.parse_args(argv)
@@ -733,9 +821,11 @@ def main(argv: Sequence[str] | None = None) -> int:
         from agents.training import parse_key_values
 
         env_kwargs = parse_key_values(args.env_kwargs, flag="--env-kwargs")
+        hyperparams = parse_key_values(args.hyperparams, flag="--hyperparams")
         rows = run_study(budget=args.budget, out=out, workers=args.workers, progress=not args.no_progress,
                          reevaluate=args.reevaluate, main_seeds=args.seeds, only=args.only,
-                         noise=args.noise, env_kwargs=env_kwargs)  # fmt: skip
+                         noise=args.noise, env_kwargs=env_kwargs, timesteps=args.timesteps,
+                         hyperparams=hyperparams)  # fmt: skip
     except ValueError as err:
         print(f"f16-cloe rl-study: {err}", file=sys.stderr)
         return 2

@@ -1,5 +1,6 @@
 """The RL study: its plan, its statistics, and a smoke run that resumes without re-running."""
 import csv
+import json
 
 import numpy as np
 import pytest
@@ -64,7 +65,7 @@ def test_a_failed_run_is_reported_not_raised_in_its_worker(tmp_path):
     from benchmarks.task_pool import run_tasks
 
     bad = rl_study.RunSpec(algo="ppo", obs="no_such_source", noise=0.1, seed=0, timesteps=64)
-    [(_, (row, error))] = list(run_tasks(rl_study._worker_task, [(bad, str(tmp_path), "smoke", False, {})], in_process=False))
+    [(_, (row, error))] = list(run_tasks(rl_study._worker_task, [(bad, str(tmp_path), "smoke", False, {}, {})], in_process=False))
     assert row is None and error.startswith("ppo_no_such_source_R0.1_s0: ") and "no_such_source" in error[30:]
 
 
@@ -101,6 +102,36 @@ def test_plan_keeps_only_some_noise_levels():
     assert sum(r.algo == "ppo" for r in some) == 5  # the sweep's runs at 0.01 and 0.5 are gone
     with pytest.raises(ValueError, match=r"`noise` levels \[0.2\] name no run"):
         plan("full", noise=[0.2])
+
+
+def test_plan_and_study_take_a_training_budget(tmp_path):
+    """--timesteps: every trained run gets it, the LQR none; the folder pins it."""
+    runs = plan("full", timesteps=300_000, only=["ppo:cloe", "lqr:cloe"], noise=[0.1])
+    assert {r.timesteps for r in runs if r.algo == "ppo"} == {300_000} and {r.timesteps for r in runs if r.algo == "lqr"} == {0}
+    for bad in (0, -5, 1.5, True):
+        with pytest.raises(ValueError, match="`timesteps` must be a positive integer"):
+            plan("full", timesteps=bad)
+    only = dict(only=["lqr:oracle"], noise=[0.1], workers=1, progress=False)
+    run_study(budget="smoke", out=tmp_path, timesteps=256, **only)
+    assert json.loads((tmp_path / "study.json").read_text())["timesteps"] == 256
+    assert "256 steps per run" in (tmp_path / "report.md").read_text()
+    run_study(budget="smoke", out=tmp_path, timesteps=256, **only)  # the same budget: continues
+    with pytest.raises(ValueError, match="holds a study of 256 training steps per run, not 128"):
+        run_study(budget="smoke", out=tmp_path, **only)
+
+
+def test_study_hyperparams_reach_the_trained_runs_and_pin_the_folder(tmp_path):
+    """--hyperparams: the YAML entry is overridden in the run (its run.json), the folder keeps it."""
+    only = dict(only=["ppo:raw"], noise=[0.1], workers=1, progress=False)
+    run_study(budget="smoke", out=tmp_path, hyperparams={"gamma": 0.9}, **only)
+    run = json.loads((tmp_path / "runs" / "ppo_raw_R0.1_s0" / "run.json").read_text())
+    assert run["hyperparams"]["gamma"] == 0.9 and run["hyperparams"]["n_steps"] == BUDGETS["smoke"].hyperparams["n_steps"]
+    assert json.loads((tmp_path / "study.json").read_text())["hyperparams"] == {"gamma": 0.9}
+    assert '"gamma": 0.9' in (tmp_path / "report.md").read_text()
+    with pytest.raises(ValueError, match="holds a study with hyperparams"):
+        run_study(budget="smoke", out=tmp_path, **only)
+    with pytest.raises(ValueError, match="must not set n_timesteps"):
+        run_study(budget="smoke", out=tmp_path / "other", hyperparams={"n_timesteps": 10}, **only)
 
 
 def test_study_env_kwargs_reach_every_run_and_pin_the_folder(tmp_path):
@@ -144,3 +175,17 @@ def test_probability_of_improvement_is_the_mann_whitney_fraction():
     table = "\n".join(improvement_table(rows))
     assert "| ppo on stack | 2 / 2 | 1.00 |" in table and "lqr" not in table.split("|---|")[-1]
     assert improvement_table([r for r in rows if r["obs"] != "cloe"]) == []
+
+
+def test_run_outcomes_tell_crashes_from_slack_policies():
+    from benchmarks.rl_study import outcome_table, run_outcome
+
+    def row(seed, terminated, settled, algo="ppo", obs="cloe"):
+        return {"algo": algo, "obs": obs, "noise": 0.1, "seed": float(seed), "terminated_fraction": terminated, "roll_rmse_settled": settled}
+
+    rows = [row(0, 0.0, 0.1), row(1, 0.0, 2.5), row(2, 0.9, 2.0), row(3, 0.5, 0.1), row(4, 0.4, 0.6), row(0, 0.0, 0.1, algo="lqr")]
+    assert [run_outcome(r) for r in rows[:5]] == ["tracks", "slack", "crash", "crash", "slack"]
+    table = outcome_table(rows)
+    assert "| 0.1 | ppo | cloe | 5 | 1 | 2 (1, 4) | 2 (2, 3) |" in table
+    assert not any("lqr" in line for line in table)  # the fixed references are not trained runs
+    assert outcome_table([rows[-1]]) == []
