@@ -134,7 +134,11 @@ def _gradient_row(h, e, gamma, dt, nu, out):
         out[k] = scale * gamma[k] * acc  # (18)
 
 
-@numba.njit(cache=True)
+# The Cholesky kernels carry the `rpem` law's flags (fastmath contract, below): numba compiles a
+# callee with its caller's flags when the caller compiles it first, and caches that code for every
+# later caller, so without the same flags here the refinement's solves (and then the law's) came
+# out with or without fused multiply-adds depending on which compiled first (BENCHMARKS.md §11).
+@numba.njit(cache=True, fastmath={"contract"})
 def _cholesky_lower(a, low):
     """``low`` (n x n, zero above the diagonal on entry) = the Cholesky factor L of a small SPD
     ``a`` (``a = L L^T``); False if a pivot is not positive (or NaN)."""
@@ -153,7 +157,7 @@ def _cholesky_lower(a, low):
     return True
 
 
-@numba.njit(cache=True)
+@numba.njit(cache=True, fastmath={"contract"})
 def _cholesky_solve(a, b):
     """Solve ``a x = b`` in place of ``b`` for a small SPD ``a`` (n x n) and ``b`` (n x m)."""
     n = a.shape[0]
