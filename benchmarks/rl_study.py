@@ -152,14 +152,12 @@ def plan(
     if budget not in BUDGETS:
         raise ValueError(f"`budget` must be one of {list(BUDGETS)}, got {budget!r}")
     b = BUDGETS[budget]
-    if main_seeds is not None:
-        if not isinstance(main_seeds, int) or isinstance(main_seeds, bool) or main_seeds < 1:
-            raise ValueError(f"`main_seeds` must be a positive integer, got {main_seeds!r}")
-        b = dataclasses.replace(b, main_seeds=main_seeds)
-    if timesteps is not None:
-        if not isinstance(timesteps, int) or isinstance(timesteps, bool) or timesteps < 1:
-            raise ValueError(f"`timesteps` must be a positive integer, got {timesteps!r}")
-        b = dataclasses.replace(b, timesteps=timesteps)
+    for name, value in (("main_seeds", main_seeds), ("timesteps", timesteps)):  # None: the budget's
+        if value is None:
+            continue
+        if not isinstance(value, int) or isinstance(value, bool) or value < 1:
+            raise ValueError(f"`{name}` must be a positive integer, got {value!r}")
+        b = dataclasses.replace(b, **{name: value})
     runs = [RunSpec("lqr", obs, noise, 0, 0) for noise in (NOISE, *SWEEP_NOISE) for obs in (*SWEEP_SOURCES, "oracle")]
     for seed in range(b.main_seeds):  # seed-major, so that a partial study covers every source
         runs += [RunSpec("ppo", obs, NOISE, seed, b.timesteps) for obs in MAIN_SOURCES]

@@ -109,7 +109,7 @@ class FitGuard:
         self.shadow = shadow
         self.threshold, self.window_s = float(threshold), float(window_s)
         self.leak = 1.0 - dt / self.window_s
-        self._weight = np.linalg.inv(shadow.noise_cov)  # R^-1
+        self._weight = shadow.config[0]["noise_info"]  # R^-1, as the estimator's own law weights by it
         self.reset()
 
     def reset(self) -> None:
