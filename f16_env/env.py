@@ -149,7 +149,6 @@ class F16LateralEnv(gym.Env[np.ndarray, np.ndarray]):
         self._u = np.zeros((1, N_INPUT))
         self._reward = np.zeros(1)
         self._status = np.zeros(1, dtype=np.int64)
-        self._work = np.zeros((1, N_STATE))
         self._step_index = 0
         self._renderer = None
 
@@ -241,12 +240,12 @@ class F16LateralEnv(gym.Env[np.ndarray, np.ndarray]):
         actions = check_actions(action, 1)
         cfg = self.config
         batch_step(
-            self._x, actions, limits=cfg.action_limits, dt=cfg.dt, theta=cfg.theta_rows, g_sign=cfg.g_sign,
+            self._x, self._u, self._z, actions, limits=cfg.action_limits, dt=cfg.dt, theta=cfg.theta_rows, g_sign=cfg.g_sign,
             chol=cfg.noise_chol, std_normal=self.np_random.standard_normal((1, N_STATE)),
             x_ref=self._reference_table.at(self._step_index)[None], q_cost=cfg.state_cost, r_cost=cfg.action_cost,
-            rate_cost=cfg.action_rate_cost, envelope=cfg.envelope, u_out=self._u, z_out=self._z, reward_out=self._reward,
-            status_out=self._status, work=self._work,
-        )  # fmt: skip
+            rate_cost=cfg.action_rate_cost, envelope=cfg.envelope, x_out=self._x, u_out=self._u, z_out=self._z,
+            reward_out=self._reward, status_out=self._status,
+        )  # in place  # fmt: skip
         self._step_index += 1
         info = self._info()
         terminated = bool(self._status[0] != STATUS_OK)

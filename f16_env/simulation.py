@@ -52,24 +52,30 @@ def _first_bad_action(actions):
 
 @numba.njit(cache=True)
 def _step_rows(
-    lo, hi, x, actions, limits, dt, theta, g_sign, chol, std_normal, x_ref, q_cost, r_cost, rate_cost, envelope,
-    u_out, z_out, reward_out, status_out, x_next,
+    lo, hi, x, u, z, actions, limits, dt, theta, g_sign, chol, std_normal, x_ref, q_cost, r_cost, rate_cost,
+    envelope, x_out, u_out, z_out, reward_out, status_out,
 ):  # fmt: skip
-    """Rows ``lo <= i < hi`` of :func:`batch_step`, one aircraft after the other."""
+    """Rows ``lo <= i < hi`` of :func:`batch_step`, one aircraft after the other.
+
+    Row i of ``x``, ``u``, ``z`` is read before row i of the outputs is written, so each output
+    may be the same array as its input (the step in place).
+    """
     shared = theta.shape[0] == 1
     k1 = np.empty(N_STATE)
     k2 = np.empty(N_STATE)
     k3 = np.empty(N_STATE)
     k4 = np.empty(N_STATE)
     tmp = np.empty(N_STATE)
+    x_next = np.empty(N_STATE)
+    u_now = np.empty(N_INPUT)
     for i in range(lo, hi):
-        # Reward exp(-cost) from the pre-step state, the clipped action and its change: u_out
-        # still holds the deflection of the previous step (zeros after a reset).
+        # Reward exp(-cost) from the pre-step state, the clipped action and its change since
+        # the previous step's deflection u (zeros after a reset).
         cost = 0.0
         for j in range(N_INPUT):
             a = min(1.0, max(-1.0, actions[i, j]))
-            change = a - u_out[i, j] / limits[j]
-            u_out[i, j] = a * limits[j]
+            change = a - u[i, j] / limits[j]
+            u_now[j] = a * limits[j]
             cost += r_cost[j] * a * a + rate_cost[j] * change * change
         for j in range(N_STATE):
             err = x[i, j] - x_ref[i, j]
@@ -77,22 +83,28 @@ def _step_rows(
         # Bounded in (0, 1]: every step inside the envelope earns a positive reward, so leaving
         # the envelope (which ends the episode) never pays; lower cost still means more reward.
         reward_out[i] = np.exp(-cost)
-        _rk4_row(x[i], u_out[i], dt, theta[0] if shared else theta[i], g_sign, x_next[i], k1, k2, k3, k4, tmp)
+        _rk4_row(x[i], u_now, dt, theta[0] if shared else theta[i], g_sign, x_next, k1, k2, k3, k4, tmp)
+        for j in range(N_INPUT):
+            u_out[i, j] = u_now[j]
         status = STATUS_OK
         for j in range(N_STATE):
-            if not np.isfinite(x_next[i, j]):
+            if not np.isfinite(x_next[j]):
                 status = STATUS_DIVERGED
         if status == STATUS_DIVERGED:
+            # Keep the last finite state and measurement: nothing non-finite leaves the env.
+            for j in range(N_STATE):
+                x_out[i, j] = x[i, j]
+                z_out[i, j] = z[i, j]
             status_out[i] = status
-            continue  # keep the last finite state: nothing non-finite leaves the env
+            continue
         for j in range(N_STATE):
-            x[i, j] = x_next[i, j]
-            if abs(x_next[i, j]) > envelope[j]:
+            x_out[i, j] = x_next[j]
+            if abs(x_next[j]) > envelope[j]:
                 status = STATUS_ENVELOPE
         status_out[i] = status
         # Measurement z = x + L w, w ~ N(0, I), L the lower Cholesky factor of R.
         for j in range(N_STATE):
-            acc = x[i, j]
+            acc = x_next[j]
             for k in range(j + 1):
                 acc += chol[j, k] * std_normal[i, k]
             z_out[i, j] = acc
@@ -100,26 +112,26 @@ def _step_rows(
 
 @numba.njit(cache=True)
 def _batch_step(
-    x, actions, limits, dt, theta, g_sign, chol, std_normal, x_ref, q_cost, r_cost, rate_cost, envelope,
-    u_out, z_out, reward_out, status_out, x_next,
+    x, u, z, actions, limits, dt, theta, g_sign, chol, std_normal, x_ref, q_cost, r_cost, rate_cost, envelope,
+    x_out, u_out, z_out, reward_out, status_out,
 ):  # fmt: skip
     _step_rows(
-        0, x.shape[0], x, actions, limits, dt, theta, g_sign, chol, std_normal, x_ref, q_cost, r_cost,
-        rate_cost, envelope, u_out, z_out, reward_out, status_out, x_next,
+        0, x.shape[0], x, u, z, actions, limits, dt, theta, g_sign, chol, std_normal, x_ref, q_cost, r_cost,
+        rate_cost, envelope, x_out, u_out, z_out, reward_out, status_out,
     )  # fmt: skip
 
 
 @numba.njit(cache=True, parallel=True)
 def _batch_step_parallel(
-    x, actions, limits, dt, theta, g_sign, chol, std_normal, x_ref, q_cost, r_cost, rate_cost, envelope,
-    u_out, z_out, reward_out, status_out, x_next, n_blocks,
+    x, u, z, actions, limits, dt, theta, g_sign, chol, std_normal, x_ref, q_cost, r_cost, rate_cost, envelope,
+    x_out, u_out, z_out, reward_out, status_out, n_blocks,
 ):  # fmt: skip
     # The rows are independent: one contiguous block of rows per thread.
     n = x.shape[0]
     for b in numba.prange(n_blocks):
         _step_rows(
-            b * n // n_blocks, (b + 1) * n // n_blocks, x, actions, limits, dt, theta, g_sign, chol, std_normal,
-            x_ref, q_cost, r_cost, rate_cost, envelope, u_out, z_out, reward_out, status_out, x_next,
+            b * n // n_blocks, (b + 1) * n // n_blocks, x, u, z, actions, limits, dt, theta, g_sign, chol,
+            std_normal, x_ref, q_cost, r_cost, rate_cost, envelope, x_out, u_out, z_out, reward_out, status_out,
         )  # fmt: skip
 
 
@@ -227,6 +239,8 @@ def check_actions(actions: np.ndarray, n_batch: int) -> np.ndarray:
 
 def batch_step(
     x: np.ndarray,
+    u: np.ndarray,
+    z: np.ndarray,
     actions: np.ndarray,
     *,
     limits: np.ndarray,
@@ -240,19 +254,26 @@ def batch_step(
     r_cost: np.ndarray,
     rate_cost: np.ndarray,
     envelope: np.ndarray,
+    x_out: np.ndarray,
     u_out: np.ndarray,
     z_out: np.ndarray,
     reward_out: np.ndarray,
     status_out: np.ndarray,
-    work: np.ndarray,
     parallel: bool | None = None,
 ) -> None:
-    """Advance a batch of aircraft by one control step, in place.
+    """Advance a batch of aircraft by one control step, from ``(x, u, z)`` into the outputs.
+
+    An output may be the same array as its input (the single env steps in place); the vector
+    env writes into fresh arrays, which its info then hands out without copying them.
 
     Parameters
     ----------
     x : array (n, 4)
-        True state, overwritten with the state at ``t + dt`` (kept where the step diverged).
+        True state at ``t``.
+    u : array (n, 2)
+        Applied input of the previous step, deg (zeros after a reset): the reward's rate term.
+    z : array (n, 4)
+        Measurement at ``t``, kept where the step diverged.
     actions : array (n, 2)
         Validated normalised actions (see :func:`check_actions`); clipped to [-1, 1] here.
     limits : array (2,)
@@ -271,12 +292,12 @@ def batch_step(
         Reference at ``t`` (the cost uses the pre-step state, as Gymnasium's classic envs do).
     q_cost, r_cost, rate_cost : arrays (4,), (2,), (2,)
         Weights of the tracking cost (per rad^2), of the normalised action and of its change
-        since the previous step (read from ``u_out`` before it is overwritten).
+        since the previous step.
     envelope : array (4,)
         Safe envelope, |x_i| <= envelope_i.
-    u_out, z_out, reward_out, status_out, work
-        Outputs: applied input (deg; holds the previous step's on entry, zeros after a reset),
-        measurement, reward, status (``STATUS_*``); scratch (n, 4).
+    x_out, u_out, z_out, reward_out, status_out
+        Outputs: state at ``t + dt`` (the last finite state where the step diverged), applied
+        input (deg), measurement, reward, status (``STATUS_*``).
     parallel : bool, optional
         Split the rows over numba's threads; default: from :data:`PARALLEL_MIN_ROWS` rows on (see
         :class:`KernelChooser`). The numbers are the same either way.
@@ -284,16 +305,12 @@ def batch_step(
     if parallel is None:
         parallel = x.shape[0] >= PARALLEL_MIN_ROWS
     n_threads = numba.get_num_threads() if parallel else 1
+    arrays = (x, u, z, actions, limits, dt, theta, g_sign, chol, std_normal, x_ref, q_cost, r_cost, rate_cost, envelope,
+              x_out, u_out, z_out, reward_out, status_out)  # fmt: skip
     if n_threads > 1:
-        _batch_step_parallel(
-            x, actions, limits, dt, theta, g_sign, chol, std_normal, x_ref, q_cost, r_cost, rate_cost, envelope,
-            u_out, z_out, reward_out, status_out, work, n_threads,
-        )  # fmt: skip
+        _batch_step_parallel(*arrays, n_threads)
     else:
-        _batch_step(
-            x, actions, limits, dt, theta, g_sign, chol, std_normal, x_ref, q_cost, r_cost, rate_cost, envelope,
-            u_out, z_out, reward_out, status_out, work,
-        )  # fmt: skip
+        _batch_step(*arrays)
 
 
 class KernelChooser:

@@ -112,9 +112,7 @@ class F16LateralVectorEnv(VectorEnv):
         self._z = np.zeros((n, N_STATE))
         self._u = np.zeros((n, N_INPUT))
         self._x_ref = np.zeros((n, N_STATE))
-        self._reward = np.zeros(n)
         self._status = np.zeros(n, dtype=np.int64)
-        self._work = np.zeros((n, N_STATE))
         self._std_normal = np.zeros((n, N_STATE))  # the step's noise draws, drawn in place (the same numbers)
         self._steps = np.zeros(n, dtype=np.int64)
         self._autoreset = np.zeros(n, dtype=bool)
@@ -165,9 +163,10 @@ class F16LateralVectorEnv(VectorEnv):
             x0 = np.broadcast_to(np.asarray(options["x0"], dtype=float), (self.num_envs, N_STATE)) if np.ndim(options["x0"]) == 1 else np.asarray(options["x0"], dtype=float)
             if x0.shape != (self.num_envs, N_STATE) or not np.all(np.isfinite(x0)):
                 raise ValueError(f"`options['x0']` must be finite with shape (4,) or ({self.num_envs}, 4), got {np.shape(options['x0'])}")
+        self._fresh_arrays()  # the last step's info keeps its arrays
         self._reset_rows(np.arange(self.num_envs), x0)
         self._autoreset[:] = False
-        self._references.at(self._steps, out=self._x_ref)
+        self._x_ref = self._references.at(self._steps, out=np.empty((self.num_envs, N_STATE)))
         return self._observation(), self._info()
 
     def step(self, actions: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, dict]:
@@ -190,12 +189,17 @@ class F16LateralVectorEnv(VectorEnv):
         parallel = self._kernel.choose(self.num_envs)
         cfg = self.config
         std_normal = self.np_random.standard_normal(out=self._std_normal)
+        # The step writes into fresh arrays: the info hands them out as they are (no copies),
+        # and nothing writes into them once they are handed out.
+        n = self.num_envs
+        x, u, z, reward = np.empty((n, N_STATE)), np.empty((n, N_INPUT)), np.empty((n, N_STATE)), np.empty(n)
         batch_step(
-            self._x, actions, limits=cfg.action_limits, dt=cfg.dt, theta=self.theta_rows, g_sign=cfg.g_sign,
-            chol=cfg.noise_chol, std_normal=std_normal, x_ref=self._x_ref, q_cost=cfg.state_cost,
-            r_cost=cfg.action_cost, rate_cost=cfg.action_rate_cost, envelope=cfg.envelope, u_out=self._u, z_out=self._z,
-            reward_out=self._reward, status_out=self._status, work=self._work, parallel=parallel,
+            self._x, self._u, self._z, actions, limits=cfg.action_limits, dt=cfg.dt, theta=self.theta_rows,
+            g_sign=cfg.g_sign, chol=cfg.noise_chol, std_normal=std_normal, x_ref=self._x_ref, q_cost=cfg.state_cost,
+            r_cost=cfg.action_cost, rate_cost=cfg.action_rate_cost, envelope=cfg.envelope, x_out=x, u_out=u, z_out=z,
+            reward_out=reward, status_out=self._status, parallel=parallel,
         )  # fmt: skip
+        self._x, self._u, self._z = x, u, z
         self._steps += 1
         terminated = self._status != STATUS_OK
         truncated = (self._steps >= self.max_episode_steps) & ~terminated
@@ -203,19 +207,20 @@ class F16LateralVectorEnv(VectorEnv):
         if self.autoreset_mode == AutoresetMode.NEXT_STEP and was_done.any():
             # These rows ended on the last step: they start over, their simulated step is discarded.
             self._reset_rows(np.flatnonzero(was_done), None)
-            self._reward[was_done] = 0.0
+            reward[was_done] = 0.0
             terminated[was_done] = False
             truncated[was_done] = False
         ended = terminated | truncated
-        self._references.at(self._steps, out=self._x_ref)
+        self._x_ref = self._references.at(self._steps, out=np.empty((n, N_STATE)))
         reasons = self._termination_reasons(terminated)
         if self.autoreset_mode == AutoresetMode.SAME_STEP and ended.any():
             # The episodes of these rows end here: their last observation and info go into
             # info["final_obs"] / info["final_info"], and they start over within this step.
             final_obs, final_info = self._observation(), self._info(reasons)
             rows = np.flatnonzero(ended)
+            self._fresh_arrays()  # final_info keeps the arrays of the episodes' last step
             self._reset_rows(rows, None)
-            self._references.at(self._steps, out=self._x_ref)
+            self._x_ref = self._references.at(self._steps, out=np.empty((n, N_STATE)))
             info = self._info()
             info["final_obs"] = np.full(self.num_envs, None, dtype=object)
             for i in rows:
@@ -231,7 +236,12 @@ class F16LateralVectorEnv(VectorEnv):
         obs = self._observation()
         # The whole step is timed: threads spinning after the kernel slow the rest of it too.
         self._kernel.record(parallel, time.perf_counter() - start)
-        return obs, self._reward.copy(), terminated, truncated, info
+        return obs, reward, terminated, truncated, info
+
+    def _fresh_arrays(self) -> None:
+        """Give the state, measurement and input new arrays, before rows are written in place
+        (a reset), so that an info already handed out keeps its values."""
+        self._x, self._z, self._u = self._x.copy(), self._z.copy(), self._u.copy()
 
     def _termination_reasons(self, terminated: np.ndarray) -> tuple[np.ndarray, list[str]]:
         """The rows that terminated and, for each, :func:`~f16_env.simulation.termination_reason`."""
@@ -244,11 +254,12 @@ class F16LateralVectorEnv(VectorEnv):
         return observe(self._z, self._x_ref)
 
     def _info(self, reasons: tuple[np.ndarray, list[str]] | None = None) -> dict[str, Any]:
+        # Not copies: each step (and reset) gives these attributes new arrays.
         info: dict[str, Any] = {
-            "state": self._x.copy(),
-            "measurement": self._z.copy(),
-            "reference": self._x_ref.copy(),
-            "applied_action": self._u.copy(),
+            "state": self._x,
+            "measurement": self._z,
+            "reference": self._x_ref,
+            "applied_action": self._u,
             "time": self._steps * self.config.dt,
         }
         for key in list(info):

@@ -132,12 +132,12 @@ def test_parallel_kernel_equals_the_serial_one():
     for kernel in (simulation.batch_step, simulation._batch_step):
         x, z, reward, status = x0.copy(), np.zeros((n, 4)), np.zeros(n), np.zeros(n, dtype=np.int64)
         u = np.full((n, 2), 5.0)  # the previous step's deflection, deg
-        args = (x, actions, cfg.action_limits, cfg.dt, cfg.theta_rows, cfg.g_sign, cfg.noise_chol, noise, x_ref,
-                cfg.state_cost, cfg.action_cost, cfg.action_rate_cost, cfg.envelope, u, z, reward, status, np.zeros((n, 4)))  # fmt: skip
+        args = (x, u, z, actions, cfg.action_limits, cfg.dt, cfg.theta_rows, cfg.g_sign, cfg.noise_chol, noise, x_ref,
+                cfg.state_cost, cfg.action_cost, cfg.action_rate_cost, cfg.envelope, x, u, z, reward, status)  # fmt: skip
         if kernel is simulation.batch_step:
             names = ("limits", "dt", "theta", "g_sign", "chol", "std_normal", "x_ref", "q_cost", "r_cost", "rate_cost",
-                     "envelope", "u_out", "z_out", "reward_out", "status_out", "work")  # fmt: skip
-            kernel(x, actions, **dict(zip(names, args[2:])))
+                     "envelope", "x_out", "u_out", "z_out", "reward_out", "status_out")  # fmt: skip
+            kernel(x, u, z, actions, **dict(zip(names, args[4:])))
         else:
             kernel(*args)
         outputs.append((x, u, z, reward, status))
