@@ -145,6 +145,28 @@ def test_parallel_kernel_equals_the_serial_one():
         np.testing.assert_array_equal(parallel, serial)
 
 
+def test_an_info_handed_out_keeps_its_values_across_resets():
+    # The info's arrays are the env's own (not copies): a reset, or rows restarting within a
+    # SAME_STEP step, must write into new arrays, never into ones already handed out.
+    for mode in ("NextStep", "SameStep"):
+        vec = F16LateralVectorEnv(4, max_episode_steps=3, autoreset_mode=mode)
+        vec.reset(seed=0)
+        infos = [vec.step(np.full((4, 2), 0.3))[4] for _ in range(5)]  # two episode ends
+        kept = [{k: v.copy() for k, v in info.items() if isinstance(v, np.ndarray) and v.dtype != object} for info in infos]
+        final = [{k: v.copy() for k, v in info["final_info"].items()} for info in infos if "final_info" in info]
+        assert (mode == "SameStep") == bool(final)
+        vec.reset(seed=1)
+        vec.step(np.zeros((4, 2)))
+        for info, values in zip(infos, kept):
+            for key, value in values.items():
+                np.testing.assert_array_equal(info[key], value, err_msg=f"{mode} {key}")
+        for info, values in zip([i for i in infos if "final_info" in i], final):
+            for key, value in values.items():
+                np.testing.assert_array_equal(info["final_info"][key], value, err_msg=f"{mode} final {key}")
+            # the episode's last state, not the new episode's first
+            assert not np.array_equal(info["final_info"]["state"], info["state"])
+
+
 def test_info_arrays_are_fresh_every_step():
     vec = F16LateralVectorEnv(4)
     obs, info = vec.reset(seed=0)
