@@ -27,7 +27,8 @@ True
 from __future__ import annotations
 
 import os
-from typing import Any, Final, Sequence
+from collections.abc import Callable
+from typing import Any, Final, Sequence, SupportsFloat
 
 import gymnasium as gym
 import numpy as np
@@ -42,6 +43,19 @@ __all__ = ["EVAL_SEED_BASE", "evaluate_policy", "fly"]
 EVAL_SEED_BASE: Final = 1_000_000  # evaluation seeds start here; training seeds stay far below
 
 
+class _EnvReward(gym.Wrapper):
+    """Keeps the env's own reward of the last step, beneath any training wrapper that reshapes it."""
+
+    def __init__(self, env: gym.Env) -> None:
+        super().__init__(env)
+        self.last_reward = 0.0
+
+    def step(self, action: Any) -> tuple[Any, SupportsFloat, bool, bool, dict]:
+        obs, reward, terminated, truncated, info = self.env.step(action)
+        self.last_reward = float(reward)
+        return obs, reward, terminated, truncated, info
+
+
 def fly(
     policy: Any,
     *,
@@ -52,6 +66,7 @@ def fly(
     source_kwargs: dict | None = None,
     normalizer: Any = None,
     estimator_state: str | os.PathLike | None = None,
+    env_wrapper: Callable[[gym.Env], gym.Env] | None = None,
 ) -> list[dict[str, Any]]:
     """Fly one episode per seed with ``policy`` and record each flight.
 
@@ -75,6 +90,10 @@ def fly(
         A file written by the source's estimator wrapper's ``save``, loaded by each seeded reset
         (``options={"estimator_state": ...}``: a warm start, already in the first
         observation). None: cold.
+    env_wrapper : callable, optional
+        The run's rl-zoo3 ``env_wrapper`` (:func:`agents.training.env_wrapper`), applied around
+        each env as in training; ``return`` still counts the env's own reward (taken beneath
+        the wrapper, as training's Monitor does).
 
     Returns
     -------
@@ -91,7 +110,8 @@ def fly(
     n_steps = int(round(seconds / dt))
     if n_steps < 1:
         raise ValueError(f"`seconds` must cover at least one step of {dt} s, got {seconds!r}")
-    envs = [gym.make(env_id(source), max_episode_steps=n_steps, source_kwargs=source_kwargs, **env_kwargs) for _ in seeds]
+    bases = [_EnvReward(gym.make(env_id(source), max_episode_steps=n_steps, source_kwargs=source_kwargs, **env_kwargs)) for _ in seeds]
+    envs = bases if env_wrapper is None else [env_wrapper(env) for env in bases]
     try:
         records, obs = [], []
         options = None
@@ -112,10 +132,10 @@ def fly(
             actions, lstm_state = policy.predict(model_obs, state=lstm_state, episode_start=episode_start, deterministic=True)
             episode_start = np.zeros(len(envs), dtype=bool)
             for i in np.flatnonzero(active):
-                o, reward, terminated, truncated, info = envs[i].step(actions[i])
+                o, _, terminated, truncated, info = envs[i].step(actions[i])
                 obs_batch[i] = o
                 rec = records[i]
-                rec["return"] += float(reward)
+                rec["return"] += bases[i].last_reward
                 rec["log"].append(info)
                 if terminated or truncated:
                     active[i] = False
@@ -164,12 +184,13 @@ def evaluate_policy(
     source_kwargs: dict | None = None,
     normalizer: Any = None,
     estimator_state: str | os.PathLike | None = None,
+    env_wrapper: Callable[[gym.Env], gym.Env] | None = None,
 ) -> dict[str, Any]:
     """Fly and score one episode per seed.
 
     Parameters
     ----------
-    policy, source, seeds, seconds, env_kwargs, source_kwargs, normalizer, estimator_state
+    policy, source, seeds, seconds, env_kwargs, source_kwargs, normalizer, estimator_state, env_wrapper
         As in :func:`fly`.
 
     Returns
@@ -183,7 +204,7 @@ def evaluate_policy(
     """
     records = fly(
         policy, source=source, seeds=seeds, seconds=seconds, env_kwargs=env_kwargs, source_kwargs=source_kwargs,
-        normalizer=normalizer, estimator_state=estimator_state,
+        normalizer=normalizer, estimator_state=estimator_state, env_wrapper=env_wrapper,
     )  # fmt: skip
     flights = [_score_flight(rec) for rec in records]
     return {"flights": flights, "summary": summarise(flights)}

@@ -51,6 +51,7 @@ __all__ = [
     "load_hyperparams",
     "parse_key_values",
     "evaluation_env_kwargs",
+    "env_wrapper",
     "train_agent",
     "read_monitor",
     "plot_learning_curve",
@@ -102,7 +103,7 @@ ALGOS: Final[dict[str, Algo]] = {
     "td3": Algo("stable_baselines3", "TD3", "td3", off_policy=True),
     "recurrent_ppo": Algo("sb3_contrib", "RecurrentPPO", "ppo_lstm", off_policy=False, recurrent=True),
 }
-_RUN_KEYS: Final = ("n_envs", "n_timesteps", "policy", "normalize", "env_kwargs")
+_RUN_KEYS: Final = ("n_envs", "n_timesteps", "policy", "normalize", "env_kwargs", "env_wrapper")
 
 
 def _check_algo(algo: str) -> Algo:
@@ -225,17 +226,44 @@ def _split_hyperparams(hp: dict[str, Any]) -> tuple[dict[str, Any], dict[str, An
     return run, algo_kwargs
 
 
+def env_wrapper(entry: Any) -> Callable[[gym.Env], gym.Env] | None:
+    """rl-zoo3's ``env_wrapper`` entry as a function that wraps an env (None: no entry).
+
+    Parameters
+    ----------
+    entry : str, dict, list or None
+        A wrapper's dotted name, ``{name: kwargs}``, or a list of them (applied in order), as
+        rl-zoo3 reads them (``rl_zoo3.utils.get_wrapper_class``).
+
+    Raises
+    ------
+    ValueError
+        If a named wrapper cannot be imported.
+    """
+    if entry is None:
+        return None
+    from rl_zoo3.utils import get_wrapper_class
+
+    try:
+        return get_wrapper_class({"env_wrapper": entry})
+    except (ImportError, AttributeError, ValueError) as err:
+        raise ValueError(f"`env_wrapper` {entry!r} could not be loaded: {err}") from err
+
+
 def _make_env_fn(
-    source: str, index: int, monitor_dir: Path, segment: int, env_kwargs: dict, source_kwargs: dict | None
-) -> Callable[[], gym.Env]:
+    source: str, index: int, monitor_dir: Path, segment: int, env_kwargs: dict, source_kwargs: dict | None,
+    wrap: Callable[[gym.Env], gym.Env] | None = None,
+) -> Callable[[], gym.Env]:  # fmt: skip
     def make() -> gym.Env:
         from stable_baselines3.common.monitor import Monitor
 
         env = gym.make(env_id(source), source_kwargs=source_kwargs, **env_kwargs)
         # Monitor outside the estimator wrapper: episodes a wrapper ends are recorded too. One
         # file per sub-env and training segment (a resume starts a segment), each with SB3's
-        # header, so that SB3's and rl-zoo3's readers load them.
-        return Monitor(env, str(monitor_dir / f"{index}.{segment}"))
+        # header, so that SB3's and rl-zoo3's readers load them. The YAML's env_wrapper goes
+        # outside the Monitor, as SB3's make_vec_env puts rl-zoo3's: the log keeps the env's reward.
+        env = Monitor(env, str(monitor_dir / f"{index}.{segment}"))
+        return env if wrap is None else wrap(env)
 
     return make
 
@@ -479,7 +507,8 @@ def evaluate_run(
     normalizer = load_normalizer(run_dir / "vecnormalize.pkl")
     seeds = [seed + k for k in range(episodes)]
     common = dict(source=cfg["obs"], seeds=seeds, seconds=seconds, env_kwargs={**cfg["eval_env_kwargs"], **(env_kwargs or {})},
-                  source_kwargs=cfg["source_kwargs"], normalizer=normalizer)  # fmt: skip
+                  source_kwargs=cfg["source_kwargs"], normalizer=normalizer,
+                  env_wrapper=env_wrapper(cfg["hyperparams"].get("env_wrapper")))  # fmt: skip
     out: dict[str, Any] = {}
     cold = evaluate_policy(model, **common)
     out["cold"], out["flights_cold"] = cold["summary"], cold["flights"]
@@ -583,6 +612,7 @@ def train_agent(
     hp = load_hyperparams(algo, source, path=hyperparams_file)
     hp.update(hyperparams or {})
     run, algo_kwargs = _split_hyperparams(hp)
+    wrap = env_wrapper(run.get("env_wrapper"))  # a bad entry fails before the run folder is written
     n_envs = int(n_envs or run.get("n_envs", 1))
     total = int(timesteps or run["n_timesteps"])
     env_kwargs = {**(run.get("env_kwargs") or {}), **(env_kwargs or {})}
@@ -616,7 +646,7 @@ def train_agent(
 
     from stable_baselines3.common.vec_env import DummyVecEnv, VecNormalize
 
-    venv = DummyVecEnv([_make_env_fn(source, i, monitor_dir, segment, env_kwargs, source_kwargs) for i in range(n_envs)])
+    venv = DummyVecEnv([_make_env_fn(source, i, monitor_dir, segment, env_kwargs, source_kwargs, wrap) for i in range(n_envs)])
     cls = spec.cls()
     start = time.perf_counter()
     wall_before = 0.0 if state is None else float(state.get("wall_s", 0.0))
