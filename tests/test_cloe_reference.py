@@ -8,10 +8,13 @@ of the core that changes an estimate fails here. Re-record (``python tests/test_
 --record``) only when an estimate is meant to change, and say why in the commit.
 
 The flights go through the env, whose ``exp``/``sin``/``cos`` come from the machine's libm and
-numpy's SIMD loops: on another CPU they can differ by an ulp, which the closed loop and the stiff
+numpy's SIMD loops, and the gradient laws' ``theta_std`` through LAPACK, whose OpenBLAS kernels
+are picked by CPU: on another CPU they can differ by an ulp, which the closed loop and the stiff
 gradient laws amplify (measured between two machines: up to 9e-5 relative on the gradient laws'
 ``theta_std``, 2e-7 on ``rpem``'s ``theta_hat``; the synthetic batch, which has no env, matched
-exactly). The file therefore holds a fingerprint of the raw env (:func:`fly_fingerprint`); where
+exactly; on an AMD AVX-512 machine whose env matched, OpenBLAS's other kernels moved the gradient
+laws' ``theta_std`` by 2.6e-5 relative and nothing else). The file therefore holds a fingerprint of
+both, the raw env and one pseudo-inverse (:func:`fly_fingerprint`); where
 this machine does not reproduce it bit for bit, the env-driven flights are compared to
 :data:`OTHER_MACHINE_RTOL` instead, and the batch stays at 1e-12. The recording the rewrite was
 checked against (``cloe_flights_pre_rewrite.npz``, 1e-12 on its machine) stays as the anchor,
@@ -68,14 +71,29 @@ def fly_wrapper(case: str, law: str, steps=(250, 150), frozen_last: int = 50) ->
 
 
 def fly_fingerprint() -> dict[str, np.ndarray]:
-    """The raw env under fixed sine actions, 500 steps: what the machine's libm makes of the physics."""
+    """What this machine makes of the flights' numerics: the raw env under fixed sine actions,
+    500 steps (the machine's libm), and the pseudo-inverse the gradient laws' ``theta_std`` goes
+    through (LAPACK's symmetric eigensolver: OpenBLAS picks its kernels by CPU, and on an
+    AVX-512 machine that is not an Intel one it picks others; measured: the same flights' gradient
+    ``theta_std`` 2.6e-5 apart, every other output bit-identical)."""
     env = gym.make("F16Lateral-v0")
     env.reset(seed=0)
     states = []
     for k in range(500):
         _, _, terminated, _, info = env.step(np.array([0.3 * np.sin(0.05 * k), 0.2 * np.cos(0.03 * k)], dtype=np.float32))
         states.append(info["state"])
-    return {"state": np.array(states)}
+    # A gradient law's information matrix on synthetic data (block-sparse and ill-conditioned, as
+    # a flight's is; a dense random one does not tell the kernels apart), pseudo-inverted as
+    # CLOEEstimator.theta_std does.
+    rng = np.random.default_rng(5)
+    est = make_estimator("A", law="gradient", n_batch=1)
+    z = rng.normal(0.0, 0.05, (1, 4))
+    est.reset(z, x_d=np.zeros((1, 4)), tau=np.zeros((1, 4)))
+    for _ in range(100):
+        z = 0.9 * z + rng.normal(0.0, 0.05, (1, 4))
+        est.step(z, u=rng.normal(0.0, 3.0, (1, 2)), tau=rng.normal(0.0, 0.02, (1, 4)))
+    pinv = np.linalg.pinv(est._P + 1e-12 * np.eye(est.n_params), hermitian=True)
+    return {"state": np.array(states), "pinv": pinv}
 
 
 def fly_batch() -> dict[str, np.ndarray]:
@@ -146,8 +164,9 @@ def flights():
 
 @pytest.fixture(scope="module")
 def env_rtol(recorded):
-    """1e-12 where this machine reproduces the recorded raw env bit for bit, else OTHER_MACHINE_RTOL."""
-    same = np.array_equal(fly_fingerprint()["state"], recorded["fingerprint/state"])
+    """1e-12 where this machine reproduces the recorded fingerprint bit for bit, else OTHER_MACHINE_RTOL."""
+    now = fly_fingerprint()
+    same = all(np.array_equal(now[key], recorded[f"fingerprint/{key}"]) for key in now)
     return 1e-12 if same else OTHER_MACHINE_RTOL
 
 
