@@ -669,7 +669,7 @@ def grid_verdicts(rows: list[dict[str, Any]], *, t_s: float, n_planned: int) -> 
         cells.setdefault((r["reference"], r["noise_cov"]), []).append(r)
     fractions = {c: cell_summary(v)["pass_fraction"] for c, v in cells.items()}
     worst = sorted(fractions.items(), key=lambda kv: kv[1])
-    under = [f"{ref} R={R:g} ({f:.1f})" for (ref, R), f in worst if f < CELL_PASS]
+    under = [f"{ref} R={R:g} ({f:.2f})" for (ref, R), f in worst if f < CELL_PASS]
     cal = s["calibration"]
     cal_ok = [lo <= c <= hi for c, (lo, hi) in zip(cal, CALIBRATION_BANDS)]
     steps_max = max(r["step_max_us"] for r in at)
@@ -683,7 +683,7 @@ def grid_verdicts(rows: list[dict[str, Any]], *, t_s: float, n_planned: int) -> 
         f"- >= 90 % of the determined parameters within 3 CRB-sigma in >= 90 % of all runs: {mark(s['pass_fraction'] >= GRID_PASS)} "
         f"({s['n_pass']}/{s['runs']} = {s['pass_fraction']:.2f} of the runs; median fraction {_f(s['median_frac'], '.2f')})",
         f"- ... and in >= 70 % of the runs of every cell: {mark(not under)} (lowest cell {worst[0][0][0]} R={worst[0][0][1]:g}: "
-        f"{worst[0][1]:.1f}; {len(under)}/{len(cells)} cells under 0.7" + (f": {', '.join(under)}" if under else "") + ")",
+        f"{worst[0][1]:.2f}; {len(under)}/{len(cells)} cells under 0.7" + (f": {', '.join(under)}" if under else "") + ")",
         f"- every parameter whose CRB is under 2 % within 6 %: {mark(s['n_tight_ok'] == s['runs'])} ({s['n_tight_ok']}/{s['runs']} runs; "
         f"{s['with_tight']} runs have such a parameter, a lost flight fails)",
         f"- calibration, pooled fraction of the determined parameters within 1 / 2 / 3 theta_std in [0.60, 0.76] / [0.90, 0.98] / >= 0.97: "
