@@ -246,7 +246,7 @@ def env_wrapper(entry: Any) -> Callable[[gym.Env], gym.Env] | None:
 
     try:
         return get_wrapper_class({"env_wrapper": entry})
-    except (ImportError, AttributeError, ValueError) as err:
+    except (ImportError, AttributeError, ValueError, TypeError, AssertionError) as err:  # rl-zoo3 asserts on a malformed entry
         raise ValueError(f"`env_wrapper` {entry!r} could not be loaded: {err}") from err
 
 

@@ -92,3 +92,7 @@ def test_training_applies_the_yaml_env_wrapper_in_training_and_evaluation(tmp_pa
     with pytest.raises(ValueError, match="`env_wrapper`"):
         train_agent(algo="ppo", source="oracle", out=tmp_path / "bad", timesteps=128, hyperparams={**hp, "env_wrapper": "agents.rewards.Nope"})
     assert not (tmp_path / "bad").exists()
+    with pytest.raises(ValueError, match="`env_wrapper`"):  # two wrappers in one mapping: rl-zoo3's format error
+        train_agent(algo="ppo", source="oracle", out=tmp_path / "bad", timesteps=128,
+                    hyperparams={**hp, "env_wrapper": [{"agents.rewards.TrackingKernel": {}, "rl_zoo3.wrappers.TimeFeatureWrapper": {}}]})  # fmt: skip
+    assert not (tmp_path / "bad").exists()
