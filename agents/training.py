@@ -238,7 +238,7 @@ def env_wrapper(entry: Any) -> Callable[[gym.Env], gym.Env] | None:
     Raises
     ------
     ValueError
-        If a named wrapper cannot be imported.
+        If a named wrapper cannot be imported or the entry is malformed.
     """
     if entry is None:
         return None

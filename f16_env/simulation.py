@@ -67,7 +67,6 @@ def _step_rows(
     k4 = np.empty(N_STATE)
     tmp = np.empty(N_STATE)
     x_next = np.empty(N_STATE)
-    u_now = np.empty(N_INPUT)
     for i in range(lo, hi):
         # Reward exp(-cost) from the pre-step state, the clipped action and its change since
         # the previous step's deflection u (zeros after a reset).
@@ -75,7 +74,7 @@ def _step_rows(
         for j in range(N_INPUT):
             a = min(1.0, max(-1.0, actions[i, j]))
             change = a - u[i, j] / limits[j]
-            u_now[j] = a * limits[j]
+            u_out[i, j] = a * limits[j]  # after its read of u[i, j]: u_out may be u
             cost += r_cost[j] * a * a + rate_cost[j] * change * change
         for j in range(N_STATE):
             err = x[i, j] - x_ref[i, j]
@@ -83,9 +82,7 @@ def _step_rows(
         # Bounded in (0, 1]: every step inside the envelope earns a positive reward, so leaving
         # the envelope (which ends the episode) never pays; lower cost still means more reward.
         reward_out[i] = np.exp(-cost)
-        _rk4_row(x[i], u_now, dt, theta[0] if shared else theta[i], g_sign, x_next, k1, k2, k3, k4, tmp)
-        for j in range(N_INPUT):
-            u_out[i, j] = u_now[j]
+        _rk4_row(x[i], u_out[i], dt, theta[0] if shared else theta[i], g_sign, x_next, k1, k2, k3, k4, tmp)
         status = STATUS_OK
         for j in range(N_STATE):
             if not np.isfinite(x_next[j]):

@@ -166,7 +166,7 @@ class F16LateralVectorEnv(VectorEnv):
         self._fresh_arrays()  # the last step's info keeps its arrays
         self._reset_rows(np.arange(self.num_envs), x0)
         self._autoreset[:] = False
-        self._x_ref = self._references.at(self._steps, out=np.empty((self.num_envs, N_STATE)))
+        self._x_ref = self._reference_now()
         return self._observation(), self._info()
 
     def step(self, actions: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, dict]:
@@ -211,7 +211,7 @@ class F16LateralVectorEnv(VectorEnv):
             terminated[was_done] = False
             truncated[was_done] = False
         ended = terminated | truncated
-        self._x_ref = self._references.at(self._steps, out=np.empty((n, N_STATE)))
+        self._x_ref = self._reference_now()
         reasons = self._termination_reasons(terminated)
         if self.autoreset_mode == AutoresetMode.SAME_STEP and ended.any():
             # The episodes of these rows end here: their last observation and info go into
@@ -220,7 +220,7 @@ class F16LateralVectorEnv(VectorEnv):
             rows = np.flatnonzero(ended)
             self._fresh_arrays()  # final_info keeps the arrays of the episodes' last step
             self._reset_rows(rows, None)
-            self._x_ref = self._references.at(self._steps, out=np.empty((n, N_STATE)))
+            self._x_ref = self._reference_now()
             info = self._info()
             info["final_obs"] = np.full(self.num_envs, None, dtype=object)
             for i in rows:
@@ -237,6 +237,10 @@ class F16LateralVectorEnv(VectorEnv):
         # The whole step is timed: threads spinning after the kernel slow the rest of it too.
         self._kernel.record(parallel, time.perf_counter() - start)
         return obs, reward, terminated, truncated, info
+
+    def _reference_now(self) -> np.ndarray:
+        """Every row's reference at its clock, in a new array (the info hands it out)."""
+        return self._references.at(self._steps, out=np.empty((self.num_envs, N_STATE)))
 
     def _fresh_arrays(self) -> None:
         """Give the state, measurement and input new arrays, before rows are written in place
