@@ -20,6 +20,7 @@ which looks hyper-parameters up by env id) build it the same way.
 | ``cloe_theta_cold`` | ``[x_hat, x_d, theta_hat]`` (30) | :class:`ColdStarts` (half the training episodes from ``theta_hat = 0``) over ``cloe_theta`` |
 | ``cloe_global`` | ``[x_hat, x_d, theta_hat]`` (30) | :class:`~estimators.CLOEWrapper` case E, ``identify="global"`` (the online output-error fit) |
 | ``oracle`` | ``[x, x_d]`` (8) | :class:`~estimators.TrueStateWrapper` |
+| ``oracle_theta`` | ``[x, x_d, theta]`` (30) | :class:`TrueTheta` over ``oracle``: the episode's true parameters too (with ``theta_spread``, the upper bound for ``cloe_theta``) |
 
 ``gym.make`` puts the ``TimeLimit`` over the source's wrappers (an estimator wrapper then sees no
 truncation; only ``CLOEWrapper(refine="episode_end")`` would need it), and a ``Monitor`` added by
@@ -55,7 +56,7 @@ from estimators import CLOEWrapper, EKFWrapper, EstimatorWrapper, LowPassWrapper
 from f16_env.env import MAX_EPISODE_STEPS, F16LateralEnv
 from f16_env.model import N_STATE
 
-__all__ = ["Source", "SOURCES", "DEFAULT_STACK_SIZE", "DEFAULT_COLD_START_PROBABILITY", "ColdStarts", "EstimateOnly", "env_id", "make_source_env", "estimator_of"]
+__all__ = ["Source", "SOURCES", "DEFAULT_STACK_SIZE", "DEFAULT_COLD_START_PROBABILITY", "ColdStarts", "EstimateOnly", "TrueTheta", "env_id", "make_source_env", "estimator_of"]
 
 DEFAULT_STACK_SIZE: Final = 8  # 80 ms at 100 Hz: averaging 8 draws cuts the noise std by 2.8
 DEFAULT_COLD_START_PROBABILITY: Final = 0.5  # ColdStarts in ``cloe_theta_cold``
@@ -132,6 +133,38 @@ class ColdStarts(gym.Wrapper, gym.utils.RecordConstructorArgs):
         return self.env.reset(seed=seed, options=options)
 
 
+class TrueTheta(gym.ObservationWrapper, gym.utils.RecordConstructorArgs):
+    """Append the episode's true parameters ``env.unwrapped.theta`` (22) to a flat observation.
+
+    With the env's ``theta_spread`` every episode flies another aircraft; this is what an
+    estimator's ``theta_hat`` would give at best (an upper bound, as ``oracle`` is for ``x_hat``).
+
+    Parameters
+    ----------
+    env : gymnasium.Env
+        An ``F16Lateral-v0`` env under wrappers with a flat Box observation.
+
+    Raises
+    ------
+    ValueError
+        If the observation is not a flat Box.
+    """
+
+    def __init__(self, env: gym.Env) -> None:
+        gym.utils.RecordConstructorArgs.__init__(self)
+        space = env.observation_space
+        if not isinstance(space, spaces.Box) or len(space.shape) != 1:
+            raise ValueError(f"`env` must have a flat Box observation, got {space}")
+        gym.ObservationWrapper.__init__(self, env)
+        base = env.unwrapped
+        bound = (np.abs(base.config.theta) * (1.0 + base.config.theta_spread)).astype(np.float32)
+        self.observation_space = spaces.Box(np.concatenate([space.low, -bound]), np.concatenate([space.high, bound]), dtype=np.float32)
+
+    def observation(self, observation: np.ndarray) -> np.ndarray:
+        """``observation`` followed by this episode's ``theta`` (float32)."""
+        return np.concatenate([observation, self.env.unwrapped.theta.astype(np.float32)])
+
+
 def _raw(env: gym.Env) -> gym.Env:
     return env
 
@@ -179,6 +212,10 @@ def _oracle(env: gym.Env) -> gym.Env:
     return TrueStateWrapper(env, observation="flat")
 
 
+def _oracle_theta(env: gym.Env) -> gym.Env:
+    return TrueTheta(TrueStateWrapper(env, observation="flat"))
+
+
 @dataclass(frozen=True)
 class Source:
     """One observation source.
@@ -212,6 +249,7 @@ SOURCES: Final[dict[str, Source]] = {
         Source("cloe_theta_cold", _cloe_theta_cold, "CLOE's x_hat and theta_hat, half the training episodes from theta_hat = 0"),
         Source("cloe_global", _cloe_global, "CLOE's x_hat and theta_hat with the online output-error fit (identify='global')"),
         Source("oracle", _oracle, "the true state (no sensor gives it: an upper bound)"),
+        Source("oracle_theta", _oracle_theta, "the true state and the episode's true parameters (an upper bound for cloe_theta)"),
     )
 }
 

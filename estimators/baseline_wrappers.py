@@ -172,6 +172,8 @@ class EKFWrapper(EstimatorWrapper):
             f.reset(x0=np.concatenate([z0, theta]), P0=P0)
         else:
             f.reset(x0=z0, P0=self._R)
+        if self.model == "true":  # this episode's aircraft (the env draws one per reset with theta_spread)
+            f.process_model.theta[0] = self.env.unwrapped.theta
         self._diverged = False
         self._reference_prev = np.asarray(info["reference"], dtype=np.float64)
 

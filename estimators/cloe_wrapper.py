@@ -274,6 +274,12 @@ class CLOEWrapper(EstimatorWrapper):
             self._tau_units[:] = tau / self._limits  # added to the next action (_env_action)
         self._pe.reset()
 
+    def _prepare_kernel_clone(self) -> None:
+        """The throwaway copy arms its fit guard, so that the shadow's step (first called when a
+        fit is loaded, mid-flight) is loaded at reset too."""
+        if self.fit_guard is not None:
+            self.fit_guard.arm(self.estimator, 0, 0)
+
     def _tau_at(self, info: dict) -> np.ndarray:
         """The excitation at ``info["time"]``; tabulates the next chunk when needed.
 

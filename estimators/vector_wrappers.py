@@ -95,6 +95,8 @@ class EKFVectorWrapper(EstimatorVectorWrapper):
         )  # fmt: skip
         model_kwargs: dict[str, Any] = {"g_sign": config.g_sign, "action_limits": tuple(config.action_limits)}
         if model == "true":
+            if config.theta_spread.any():
+                raise ValueError("`model`='true' knows one aircraft; this vector env draws one per episode (`theta_spread` > 0)")
             rows = np.asarray(getattr(envs.unwrapped, "theta_rows", config.theta_rows))
             if not np.all(rows == rows[0]):
                 raise ValueError("`model`='true' needs one theta shared by every row; this vector env has per-row `theta`")

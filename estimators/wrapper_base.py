@@ -20,6 +20,8 @@ and returns the last finite estimate.
 
 from __future__ import annotations
 
+import copy
+import pickle
 import warnings
 from typing import Any, Final
 
@@ -171,6 +173,7 @@ class EstimatorWrapper(gym.Wrapper, gym.utils.RecordConstructorArgs):
         self._last_x_hat = np.zeros(_N_STATE)
         self._last_theta_hat = np.zeros(self.n_params)
         self._reference = np.zeros(_N_STATE)
+        self._kernels_loaded = False  # see _load_step_kernels
 
     # -- hooks for subclasses ------------------------------------------------------------------
     @property
@@ -219,7 +222,35 @@ class EstimatorWrapper(gym.Wrapper, gym.utils.RecordConstructorArgs):
         if state_path is not None:
             self.load(state_path)
         self._reference = np.asarray(info["reference"], dtype=float)
+        if not getattr(self, "_kernels_loaded", True):
+            self._load_step_kernels()
         return self._finish(info)[0], info
+
+    def _load_step_kernels(self) -> None:
+        """Step a throwaway copy of this wrapper (and of the env below it) once, in the first reset.
+
+        numba loads (or compiles) a kernel on its first call, 10-25 ms each from the cache, which
+        would otherwise land on the first ``step``, or on a step in mid-flight for a kernel only
+        some steps reach (issue #11: no step over 1 ms). This wrapper and its env, their random
+        streams included, are untouched. A chain that cannot be copied (a wrapper below holding
+        a lock or an open file) skips it: its kernels then load in the first step, as without it.
+        An error of the copy's step is left to the first real step to raise, where it belongs.
+        """
+        self._kernels_loaded = True
+        try:
+            clone = copy.deepcopy(self)
+        except (TypeError, AttributeError, copy.Error, pickle.PicklingError):
+            return
+        clone.unwrapped.render_mode = None
+        clone._prepare_kernel_clone()
+        try:
+            clone.step(np.zeros(self.action_space.shape, dtype=self.action_space.dtype))
+        except Exception:  # noqa: BLE001  (the same step of the real chain raises it)
+            pass
+
+    def _prepare_kernel_clone(self) -> None:
+        """Hook: make the throwaway copy of :meth:`_load_step_kernels` reach the kernels that
+        only some steps call (the CLOE wrapper arms its fit guard); nothing by default."""
 
     def step(self, action: Any) -> tuple[Any, float, bool, bool, dict]:
         """Step the env and update the estimate with its measurement."""

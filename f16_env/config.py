@@ -9,10 +9,10 @@ from typing import Any, Callable
 import numpy as np
 
 from f16_env.dynamics import as_theta_rows
-from f16_env.model import ACTION_LIMITS_DEG, G_SIGN_DEFAULT, N_STATE, THETA_TRUE, check_g_sign
+from f16_env.model import ACTION_LIMITS_DEG, G_SIGN_DEFAULT, N_STATE, N_THETA, THETA_TRUE, check_g_sign
 from f16_env.references import Reference, make_reference
 
-__all__ = ["EnvConfig", "ReferenceFactory", "make_config", "noise_covariance", "DEFAULT_ENVELOPE", "DEFAULT_STATE_COST"]
+__all__ = ["EnvConfig", "ReferenceFactory", "draw_theta", "make_config", "noise_covariance", "DEFAULT_ENVELOPE", "DEFAULT_STATE_COST"]
 
 # Safe envelope |beta|, |phi| (rad), |p_s|, |r_s| (rad/s): far outside the seed's small-angle
 # flight but inside what the linearised aerodynamics can claim to describe.
@@ -135,6 +135,9 @@ class EnvConfig:
         Reward weights of the normalised action.
     action_rate_cost : array (2,)
         Reward weights of the normalised action's change over a step (0: off).
+    theta_spread : array (22,)
+        Relative half-width of each parameter's uniform draw at every reset (0: the aircraft
+        ``theta`` in every episode; see :func:`draw_theta`).
     """
 
     dt: float
@@ -150,6 +153,7 @@ class EnvConfig:
     state_cost: np.ndarray
     action_cost: np.ndarray
     action_rate_cost: np.ndarray
+    theta_spread: np.ndarray
 
 
 def make_config(
@@ -166,6 +170,7 @@ def make_config(
     state_cost: Any = DEFAULT_STATE_COST,
     action_cost: Any = DEFAULT_ACTION_COST,
     action_rate_cost: Any = 0.0,
+    theta_spread: Any = 0.0,
 ) -> EnvConfig:
     """Validate the environment's arguments; every error names the argument and the value.
 
@@ -173,7 +178,7 @@ def make_config(
     ----------
     dt, noise_cov, reference, reference_kwargs, action_limits, g_sign, theta
         See :class:`f16_env.env.F16LateralEnv` (its Arguments table).
-    initial_state_range, envelope, state_cost, action_cost, action_rate_cost
+    initial_state_range, envelope, state_cost, action_cost, action_rate_cost, theta_spread
         See :class:`f16_env.env.F16LateralEnv`.
 
     Returns
@@ -208,4 +213,38 @@ def make_config(
         state_cost=_positive_vector("state_cost", state_cost, N_STATE, allow_zero=True),
         action_cost=_positive_vector("action_cost", action_cost, 2, allow_zero=True),
         action_rate_cost=_positive_vector("action_rate_cost", action_rate_cost, 2, allow_zero=True),
+        theta_spread=_theta_spread(theta_spread),
     )
+
+
+def _theta_spread(value: Any) -> np.ndarray:
+    spread = _positive_vector("theta_spread", value, N_THETA, allow_zero=True)
+    if np.any(spread >= 1.0):
+        # a spread of 1 or more can draw a parameter of the other sign (a rudder that rolls the other way)
+        raise ValueError(f"`theta_spread` must be in [0, 1): each parameter keeps its sign, got {value!r}")
+    return spread
+
+
+def draw_theta(theta: np.ndarray, spread: np.ndarray, rng: np.random.Generator, n: int = 1) -> np.ndarray:
+    """Aircraft for ``n`` new episodes: ``theta_i (1 + spread_i u_i)``, ``u_i ~ U(-1, 1)`` independent.
+
+    Domain randomisation over the model's parameters: each episode flies another aircraft of
+    the same structure (every parameter keeps its sign), the one an estimator's ``theta_hat``
+    is then to find.
+
+    Parameters
+    ----------
+    theta : array (22,)
+        The nominal aircraft.
+    spread : array (22,)
+        Relative half-widths, in [0, 1).
+    rng : numpy.random.Generator
+        The env's generator.
+    n : int
+        Number of aircraft.
+
+    Returns
+    -------
+    array (n, 22)
+    """
+    return theta * (1.0 + spread * rng.uniform(-1.0, 1.0, (n, theta.shape[0])))

@@ -2,13 +2,14 @@
 
 from __future__ import annotations
 
+import copy
 from typing import Any, Final
 
 import gymnasium as gym
 import numpy as np
 from gymnasium import spaces
 
-from f16_env.config import EnvConfig, make_config
+from f16_env.config import EnvConfig, draw_theta, make_config
 from f16_env.model import N_INPUT, N_STATE, STATE_NAMES
 from f16_env.references import ReferenceTable
 from f16_env.simulation import STATUS_OK, batch_step, check_actions, termination_reason
@@ -112,6 +113,7 @@ class F16LateralEnv(gym.Env[np.ndarray, np.ndarray]):
     | `action_limits` | (21.5, 30.0) | deg of aileron and rudder at a unit action |
     | `g_sign` | -1.0 | sign of g(x) u; +1 is the seed read literally (unstable with its K) |
     | `theta` | None | the aircraft's 22 parameters (Table II order); None = ``THETA_TRUE`` |
+    | `theta_spread` | 0 | domain randomisation: each reset flies ``theta_i (1 + s_i u_i)``, ``u_i ~ U(-1, 1)``, ``s`` scalar or 22-vector in [0, 1); the episode's aircraft is ``env.unwrapped.theta`` |
     | `initial_state_range` | 0.05 | half-width of the uniform initial state |
     | `envelope` | (1, 3, 10, 10) | safe envelope of the true state |
     | `state_cost`, `action_cost` | (1, 1, 0.1, 0.1), 0.01 | reward weights |
@@ -122,7 +124,8 @@ class F16LateralEnv(gym.Env[np.ndarray, np.ndarray]):
 
     * v0: initial version. Reward changed from ``-c_k`` to ``exp(-c_k)`` (same id): with a
       negative reward, agents learned to leave the envelope at once, since termination ends the
-      penalties. Added ``action_rate_cost`` (default 0: the same rewards).
+      penalties. Added ``action_rate_cost`` (default 0: the same rewards). Added
+      ``theta_spread`` (default 0: the same aircraft and numbers).
 
     Parameters
     ----------
@@ -151,6 +154,8 @@ class F16LateralEnv(gym.Env[np.ndarray, np.ndarray]):
         self._status = np.zeros(1, dtype=np.int64)
         self._step_index = 0
         self._renderer = None
+        self._kernels_loaded = False  # see _load_step_kernels
+        self._theta_rows = self.config.theta_rows  # this episode's aircraft, (1, 22)
 
     # -- read-only views of the configuration ------------------------------------------------
     @property
@@ -175,8 +180,9 @@ class F16LateralEnv(gym.Env[np.ndarray, np.ndarray]):
 
     @property
     def theta(self) -> np.ndarray:
-        """The aircraft's 22 parameters, Table II order."""
-        return self.config.theta.copy()
+        """The aircraft's 22 parameters, Table II order: this episode's (drawn at each reset
+        where ``theta_spread`` > 0), ``config.theta`` otherwise."""
+        return self._theta_rows[0].copy()
 
     @property
     def reference(self):
@@ -230,17 +236,31 @@ class F16LateralEnv(gym.Env[np.ndarray, np.ndarray]):
         self._u[:] = 0.0
         self._step_index = 0
         self._reference_table.reset(self.np_random)
+        if self.config.theta_spread.any():  # drawn last: x0, z0 and the reference as without it
+            self._theta_rows = draw_theta(self.config.theta, self.config.theta_spread, self.np_random)
         if self._renderer is not None:
             self._renderer.clear()
+        if not self._kernels_loaded:
+            self._load_step_kernels()
         self._record()
         return self._observation(), self._info()
+
+    def _load_step_kernels(self) -> None:
+        """Step a throwaway copy once, in the first reset: numba loads (or compiles) the step's
+        machine code on its first call, 10-25 ms from the cache, which would otherwise land on the
+        first ``step`` (issue #11: no step over 1 ms). The env itself, its random stream included,
+        is untouched."""
+        self._kernels_loaded = True
+        clone = copy.deepcopy(self)
+        clone.render_mode = None
+        clone.step(np.zeros(N_INPUT))
 
     def step(self, action: np.ndarray) -> tuple[np.ndarray, float, bool, bool, dict]:
         """Apply ``action`` over one step of ``dt`` and return the noisy measurement."""
         actions = check_actions(action, 1)
         cfg = self.config
         batch_step(
-            self._x, self._u, self._z, actions, limits=cfg.action_limits, dt=cfg.dt, theta=cfg.theta_rows, g_sign=cfg.g_sign,
+            self._x, self._u, self._z, actions, limits=cfg.action_limits, dt=cfg.dt, theta=self._theta_rows, g_sign=cfg.g_sign,
             chol=cfg.noise_chol, std_normal=self.np_random.standard_normal((1, N_STATE)),
             x_ref=self._reference_table.at(self._step_index)[None], q_cost=cfg.state_cost, r_cost=cfg.action_cost,
             rate_cost=cfg.action_rate_cost, envelope=cfg.envelope, x_out=self._x, u_out=self._u, z_out=self._z,

@@ -359,6 +359,11 @@ def make_reference(reference: str | Callable | Reference, **kwargs: Any) -> Refe
     return CallableReference(reference)
 
 
+def _read_only(values: np.ndarray) -> np.ndarray:
+    values.setflags(write=False)
+    return values
+
+
 class TabulatedSignal:
     """Values of a vectorised signal ``f(t) -> (..., d)`` on a grid ``t_k = k * dt``, a chunk at a time.
 
@@ -383,11 +388,17 @@ class TabulatedSignal:
         self.dt = dt
         self.chunk = chunk
         self._start = 0
-        self._values = np.zeros((0, 0))
+        self._values = _read_only(np.zeros((0, 0)))
+
+    def __setstate__(self, state: dict) -> None:
+        # A pickled or deep-copied array comes back writeable; the compiled steps that read the
+        # table are typed (and cached) for a read-only one, which a writeable one would compile again.
+        self.__dict__.update(state)
+        self._values.setflags(write=False)
 
     def clear(self) -> None:
         """Forget the table (after the signal changed, e.g. new random phases)."""
-        self._values = np.zeros((0, 0))
+        self._values = _read_only(np.zeros((0, 0)))
 
     def _validate(self, k: int, values: np.ndarray) -> None:
         """Hook: raise if the tabulated values are not acceptable."""
@@ -402,9 +413,7 @@ class TabulatedSignal:
         offset = k - self._start
         if not 0 <= offset < len(self._values):
             self._start = k
-            values = self._tabulate(k)
-            values.setflags(write=False)
-            self._values = values
+            self._values = _read_only(self._tabulate(k))
             offset = 0
         return self._values[offset]
 
@@ -420,8 +429,7 @@ class TabulatedSignal:
         """
         chunks = [self._tabulate(k) for k in range(0, max(int(n), 1), self.chunk)]
         values = np.concatenate(chunks) if len(chunks) > 1 else chunks[0]
-        values.setflags(write=False)
-        self._start, self._values = 0, values
+        self._start, self._values = 0, _read_only(values)
 
 
 class ReferenceTable(TabulatedSignal):

@@ -23,7 +23,7 @@ from gymnasium import spaces
 from gymnasium.vector import AutoresetMode, VectorEnv
 from gymnasium.vector.utils import batch_space
 
-from f16_env.config import make_config
+from f16_env.config import draw_theta, make_config
 from f16_env.env import MAX_EPISODE_STEPS, _RESET_OPTIONS, observation_bounds
 from f16_env.model import N_INPUT, N_STATE, N_THETA, STATE_NAMES
 from f16_env.references import ReferenceBatch
@@ -65,7 +65,9 @@ class F16LateralVectorEnv(VectorEnv):
     render_mode : None
         Rendering is offered by the single env only.
     theta : array of shape (22,) or (num_envs, 22), optional
-        Parameters, shared or one vector per aircraft (e.g. for model-mismatch studies).
+        Parameters, shared or one vector per aircraft (e.g. for model-mismatch studies). With
+        ``theta_spread`` > 0 each row draws its aircraft around ``theta`` at each of its resets
+        (``theta_rows`` holds them).
     **kwargs
         Every other argument of :class:`f16_env.env.F16LateralEnv`.
     """
@@ -96,7 +98,11 @@ class F16LateralVectorEnv(VectorEnv):
                 raise ValueError(f"`theta` must have shape (22,) or ({num_envs}, 22) and be finite, got {theta_rows.shape}")
             theta = None
         self.config = make_config(theta=theta, **kwargs)
+        if theta_rows is not None and self.config.theta_spread.any():
+            raise ValueError("`theta_spread` draws every row's aircraft around one `theta` of shape (22,); got per-row `theta`")
         self.theta_rows = self.config.theta_rows if theta_rows is None else theta_rows
+        if self.config.theta_spread.any():  # one aircraft per row, drawn at each of its resets
+            self.theta_rows = np.repeat(self.config.theta_rows, num_envs, axis=0)
         self.num_envs = int(num_envs)
         self.max_episode_steps = int(max_episode_steps)
         self.render_mode = None
@@ -134,6 +140,8 @@ class F16LateralVectorEnv(VectorEnv):
         std_normal = self.np_random.standard_normal((len(rows), N_STATE))
         start_rows(rows, start, chol=self.config.noise_chol, std_normal=std_normal, x=self._x, z=self._z, u=self._u, steps=self._steps)
         self._references.reset_rows(rows, self.np_random)
+        if self.config.theta_spread.any():
+            self.theta_rows[rows] = draw_theta(self.config.theta, self.config.theta_spread, self.np_random, len(rows))
 
     def reset(self, *, seed: int | list[int] | None = None, options: dict | None = None) -> tuple[np.ndarray, dict]:
         """Reset every aircraft; ``options={"x0": (4,) or (num_envs, 4)}`` sets initial states.

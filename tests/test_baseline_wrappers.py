@@ -184,3 +184,13 @@ def test_docstring_examples_run() -> None:
 
     result = doctest.testmod(module, optionflags=doctest.NORMALIZE_WHITESPACE)
     assert result.attempted > 0 and result.failed == 0
+
+
+def test_the_true_model_ekf_follows_the_aircraft_of_each_episode():
+    # with the env's theta_spread each reset draws an aircraft: model="true" is that one's model
+    env = EKFWrapper(gym.make("F16Lateral-v0", theta_spread=0.3), model="true")
+    for seed in (0, 1):
+        env.reset(seed=seed)
+        np.testing.assert_array_equal(env.filter.process_model.theta[0], env.unwrapped.theta)
+    env.reset()
+    np.testing.assert_array_equal(env.filter.process_model.theta[0], env.unwrapped.theta)

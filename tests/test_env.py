@@ -149,7 +149,9 @@ def test_bad_actions_raise_and_lose_nothing(action, message):
      ({"reference": "square", "reference_kwargs": {"frequency": -1}}, "`frequency`"),
      ({"action_limits": (0, 30)}, "`action_limits`"), ({"g_sign": 2}, "`g_sign`"),
      ({"theta": np.zeros(3)}, "`theta`"), ({"initial_state_range": -1}, "`initial_state_range`"),
-     ({"envelope": (1, 1, 1)}, "`envelope`"), ({"render_mode": "ascii"}, "`render_mode`")],
+     ({"envelope": (1, 1, 1)}, "`envelope`"), ({"render_mode": "ascii"}, "`render_mode`"),
+     ({"theta_spread": 1.0}, "`theta_spread` must be in \\[0, 1\\)"), ({"theta_spread": -0.1}, "`theta_spread`"),
+     ({"theta_spread": np.zeros(3)}, "`theta_spread`")],
 )  # fmt: skip
 @pytest.mark.filterwarnings("ignore:.*render_mode='ascii'")  # gym.make warns before our error
 def test_bad_constructor_arguments(kwargs, message):
@@ -270,3 +272,38 @@ def test_action_rate_cost_charges_the_change_of_the_clipped_action():
     assert rated.step(actions[0])[1] == pytest.approx(plain.step(actions[0])[1] * np.exp(-(2.0 * 0.25 + 0.5 * 0.04)), rel=1e-12)
     with pytest.raises(ValueError, match="`action_rate_cost`"):
         make(action_rate_cost=[-1.0, 0.0])
+
+
+def test_theta_spread_draws_an_aircraft_per_reset_and_leaves_the_rest_alone():
+    spread = 0.3
+    env, nominal = make(theta_spread=spread, noise_cov=0.1), make(noise_cov=0.1)
+    thetas = []
+    for seed in range(200):
+        _, info = env.reset(seed=seed)
+        _, info_nominal = nominal.reset(seed=seed)
+        # drawn after the initial state, its measurement and the reference: those are the nominal env's
+        np.testing.assert_array_equal(info["state"], info_nominal["state"])
+        np.testing.assert_array_equal(info["measurement"], info_nominal["measurement"])
+        thetas.append(env.unwrapped.theta)
+    ratio = np.array(thetas) / THETA_TRUE - 1.0
+    assert np.all(np.abs(ratio) <= spread) and np.abs(ratio).max() > 0.9 * spread
+    # U(-s, s): mean 0, variance s^2 / 3 (200 draws of each of the 22 parameters)
+    assert abs(ratio.mean()) < 0.02 and abs(ratio.var() / (spread**2 / 3) - 1.0) < 0.1
+    # a seeded reset repeats its aircraft; an unseeded one draws another
+    env.reset(seed=7)
+    first = env.unwrapped.theta
+    env.reset()
+    assert not np.array_equal(env.unwrapped.theta, first)
+    env.reset(seed=7)
+    np.testing.assert_array_equal(env.unwrapped.theta, first)
+
+
+def test_the_episode_flies_the_drawn_aircraft():
+    env = make(theta_spread=0.3, noise_cov=0.0)
+    _, info = env.reset(seed=2)
+    theta = env.unwrapped.theta
+    x = info["state"]
+    _, _, _, _, info = env.step(np.array([0.2, -0.1]))
+    u = np.array([0.2, -0.1]) * env.unwrapped.action_limits
+    np.testing.assert_allclose(info["state"], rk4_step(x[None], u[None], 0.01, theta[None], -1.0)[0], atol=1e-12)
+    assert not np.allclose(theta, THETA_TRUE)

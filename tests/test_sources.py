@@ -7,7 +7,7 @@ from gymnasium.utils.env_checker import check_env
 from agents.sources import DEFAULT_STACK_SIZE, SOURCES, ColdStarts, EstimateOnly, env_id, estimator_of, make_source_env
 from estimators import CLOEWrapper, TrueStateWrapper
 
-SHAPES = {"stack": 8 * DEFAULT_STACK_SIZE, "cloe_theta": 30, "cloe_theta_cold": 30, "cloe_global": 30}
+SHAPES = {"stack": 8 * DEFAULT_STACK_SIZE, "cloe_theta": 30, "cloe_theta_cold": 30, "cloe_global": 30, "oracle_theta": 30}
 
 
 @pytest.mark.parametrize("source", list(SOURCES))

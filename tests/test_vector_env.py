@@ -305,3 +305,23 @@ def test_vector_env_uses_the_serial_kernel_when_it_is_faster():
     for _ in range(5):
         vec.step(np.zeros((256, 2)))
     assert vec._kernel.calls == calls + 5 and vec._kernel.seconds[True] == 1.0  # parallel not run
+
+
+def test_theta_spread_draws_each_row_its_aircraft_at_each_of_its_resets():
+    vec = F16LateralVectorEnv(3, theta_spread=0.2, noise_cov=0.0, max_episode_steps=2)
+    vec.reset(seed=0)
+    first = vec.theta_rows.copy()
+    assert np.all(np.abs(first / f16_env.THETA_TRUE - 1) <= 0.2) and len({tuple(r) for r in first}) == 3
+    x = vec.reset(seed=0)[1]["state"]
+    np.testing.assert_array_equal(vec.theta_rows, first)  # seeded: the same aircraft
+    actions = np.full((3, 2), 0.1)
+    info = vec.step(actions)[4]
+    u = actions * vec.config.action_limits
+    from f16_env.dynamics import rk4_step
+
+    np.testing.assert_allclose(info["state"], rk4_step(x, u, 0.01, first, -1.0), atol=1e-12)
+    vec.step(actions)  # truncated: the next step starts new episodes, new aircraft
+    vec.step(actions)
+    assert not np.any(vec.theta_rows == first)
+    with pytest.raises(ValueError, match="`theta_spread`"):
+        F16LateralVectorEnv(2, theta_spread=0.1, theta=np.tile(f16_env.THETA_TRUE, (2, 1)))

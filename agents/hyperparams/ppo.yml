@@ -33,3 +33,4 @@ F16Lateral-cloe_theta-v0: *ppo
 F16Lateral-cloe_theta_cold-v0: *ppo
 F16Lateral-cloe_global-v0: *ppo
 F16Lateral-oracle-v0: *ppo
+F16Lateral-oracle_theta-v0: *ppo

@@ -29,3 +29,4 @@ F16Lateral-cloe_theta-v0: *ppo_lstm
 F16Lateral-cloe_theta_cold-v0: *ppo_lstm
 F16Lateral-cloe_global-v0: *ppo_lstm
 F16Lateral-oracle-v0: *ppo_lstm
+F16Lateral-oracle_theta-v0: *ppo_lstm

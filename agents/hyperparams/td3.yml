@@ -27,3 +27,4 @@ F16Lateral-cloe_theta-v0: *td3
 F16Lateral-cloe_theta_cold-v0: *td3
 F16Lateral-cloe_global-v0: *td3
 F16Lateral-oracle-v0: *td3
+F16Lateral-oracle_theta-v0: *td3
