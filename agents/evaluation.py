@@ -123,7 +123,8 @@ def fly(
         for env, seed in zip(envs, seeds):
             o, info = env.reset(seed=int(seed), options=options)
             obs.append(o)
-            records.append({"seed": int(seed), "return": 0.0, "terminated": False, "reason": "", "log": [info]})
+            # the aircraft of this flight (each seeded reset draws its own with the env's theta_spread)
+            records.append({"seed": int(seed), "return": 0.0, "terminated": False, "reason": "", "log": [info], "theta": env.unwrapped.theta})
         obs_batch = np.stack(obs)
         active = np.ones(len(envs), dtype=bool)
         lstm_state, episode_start = None, np.ones(len(envs), dtype=bool)
@@ -142,7 +143,7 @@ def fly(
                     rec["terminated"] = bool(terminated)
                     rec["reason"] = str(info.get("termination_reason", ""))
         base = envs[0].unwrapped
-        aircraft = {"action_limits": base.action_limits, "theta": base.theta, "noise_cov": base.noise_cov, "dt": base.dt}
+        aircraft = {"action_limits": base.action_limits, "noise_cov": base.noise_cov, "dt": base.dt}
     finally:
         for env in envs:
             env.close()

@@ -108,7 +108,8 @@ BUDGETS: Final[dict[str, Budget]] = {
                    eval_seconds=100.0, hyperparams={}),
 }  # fmt: skip
 MAIN_SOURCES: Final = ("raw", "stack", "cloe", "oracle")
-OTHER_SOURCES: Final = ("lowpass", "ekf", "joint_ekf", "cloe_notau", "cloe_theta", "cloe_theta_cold")
+# oracle_theta: the upper bound for cloe_theta where the aircraft varies (env kwarg theta_spread)
+OTHER_SOURCES: Final = ("lowpass", "ekf", "joint_ekf", "cloe_notau", "cloe_theta", "cloe_theta_cold", "oracle_theta")
 SWEEP_SOURCES: Final = ("raw", "cloe")  # PPO; the LQR flies "oracle" too
 # The oracle needs no sweep run: neither its observation (the true state) nor the aircraft
 # depends on R, so its runs at R = 0.01 and 0.5 repeat the R = 0.1 run to the last digit

@@ -14,7 +14,7 @@ def test_plan_covers_the_issue_s_grid():
     for obs in ("raw", "stack", "cloe", "oracle"):
         assert count(algo="ppo", obs=obs, noise=0.1) == 5
     assert count(algo="recurrent_ppo", obs="raw") == 5
-    for obs in ("lowpass", "ekf", "joint_ekf", "cloe_notau", "cloe_theta", "cloe_theta_cold"):
+    for obs in ("lowpass", "ekf", "joint_ekf", "cloe_notau", "cloe_theta", "cloe_theta_cold", "oracle_theta"):
         assert count(algo="ppo", obs=obs, noise=0.1) == 3
     for noise in (0.01, 0.5):
         for obs in ("raw", "cloe"):

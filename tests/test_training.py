@@ -143,6 +143,14 @@ def test_evaluation_flies_full_flights_in_lockstep_like_single_flights():
     assert res["flights"][0]["attenuation"] == 0.0  # the oracle's x_hat is x
 
 
+def test_each_evaluation_flight_keeps_its_own_aircraft():
+    # with theta_spread every seeded flight flies another aircraft: its record (and its CRB score) has that one
+    flights = fly(LQRPolicy(), source="cloe_theta", seeds=[1_000_000, 1_000_001], seconds=0.5, env_kwargs={"theta_spread": 0.3})
+    alone = fly(LQRPolicy(), source="cloe_theta", seeds=[1_000_001], seconds=0.5, env_kwargs={"theta_spread": 0.3})
+    assert not np.array_equal(flights[0]["theta"], flights[1]["theta"])
+    np.testing.assert_array_equal(flights[1]["theta"], alone[0]["theta"])
+
+
 class _RecordingPolicy:
     """Checks the recurrent contract: the state comes back, episode_start only at the first step."""
 
