@@ -1,36 +1,65 @@
-"""CLOE across episodes: what the persisting ``theta_hat`` buys from the second episode on.
+"""CLOE across episodes: what ``theta_hat`` carries from one episode into the next.
 
-The aircraft does not change between episodes, so ``CLOEWrapper`` keeps ``theta_hat`` (and its
-covariance) across ``reset()``. With ``refine="episode_end"`` the estimate is replaced at the end
-of each episode by the batch output-error estimate of that flight. This script flies
-``--episodes`` consecutive 100 s episodes per seed (the seed's setup: R = 0.1 I, 100 Hz, square
-reference, LQR acting on ``x_hat``, ``theta_hat_0 = 0``) and prints, per episode, the
-attenuation ``RMSE(x_hat - x) / RMSE(z - x)`` over its second half and the median parameter
-error at its end.
+For a fixed aircraft ``CLOEWrapper`` keeps ``theta_hat`` (and its covariance) across ``reset()``;
+with ``refine="episode_end"`` the estimate is replaced at the end of each episode by the batch
+output-error estimate of that flight. With ``--theta-spread s`` the env draws another aircraft at
+every reset (domain randomisation), and ``--episode-start`` chooses what the estimate carries
+over (``continue``, ``reopen``, ``restart``; :func:`estimators.wrapper_base.episode_start_mode`).
+
+This script flies ``--episodes`` consecutive 100 s episodes per seed (the seed's setup: R = 0.1 I,
+100 Hz, square reference, LQR acting on ``x_hat``, ``theta_hat_0 = 0``; the first reset seeded,
+the later ones not, as an agent's training loop resets) and prints, per episode, the attenuation
+``RMSE(x_hat - x) / RMSE(z - x)`` over its second half, the median parameter error at its end and
+the fraction of the determined parameters (CRB under 30 %) within 3 CRB-sigma of the episode's own
+aircraft, against the CRB of that episode's data.
 
 Usage::
 
-    python -m benchmarks.bench_episodes [--seeds 0 1 2 3 4] [--episodes 3] [--refine episode_end]
+    f16-cloe bench episodes [--seeds 0 1 2 3 4] [--episodes 3] [--refine episode_end]
+        [--theta-spread 0.5] [--episode-start auto] [--identify recursive] [--json FILE]
 """
 
 from __future__ import annotations
 
 import argparse
-from typing import Sequence
+import json
+from typing import Any, Sequence
 
 import gymnasium as gym
 import numpy as np
 
-import f16_env
 from agents.lqr import LQRPolicy
 from benchmarks.harness import attenuation_of
 from estimators import CLOEWrapper
+from estimators.crb import cramer_rao_bound
+from estimators.metrics import determined_within_crb
+from estimators.wrapper_base import EPISODE_START_MODES
 
 __all__ = ["fly_episodes", "main"]
 
+_DT = 0.01
 
-def fly_episodes(seed: int, episodes: int, refine: str, seconds: float = 100.0) -> list[dict[str, float]]:
-    """Fly consecutive episodes with one persisting ``CLOEWrapper``; one dict of metrics each.
+
+def _within_3crb(states: np.ndarray, inputs: np.ndarray, theta_hat: np.ndarray, theta: np.ndarray, noise: float) -> float:
+    """Fraction of the determined parameters within 3 CRB-sigma of ``theta`` (the episode's data)."""
+    held = np.vstack([inputs[1:], inputs[-1:]])  # the input held over each step; the last row unused
+    crb = cramer_rao_bound(states, held, _DT, theta=theta, noise_cov=noise, include_initial_state=True)
+    return float(determined_within_crb(theta_hat, crb.std[: theta.shape[0]], theta, sigmas=3.0)["within_3crb"])
+
+
+def fly_episodes(
+    seed: int,
+    episodes: int,
+    refine: str = "never",
+    seconds: float = 100.0,
+    *,
+    theta_spread: float = 0.0,
+    episode_start: str = "auto",
+    identify: str = "recursive",
+    noise: float = 0.1,
+    score_crb: bool = True,
+) -> list[dict[str, Any]]:
+    """Fly consecutive episodes with one ``CLOEWrapper`` kept across them; one dict of metrics each.
 
     Parameters
     ----------
@@ -42,26 +71,53 @@ def fly_episodes(seed: int, episodes: int, refine: str, seconds: float = 100.0) 
         The wrapper's ``refine`` mode.
     seconds : float
         Episode length, s.
+    theta_spread : float
+        The env's domain randomisation (0: the same aircraft every episode).
+    episode_start : str
+        The wrapper's ``episode_start``.
+    identify : {"recursive", "global"}
+        The wrapper's ``identify``.
+    noise : float
+        R = ``noise`` I.
+    score_crb : bool
+        Score ``within_3crb`` (a CRB of each episode's data, about a second per episode).
+
+    Returns
+    -------
+    list of dict
+        Per episode: ``attenuation``, ``median_pct``, ``within_3crb`` (NaN unless ``score_crb``),
+        ``terminated``, ``reason``, ``steps``.
     """
-    env = CLOEWrapper(gym.make("F16Lateral-v0", max_episode_steps=int(round(seconds / 0.01))), case="E", refine=refine)
+    n = int(round(seconds / _DT))
+    env = gym.make("F16Lateral-v0", max_episode_steps=n, noise_cov=noise, theta_spread=theta_spread)
+    law = {"law": "rpem"} if refine != "never" or identify != "recursive" else {}
+    env = CLOEWrapper(env, case="E", refine=refine, identify=identify, episode_start=episode_start, **law)
     policy = LQRPolicy()
     out = []
     for episode in range(episodes):
         obs, info = env.reset(seed=seed) if episode == 0 else env.reset()
-        log = {key: [info[key]] for key in ("x_hat", "measurement", "state")}
+        theta = env.unwrapped.theta.copy()
+        log = {key: [info[key]] for key in ("x_hat", "measurement", "state", "applied_action")}
         terminated = False
-        for _ in range(int(round(seconds / 0.01))):
-            obs, _, terminated, truncated, info = env.step(policy.predict(obs)[0])
+        for _ in range(n):
+            obs, _, terminated, truncated, info = env.step(policy(info["x_hat"], info["reference"]))
             for key, values in log.items():
                 values.append(info[key])
             if terminated or truncated:
                 break
-        pct = 100 * np.abs(info["theta_hat"] - f16_env.THETA_TRUE) / np.abs(f16_env.THETA_TRUE)
+        rec = {key: np.array(values) for key, values in log.items()}
+        theta_hat = np.asarray(info["theta_hat"], dtype=float)  # refine="episode_end": the refined estimate
+        pct = 100 * np.abs(theta_hat - theta) / np.abs(theta)
+        w3 = _within_3crb(rec["state"], rec["applied_action"], theta_hat, theta, noise) if score_crb else float("nan")
         out.append({
-            "attenuation": attenuation_of(*(np.array(log[key]) for key in ("x_hat", "measurement", "state"))),
+            "attenuation": attenuation_of(rec["x_hat"], rec["measurement"], rec["state"]),
             "median_pct": float(np.median(pct)),
+            "within_3crb": w3,
             "terminated": bool(terminated),
+            "reason": str(info.get("termination_reason", "")) if terminated else "",
+            "steps": int(rec["state"].shape[0] - 1),
         })  # fmt: skip
+    env.close()
     return out
 
 
@@ -71,23 +127,42 @@ def main(argv: Sequence[str] | None = None) -> int:
     Parameters
     ----------
     argv : sequence of str, optional
-        ``--seeds ... --episodes N --refine MODE``.
+        ``--seeds ... --episodes N --refine MODE --theta-spread S --episode-start MODE
+        --identify MODE --noise R --no-crb --json FILE``.
     """
-    parser = argparse.ArgumentParser(prog="python -m benchmarks.bench_episodes", description=__doc__.splitlines()[0])
+    parser = argparse.ArgumentParser(prog="f16-cloe bench episodes", description=__doc__.splitlines()[0])
     parser.add_argument("--seeds", type=int, nargs="+", default=[0, 1, 2, 3, 4])
     parser.add_argument("--episodes", type=int, default=3)
     parser.add_argument("--refine", choices=("never", "episode_end"), default="episode_end")
+    parser.add_argument("--theta-spread", type=float, default=0.0, help="domain randomisation of the aircraft per reset")
+    parser.add_argument("--episode-start", choices=EPISODE_START_MODES, default="auto")
+    parser.add_argument("--identify", choices=("recursive", "global"), default="recursive")
+    parser.add_argument("--noise", type=float, default=0.1, help="R = noise I")
+    parser.add_argument("--no-crb", action="store_true", help="skip the CRB score (faster)")
+    parser.add_argument("--json", default=None, help="also write every episode's metrics here")
     args = parser.parse_args(argv)
-    runs = {seed: fly_episodes(seed, args.episodes, args.refine) for seed in args.seeds}
-    print(f"CLOEWrapper(case='E', refine={args.refine!r}), seeds {args.seeds}: median [min, max] over seeds")
-    print("| episode | attenuation | median parameter error, % | terminated |")
-    print("|---:|---|---|---:|")
+    runs = {
+        seed: fly_episodes(
+            seed, args.episodes, args.refine, theta_spread=args.theta_spread, episode_start=args.episode_start,
+            identify=args.identify, noise=args.noise, score_crb=not args.no_crb,
+        )
+        for seed in args.seeds
+    }  # fmt: skip
+    if args.json:
+        with open(args.json, "w") as f:
+            json.dump({"args": vars(args), "runs": {str(s): r for s, r in runs.items()}}, f, indent=1)
+    print(
+        f"CLOEWrapper(case='E', refine={args.refine!r}, identify={args.identify!r}, episode_start={args.episode_start!r}), "
+        f"theta_spread {args.theta_spread}, R = {args.noise} I, seeds {args.seeds}: median [min, max] over seeds"
+    )
+    print("| episode | attenuation | median parameter error, % | within 3 CRB-sigma | terminated |")
+    print("|---:|---|---|---|---:|")
     for ep in range(args.episodes):
-        att = np.array([runs[s][ep]["attenuation"] for s in args.seeds])
-        med = np.array([runs[s][ep]["median_pct"] for s in args.seeds])
+        att, med, w3 = (np.array([runs[s][ep][key] for s in args.seeds]) for key in ("attenuation", "median_pct", "within_3crb"))
         term = sum(runs[s][ep]["terminated"] for s in args.seeds)
+        w3_text = "-" if np.isnan(w3).all() else f"{np.median(w3):.2f} [{w3.min():.2f}, {w3.max():.2f}]"
         print(f"| {ep + 1} | {np.median(att):.3f} [{att.min():.3f}, {att.max():.3f}] | "
-              f"{np.median(med):.1f} [{med.min():.1f}, {med.max():.1f}] | {term}/{len(args.seeds)} |")  # fmt: skip
+              f"{np.median(med):.1f} [{med.min():.1f}, {med.max():.1f}] | {w3_text} | {term}/{len(args.seeds)} |")  # fmt: skip
     return 0
 
 

@@ -18,7 +18,7 @@ from estimators.pe_monitor import PEMonitor, window_add_finite
 from estimators.fit_guard import FitGuard
 from estimators.refinement import OnlineRefinement
 from estimators.wrapper_base import (
-    EstimatorWrapper, _divergence_reason, _pack_observation, env_noise_covariance, load_learned, save_learned,
+    EstimatorWrapper, _divergence_reason, _pack_observation, env_noise_covariance, episode_start_mode, load_learned, save_learned,
 )  # fmt: skip
 from f16_env.references import TabulatedSignal
 
@@ -60,10 +60,12 @@ class CLOEWrapper(EstimatorWrapper):
     level of eq. 49 over the last ``pe_window`` s) and ``"tau"`` (the excitation of this step:
     deg on the input for case E, state units on the measurement otherwise) to the env's keys.
 
-    ``reset()`` clears the estimated model, the filters and the PE window; ``theta_hat`` and its
-    covariance persist across episodes (the aircraft does not change between them) unless
-    ``reset(options={"reset_estimator": True})`` or a seeded ``reset(seed=...)`` (which starts the
-    experiment over: call :meth:`load` after a seeded reset). With ``training = False`` the estimate is
+    ``reset()`` clears the estimated model, the filters and the PE window; what ``theta_hat``
+    carries into the next episode is ``episode_start``'s: by default its covariance too where the
+    aircraft does not change between episodes, and only the estimate, its covariance opened
+    again, where the env draws an aircraft per reset (``theta_spread``). A seeded
+    ``reset(seed=...)`` or ``reset(options={"reset_estimator": True})`` starts the experiment
+    over (call :meth:`load` after a seeded reset). With ``training = False`` the estimate is
     frozen (the model still runs, and no end-of-episode refinement replaces it). :meth:`save` /
     :meth:`load` keep what was learned.
 
@@ -111,6 +113,12 @@ class CLOEWrapper(EstimatorWrapper):
     identify_kwargs : dict, optional
         Arguments of :class:`estimators.refinement.OnlineRefinement` (``first_s``, ``period_s``,
         ``work_per_step``, ...) for ``identify="global"``.
+    episode_start : {"auto", "continue", "reopen", "restart"}
+        What ``theta_hat`` carries into an unseeded episode
+        (:func:`estimators.wrapper_base.episode_start_mode`): ``"continue"`` the estimate and its
+        covariance, ``"reopen"`` the estimate with the covariance opened to its initial width,
+        ``"restart"`` neither. ``"auto"`` (default): ``"continue"`` for a fixed aircraft,
+        ``"reopen"`` where the env's ``theta_spread`` draws one per reset (BENCHMARKS.md §4b).
     **gains
         Keyword arguments of :func:`estimators.cases.make_estimator` / ``CLOEEstimator``
         (``lam``, ``gamma``, ``p0``, ``forgetting``, ``injection``, ``theta0``, ``K``, ...).
@@ -135,9 +143,11 @@ class CLOEWrapper(EstimatorWrapper):
         refine: str = "never",
         identify: str = "recursive",
         identify_kwargs: dict | None = None,
+        episode_start: str = "auto",
         **gains: Any,
     ) -> None:
         preset = get_case(case)
+        episode_start = episode_start_mode(episode_start, getattr(getattr(env.unwrapped, "config", None), "theta_spread", None))
         if refine not in _REFINE_MODES:
             raise ValueError(f"`refine` must be one of {list(_REFINE_MODES)}, got {refine!r}")
         if identify not in IDENTIFY_MODES:
@@ -164,9 +174,10 @@ class CLOEWrapper(EstimatorWrapper):
             env, observation=observation, n_params=estimator.n_params, theta_bound=1e3,
             case=case, law=law, excitation=excitation, excitation_kwargs=excitation_kwargs,
             noise_cov=noise_cov, pe_window=pe_window, refine=refine, identify=identify,
-            identify_kwargs=identify_kwargs, **gains,
+            identify_kwargs=identify_kwargs, episode_start=episode_start, **gains,
         )  # fmt: skip
         self.refine_mode: Final = refine
+        self.episode_start: Final = episode_start
         self.identify: Final = identify
         self.refinement: OnlineRefinement | None = None
         if identify == "global":
@@ -254,6 +265,9 @@ class CLOEWrapper(EstimatorWrapper):
         return self._excitation
 
     def _reset_estimator(self, info: dict, *, reset_parameters: bool) -> None:
+        reset_parameters = reset_parameters or self.episode_start == "restart"
+        # "reopen": the last estimate (the fit where that is what the agent saw) starts a wide covariance
+        reopen_at = self.theta_hat.copy() if self.episode_start == "reopen" and not reset_parameters else None
         self._excitation.reset(self.env.unwrapped.np_random)
         self._tau_table.clear()
         max_steps = getattr(self.spec, "max_episode_steps", None)
@@ -269,7 +283,10 @@ class CLOEWrapper(EstimatorWrapper):
                 if hasattr(self.env.unwrapped, "tabulate_reference"):
                     self.env.unwrapped.tabulate_reference(max_steps + 1)
         tau = self._tau_at(info)
-        self.estimator.reset(info["measurement"][None], x_d=info["reference"][None], tau=tau[None], reset_theta=reset_parameters)
+        self.estimator.reset(
+            info["measurement"][None], x_d=info["reference"][None], tau=tau[None], reset_theta=reset_parameters or reopen_at is not None,
+            theta0=reopen_at,
+        )  # fmt: skip
         if self._tau_on_input:
             self._tau_units[:] = tau / self._limits  # added to the next action (_env_action)
         self._pe.reset()

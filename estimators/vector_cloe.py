@@ -17,7 +17,7 @@ from estimators.cloe_wrapper import CLOEWrapper, observe_row
 from estimators.excitation import Excitation
 from estimators.pe_monitor import PEMonitor, window_add_finite
 from estimators.vector_base import EstimatorVectorWrapper, Mask, vector_env_config
-from estimators.wrapper_base import load_learned, noise_floor, save_learned
+from estimators.wrapper_base import episode_start_mode, load_learned, noise_floor, save_learned
 from estimators.vector_excitation import ExcitationRows
 from f16_env.simulation import KernelChooser
 
@@ -39,7 +39,9 @@ class CLOEVectorWrapper(EstimatorVectorWrapper):
 
     A row that starts a new episode (an autoreset) restarts its estimated model, filters and PE
     window from its first measurement, and draws its excitation's random part from the env's
-    ``np_random`` (rows in order); its ``theta_hat`` and covariance persist. The dummy
+    ``np_random`` (rows in order); what its ``theta_hat`` carries into the episode is
+    ``episode_start``'s (by default the estimate and its covariance for a fixed aircraft, the
+    estimate with its covariance opened again where ``theta_spread`` draws one per reset). The dummy
     transition of a ``NEXT_STEP`` autoreset is not absorbed. ``reset(seed=...)`` or
     ``reset(options={"reset_estimator": True})`` restarts every row's parameters. With
     ``training = False`` the estimates are frozen. :meth:`save` / :meth:`load` keep what every
@@ -50,7 +52,7 @@ class CLOEVectorWrapper(EstimatorVectorWrapper):
     envs : gymnasium.vector.VectorEnv
         The native ``F16Lateral-v0`` vector env (``gym.make_vec(..., vectorization_mode=
         "vector_entry_point")``), NEXT_STEP or SAME_STEP autoreset.
-    case, law, excitation, excitation_kwargs, observation, noise_cov, pe_window
+    case, law, excitation, excitation_kwargs, observation, noise_cov, pe_window, episode_start
         As :class:`~estimators.CLOEWrapper`.
     **gains
         Keyword arguments of :func:`estimators.cases.make_estimator` (not ``record``: the
@@ -90,6 +92,7 @@ class CLOEVectorWrapper(EstimatorVectorWrapper):
         observation: str = "dict",
         noise_cov: Any = None,
         pe_window: float = 5.0,
+        episode_start: str = "auto",
         **gains: Any,
     ) -> None:
         preset = get_case(case)
@@ -97,6 +100,7 @@ class CLOEVectorWrapper(EstimatorVectorWrapper):
             if option in gains:  # the batch fits of a recorded flight run per aircraft, in CLOEWrapper
                 raise ValueError(f"`{option}` is not a CLOEVectorWrapper option (refinement and identify='global' need CLOEWrapper), got {option}={gains[option]!r}")
         config = vector_env_config(envs)
+        episode_start = episode_start_mode(episode_start, getattr(config, "theta_spread", None))
         r = noise_floor(config.noise_cov, floor=_NOISE_FLOOR, estimator="CLOE estimator") if noise_cov is None else noise_cov
         n = envs.num_envs
         estimator = make_estimator(case, law=law, n_batch=n, dt=config.dt, g_sign=config.g_sign, noise_cov=r, **gains)
@@ -104,8 +108,9 @@ class CLOEVectorWrapper(EstimatorVectorWrapper):
         super().__init__(
             envs, observation=observation, n_params=estimator.n_params, theta_bound=1e3,
             case=case, law=law, excitation=excitation, excitation_kwargs=excitation_kwargs,
-            noise_cov=noise_cov, pe_window=pe_window, **gains,
+            noise_cov=noise_cov, pe_window=pe_window, episode_start=episode_start, **gains,
         )  # fmt: skip
+        self.episode_start: Final = episode_start
         self.case: Final = case
         self.law: Final = law
         self.estimator = estimator
@@ -156,7 +161,13 @@ class CLOEVectorWrapper(EstimatorVectorWrapper):
     def _reset_rows(self, info: dict, rows: Mask, *, reset_parameters: bool) -> None:
         self._tau_rows.reset(rows, self.env.np_random)
         tau = self._tau_rows.at(self._steps(info))
-        self.estimator.reset(info["measurement"], x_d=info["reference"], tau=tau, reset_theta=reset_parameters, rows=rows)
+        reset_parameters = reset_parameters or self.episode_start == "restart"
+        # "reopen": each row's last estimate starts a wide covariance (the row flies another aircraft)
+        reopen_at = self.estimator.theta_hat.copy() if self.episode_start == "reopen" and not reset_parameters else None
+        self.estimator.reset(
+            info["measurement"], x_d=info["reference"], tau=tau, reset_theta=reset_parameters or reopen_at is not None,
+            theta0=reopen_at, rows=rows,
+        )  # fmt: skip
         if self._tau_on_input:
             self._tau_units[rows] = tau[rows] / self._limits  # added to the next action (_env_actions)
         self._pe.reset(rows)

@@ -32,12 +32,50 @@ import numpy.typing as npt
 from gymnasium import spaces
 
 __all__ = [
-    "EstimatorWrapper", "OBSERVATION_MODES", "estimator_observation_space", "env_noise_covariance", "noise_floor", "split_reset_options", "save_learned",
+    "EstimatorWrapper", "OBSERVATION_MODES", "EPISODE_START_MODES", "episode_start_mode", "estimator_observation_space", "env_noise_covariance", "noise_floor", "split_reset_options", "save_learned",
     "load_learned",
 ]  # fmt: skip
 
 OBSERVATION_MODES: Final = ("dict", "flat")
+# What a parameter estimate carries into the next episode (see episode_start_mode)
+EPISODE_START_MODES: Final = ("auto", "continue", "reopen", "restart")
 _N_STATE: Final = 4
+
+
+def episode_start_mode(episode_start: str, theta_spread: Any) -> str:
+    """What an estimator's ``theta_hat`` carries into an unseeded episode, ``"auto"`` resolved.
+
+    ``"continue"``: the estimate and its covariance (one aircraft learnt across its episodes);
+    ``"reopen"``: the estimate, as the start of a covariance opened again to its initial width
+    (another aircraft, near the last one); ``"restart"``: the initial estimate, as
+    ``reset(options={"reset_estimator": True})``. ``"auto"`` is ``"continue"`` for a fixed
+    aircraft and ``"reopen"`` where the env draws one per reset (``theta_spread`` > 0): a carried
+    covariance is too narrow for the new aircraft, the estimate stays near the old one and the
+    loop on ``x_hat`` can be lost (BENCHMARKS.md §4b).
+
+    Parameters
+    ----------
+    episode_start : {"auto", "continue", "reopen", "restart"}
+        The wrapper's argument.
+    theta_spread : array or None
+        The env's ``config.theta_spread`` (None: an env without one, a fixed aircraft).
+
+    Returns
+    -------
+    str
+        ``"continue"``, ``"reopen"`` or ``"restart"``.
+
+    Raises
+    ------
+    ValueError
+        On another ``episode_start``.
+    """
+    if episode_start not in EPISODE_START_MODES:
+        raise ValueError(f"`episode_start` must be one of {list(EPISODE_START_MODES)}, got {episode_start!r}")
+    if episode_start != "auto":
+        return episode_start
+    varies = theta_spread is not None and bool(np.any(np.asarray(theta_spread) > 0))
+    return "reopen" if varies else "continue"
 
 
 def env_noise_covariance(env: gym.Env, *, floor: float, estimator: str) -> np.ndarray:

@@ -94,6 +94,40 @@ def test_theta_hat_persists_across_reset_unless_asked():
     np.testing.assert_array_equal(info["theta_hat"], 0.0)
 
 
+@pytest.mark.parametrize("spread, expected", [(0.0, "continue"), (0.3, "reopen")])
+def test_episode_start_auto_follows_whether_the_aircraft_varies(spread, expected):
+    assert make(env_kwargs={"theta_spread": spread}).episode_start == expected
+    assert make(env_kwargs={"theta_spread": spread}, episode_start="restart").episode_start == "restart"
+    with pytest.raises(ValueError, match="`episode_start`"):
+        make(episode_start="keep")
+
+
+def test_episode_start_modes_carry_what_they_name():
+    """continue: estimate and covariance; reopen: the estimate, the initial covariance; restart: neither."""
+    carried = {}
+    for mode in ("continue", "reopen", "restart"):
+        env = make(case="E", episode_start=mode)
+        _, info = fly(env, 300, seed=0)
+        learned, learned_std = info["theta_hat"].copy(), info["theta_std"].copy()
+        _, info = env.reset()  # unseeded: the mode decides
+        carried[mode] = (learned, learned_std, info["theta_hat"].copy(), info["theta_std"].copy())
+    initial_std = make(case="E").reset(seed=0)[1]["theta_std"]
+    learned, learned_std, theta, std = carried["continue"]
+    np.testing.assert_array_equal(theta, learned)
+    np.testing.assert_allclose(std, learned_std)
+    assert np.all(std <= initial_std + 1e-9) and np.sum(std < 0.5 * initial_std) >= 5  # narrowed over 3 s of flight
+    learned, _, theta, std = carried["reopen"]
+    np.testing.assert_array_equal(theta, learned)
+    np.testing.assert_allclose(std, initial_std)
+    _, _, theta, std = carried["restart"]
+    np.testing.assert_array_equal(theta, 0.0)
+    np.testing.assert_allclose(std, initial_std)
+    for mode in ("continue", "reopen"):  # a seeded reset starts the experiment over in every mode
+        env = make(case="E", episode_start=mode)
+        fly(env, 100, seed=0)
+        np.testing.assert_array_equal(env.reset(seed=1)[1]["theta_hat"], 0.0)
+
+
 def test_training_false_freezes_theta_hat():
     env = make(case="E")
     _, info = fly(env, 100, seed=0)

@@ -180,6 +180,8 @@ def check_rows(make_single, steps, draws, mode, keys):
 CLOE_KEYS = ["x_hat", "theta_hat", "theta_std", "error", "pe_level", "tau", "state", "measurement"]
 CASES = {
     "cloe": (lambda envs: CLOEVectorWrapper(envs, case="E"), lambda env: CLOEWrapper(env, case="E"), CLOE_KEYS),
+    "cloe_reopen": (lambda envs: CLOEVectorWrapper(envs, case="E", episode_start="reopen"),
+                    lambda env: CLOEWrapper(env, case="E", episode_start="reopen"), CLOE_KEYS),
     "ekf": (lambda envs: EKFVectorWrapper(envs, model="true"), lambda env: EKFWrapper(env, model="true"), ["x_hat", "x_cov", "innovation"]),
     "ekf_joint": (lambda envs: EKFVectorWrapper(envs, model="joint"), lambda env: EKFWrapper(env, model="joint"),
                   ["x_hat", "theta_hat", "theta_std", "x_cov", "innovation"]),
@@ -278,6 +280,21 @@ def test_bad_arguments():
         EKFVectorWrapper(make_envs(theta=rows))
     with pytest.raises(ValueError, match=r"has no learned state to load"):
         LowPassVectorWrapper(make_envs()).reset(options={"estimator_state": "x.npz"})
+
+
+def test_cloe_reopens_each_rows_covariance_where_the_aircraft_varies():
+    vec = CLOEVectorWrapper(make_envs(2, max_episode_steps=50, theta_spread=0.3), observation="flat")
+    assert vec.episode_start == "reopen"
+    assert CLOEVectorWrapper(make_envs(2)).episode_start == "continue"
+    *_, info = vec.reset(seed=0)
+    initial_std = info["theta_std"].copy()
+    for _ in range(50):
+        *_, truncated, info = vec.step(np.zeros((2, 2)))
+    assert truncated.all() and np.all(info["theta_std"] <= initial_std + 1e-9) and np.any(info["theta_std"] < 0.5 * initial_std)
+    theta = info["theta_hat"].copy()
+    *_, info = vec.step(np.zeros((2, 2)))  # the dummy step: each row keeps its estimate, its covariance reopened
+    np.testing.assert_array_equal(info["theta_hat"], theta)
+    np.testing.assert_allclose(info["theta_std"], initial_std)
 
 
 def test_joint_ekf_keeps_theta_across_an_autoreset():
