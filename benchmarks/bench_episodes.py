@@ -16,7 +16,7 @@ aircraft, against the CRB of that episode's data.
 Usage::
 
     f16-cloe bench episodes [--seeds 0 1 2 3 4] [--episodes 3] [--refine episode_end]
-        [--theta-spread 0.5] [--episode-start auto] [--identify recursive] [--json FILE]
+        [--theta-spread 0.5] [--episode-start auto] [--identify recursive] [--estimator cloe] [--json FILE]
 """
 
 from __future__ import annotations
@@ -30,7 +30,7 @@ import numpy as np
 
 from agents.lqr import LQRPolicy
 from benchmarks.harness import attenuation_of
-from estimators import CLOEWrapper
+from estimators import CLOEWrapper, EKFWrapper
 from estimators.crb import cramer_rao_bound
 from estimators.metrics import determined_within_crb
 from estimators.wrapper_base import EPISODE_START_MODES
@@ -58,8 +58,9 @@ def fly_episodes(
     identify: str = "recursive",
     noise: float = 0.1,
     score_crb: bool = True,
+    estimator: str = "cloe",
 ) -> list[dict[str, Any]]:
-    """Fly consecutive episodes with one ``CLOEWrapper`` kept across them; one dict of metrics each.
+    """Fly consecutive episodes with one estimator wrapper kept across them; one dict of metrics each.
 
     Parameters
     ----------
@@ -81,6 +82,9 @@ def fly_episodes(
         R = ``noise`` I.
     score_crb : bool
         Score ``within_3crb`` (a CRB of each episode's data, about a second per episode).
+    estimator : {"cloe", "joint_ekf"}
+        ``CLOEWrapper(case="E")`` or the augmented-state ``EKFWrapper(model="joint")`` (which
+        takes ``episode_start`` and ignores ``refine`` and ``identify``).
 
     Returns
     -------
@@ -90,8 +94,12 @@ def fly_episodes(
     """
     n = int(round(seconds / _DT))
     env = gym.make("F16Lateral-v0", max_episode_steps=n, noise_cov=noise, theta_spread=theta_spread)
-    law = {"law": "rpem"} if refine != "never" or identify != "recursive" else {}
-    env = CLOEWrapper(env, case="E", refine=refine, identify=identify, episode_start=episode_start, **law)
+    if estimator == "joint_ekf":
+        env = EKFWrapper(env, model="joint", episode_start=episode_start)
+    elif estimator == "cloe":
+        env = CLOEWrapper(env, case="E", refine=refine, identify=identify, episode_start=episode_start)
+    else:
+        raise ValueError(f"`estimator` must be 'cloe' or 'joint_ekf', got {estimator!r}")
     policy = LQRPolicy()
     out = []
     for episode in range(episodes):
@@ -128,7 +136,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     ----------
     argv : sequence of str, optional
         ``--seeds ... --episodes N --refine MODE --theta-spread S --episode-start MODE
-        --identify MODE --noise R --no-crb --json FILE``.
+        --identify MODE --estimator NAME --noise R --no-crb --json FILE``.
     """
     parser = argparse.ArgumentParser(prog="f16-cloe bench episodes", description=__doc__.splitlines()[0])
     parser.add_argument("--seeds", type=int, nargs="+", default=[0, 1, 2, 3, 4])
@@ -137,6 +145,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     parser.add_argument("--theta-spread", type=float, default=0.0, help="domain randomisation of the aircraft per reset")
     parser.add_argument("--episode-start", choices=EPISODE_START_MODES, default="auto")
     parser.add_argument("--identify", choices=("recursive", "global"), default="recursive")
+    parser.add_argument("--estimator", choices=("cloe", "joint_ekf"), default="cloe")
     parser.add_argument("--noise", type=float, default=0.1, help="R = noise I")
     parser.add_argument("--no-crb", action="store_true", help="skip the CRB score (faster)")
     parser.add_argument("--json", default=None, help="also write every episode's metrics here")
@@ -144,7 +153,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     runs = {
         seed: fly_episodes(
             seed, args.episodes, args.refine, theta_spread=args.theta_spread, episode_start=args.episode_start,
-            identify=args.identify, noise=args.noise, score_crb=not args.no_crb,
+            identify=args.identify, noise=args.noise, score_crb=not args.no_crb, estimator=args.estimator,
         )
         for seed in args.seeds
     }  # fmt: skip
@@ -152,7 +161,9 @@ def main(argv: Sequence[str] | None = None) -> int:
         with open(args.json, "w") as f:
             json.dump({"args": vars(args), "runs": {str(s): r for s, r in runs.items()}}, f, indent=1)
     print(
-        f"CLOEWrapper(case='E', refine={args.refine!r}, identify={args.identify!r}, episode_start={args.episode_start!r}), "
+        (f"EKFWrapper(model='joint', episode_start={args.episode_start!r}), " if args.estimator == "joint_ekf" else
+         f"CLOEWrapper(case='E', refine={args.refine!r}, identify={args.identify!r}, episode_start={args.episode_start!r}), ")
+        +
         f"theta_spread {args.theta_spread}, R = {args.noise} I, seeds {args.seeds}: median [min, max] over seeds"
     )
     print("| episode | attenuation | median parameter error, % | within 3 CRB-sigma | terminated |")

@@ -108,8 +108,9 @@ BUDGETS: Final[dict[str, Budget]] = {
                    eval_seconds=100.0, hyperparams={}),
 }  # fmt: skip
 MAIN_SOURCES: Final = ("raw", "stack", "cloe", "oracle")
-# oracle_theta: the upper bound for cloe_theta where the aircraft varies (env kwarg theta_spread)
-OTHER_SOURCES: Final = ("lowpass", "ekf", "joint_ekf", "cloe_notau", "cloe_theta", "cloe_theta_cold", "oracle_theta")
+# oracle_theta: the upper bound for cloe_theta where the aircraft varies (env kwarg theta_spread);
+# cloe_global: theta_hat from the online output-error fit, the estimator for a varied aircraft (BENCHMARKS §4b)
+OTHER_SOURCES: Final = ("lowpass", "ekf", "joint_ekf", "cloe_notau", "cloe_theta", "cloe_theta_cold", "cloe_global", "oracle_theta")
 SWEEP_SOURCES: Final = ("raw", "cloe")  # PPO; the LQR flies "oracle" too
 # The oracle needs no sweep run: neither its observation (the true state) nor the aircraft
 # depends on R, so its runs at R = 0.01 and 0.5 repeat the R = 0.1 run to the last digit
@@ -120,7 +121,7 @@ NOISE: Final = 0.1
 
 def plan(
     budget: str, *, main_seeds: int | None = None, only: Sequence[str] = (), noise: Sequence[float] = (),
-    timesteps: int | None = None,
+    timesteps: int | None = None, other_seeds: int | None = None,
 ) -> list[RunSpec]:
     """Every run of the study at ``budget``, the LQR references first (they take seconds).
 
@@ -132,6 +133,8 @@ def plan(
         Training seeds of the main agents (PPO on raw, stack, cloe, oracle and recurrent PPO on
         raw), 0 .. ``main_seeds`` - 1; default the budget's. More seeds in the same study folder
         extend it: the finished runs are kept.
+    other_seeds : int, optional
+        Training seeds of the other PPO sources (:data:`OTHER_SOURCES`); default the budget's.
     only : sequence of str
         Keep only these agents, each ``"ALGO:OBS"`` (e.g. ``"ppo:cloe"``, ``"recurrent_ppo:raw"``);
         empty: every run.
@@ -147,22 +150,24 @@ def plan(
     Raises
     ------
     ValueError
-        If ``budget`` is not a key of :data:`BUDGETS`, ``main_seeds`` or ``timesteps`` is not a
-        positive integer, or an entry of ``only`` or ``noise`` names no run of the plan.
+        If ``budget`` is not a key of :data:`BUDGETS`, ``main_seeds``, ``other_seeds`` or
+        ``timesteps`` is not a positive integer, or an entry of ``only`` or ``noise`` names no run
+        of the plan.
     """
     if budget not in BUDGETS:
         raise ValueError(f"`budget` must be one of {list(BUDGETS)}, got {budget!r}")
     b = BUDGETS[budget]
-    for name, value in (("main_seeds", main_seeds), ("timesteps", timesteps)):  # None: the budget's
+    for name, value in (("main_seeds", main_seeds), ("other_seeds", other_seeds), ("timesteps", timesteps)):  # None: the budget's
         if value is None:
             continue
         if not isinstance(value, int) or isinstance(value, bool) or value < 1:
             raise ValueError(f"`{name}` must be a positive integer, got {value!r}")
         b = dataclasses.replace(b, **{name: value})
     runs = [RunSpec("lqr", obs, noise, 0, 0) for noise in (NOISE, *SWEEP_NOISE) for obs in (*SWEEP_SOURCES, "oracle")]
-    for seed in range(b.main_seeds):  # seed-major, so that a partial study covers every source
-        runs += [RunSpec("ppo", obs, NOISE, seed, b.timesteps) for obs in MAIN_SOURCES]
-        runs.append(RunSpec("recurrent_ppo", "raw", NOISE, seed, b.timesteps))
+    for seed in range(max(b.main_seeds, b.other_seeds)):  # seed-major, so that a partial study covers every source
+        if seed < b.main_seeds:
+            runs += [RunSpec("ppo", obs, NOISE, seed, b.timesteps) for obs in MAIN_SOURCES]
+            runs.append(RunSpec("recurrent_ppo", "raw", NOISE, seed, b.timesteps))
         if seed < b.other_seeds:
             runs += [RunSpec("ppo", obs, NOISE, seed, b.timesteps) for obs in OTHER_SOURCES]
         if seed < b.sweep_seeds:
@@ -683,6 +688,7 @@ def run_study(
     *, budget: str, out: str | Path, workers: int = 2, progress: bool = True, reevaluate: Sequence[str] = (),
     main_seeds: int | None = None, only: Sequence[str] = (), noise: Sequence[float] = (),
     env_kwargs: dict[str, Any] | None = None, timesteps: int | None = None, hyperparams: dict[str, Any] | None = None,
+    other_seeds: int | None = None,
 ) -> list[dict[str, Any]]:
     """Run (or complete) the study; returns every row of ``results.csv``.
 
@@ -699,9 +705,9 @@ def run_study(
     reevaluate : sequence of str
         Observation sources whose finished trained runs are scored again from their saved
         models (after a change of the evaluation), their rows replaced.
-    main_seeds, only, noise, timesteps
-        Of :func:`plan`: more seeds for the main agents, only some agents or noise levels, the
-        training steps of every run (recorded in ``study.json``).
+    main_seeds, other_seeds, only, noise, timesteps
+        Of :func:`plan`: more seeds for the main agents or the others, only some agents or noise
+        levels, the training steps of every run (recorded in ``study.json``).
     hyperparams : dict, optional
         YAML entries overridden in every trained run (rl-zoo3's ``--hyperparams``), recorded in
         ``study.json``; not ``n_timesteps`` (``timesteps``) nor ``env_kwargs``.
@@ -716,7 +722,7 @@ def run_study(
     RuntimeError
         After the other runs finished, if any run failed (listed in ``failures.log``).
     """
-    specs = plan(budget, main_seeds=main_seeds, only=only, noise=noise, timesteps=timesteps)
+    specs = plan(budget, main_seeds=main_seeds, other_seeds=other_seeds, only=only, noise=noise, timesteps=timesteps)
     steps = BUDGETS[budget].timesteps if timesteps is None else int(timesteps)
     check_pool_arguments(workers, "local")
     out = Path(out)
@@ -804,6 +810,8 @@ def main(argv: Sequence[str] | None = None) -> int:
                    help="score these sources' finished runs again from their saved models (no training)")
     p.add_argument("--seeds", type=int, default=None, metavar="N",
                    help="training seeds of the main agents (default: the budget's); a larger N extends a finished study")
+    p.add_argument("--other-seeds", type=int, default=None, metavar="N",
+                   help="training seeds of the other PPO sources (default: the budget's)")
     p.add_argument("--only", nargs="*", default=[], metavar="ALGO:OBS",
                    help="only these agents, e.g. ppo:cloe recurrent_ppo:raw")
     p.add_argument("--noise", nargs="*", type=float, default=[], metavar="R",
@@ -822,7 +830,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         env_kwargs = parse_key_values(args.env_kwargs, flag="--env-kwargs")
         hyperparams = parse_key_values(args.hyperparams, flag="--hyperparams")
         rows = run_study(budget=args.budget, out=out, workers=args.workers, progress=not args.no_progress,
-                         reevaluate=args.reevaluate, main_seeds=args.seeds, only=args.only,
+                         reevaluate=args.reevaluate, main_seeds=args.seeds, other_seeds=args.other_seeds, only=args.only,
                          noise=args.noise, env_kwargs=env_kwargs, timesteps=args.timesteps,
                          hyperparams=hyperparams)  # fmt: skip
     except ValueError as err:

@@ -32,7 +32,7 @@ import numpy.typing as npt
 from estimators.ekf_models import MODELS, ModelName, make_f16_ekf, training_setup
 from estimators.kalman import BatchEKF, FilterDivergenceError
 from estimators.lowpass import LowPassFilter
-from estimators.wrapper_base import EstimatorWrapper, env_noise_covariance
+from estimators.wrapper_base import EstimatorWrapper, env_noise_covariance, episode_start_mode
 from f16_env.model import K_SEED, N_STATE, N_THETA
 
 __all__ = ["EKFWrapper", "LowPassWrapper", "RawMeasurementWrapper", "TrueStateWrapper"]
@@ -73,6 +73,12 @@ class EKFWrapper(EstimatorWrapper):
         Gain of the closed-loop law for ``use_input=False`` (default the seed's ``K_SEED``).
     observation : {"dict", "flat"}, default "dict"
         See :class:`~estimators.wrapper_base.EstimatorWrapper`.
+    episode_start : {"auto", "continue", "reopen", "restart"}, default "auto"
+        What the joint filter's ``theta_hat`` carries into an unseeded episode, as in
+        :class:`~estimators.CLOEWrapper` (:func:`estimators.wrapper_base.episode_start_mode`):
+        ``"reopen"`` keeps the estimate and restores the prior covariance; ``"auto"`` is
+        ``"continue"`` for a fixed aircraft, ``"reopen"`` where the env's ``theta_spread`` draws
+        one per reset. No effect on the other models (no parameters).
 
     Attributes
     ----------
@@ -110,14 +116,17 @@ class EKFWrapper(EstimatorWrapper):
         theta_prior_std: float | npt.ArrayLike = 3.0,
         K: npt.ArrayLike | None = None,
         observation: str = "dict",
+        episode_start: str = "auto",
     ) -> None:
         if model not in MODELS:
             raise ValueError(f"`model` must be one of {MODELS}, got {model!r}")
+        episode_start = episode_start_mode(episode_start, getattr(getattr(env.unwrapped, "config", None), "theta_spread", None))
         super().__init__(
             env, observation=observation, n_params=N_THETA if model == "joint" else 0,
             model=model, use_input=use_input, process_noise=process_noise, param_noise=param_noise,
-            measurement_noise=measurement_noise, theta_prior_std=theta_prior_std, K=K,
+            measurement_noise=measurement_noise, theta_prior_std=theta_prior_std, K=K, episode_start=episode_start,
         )  # fmt: skip
+        self.episode_start: Final = episode_start
         base = env.unwrapped
         R = _env_measurement_noise(env) if measurement_noise is None else measurement_noise
         model_kwargs: dict[str, Any] = {"g_sign": base.g_sign, "action_limits": tuple(base.action_limits)}  # type: ignore[attr-defined]
@@ -162,8 +171,10 @@ class EKFWrapper(EstimatorWrapper):
         z0 = np.asarray(info["measurement"], dtype=np.float64)
         f = self._filter
         if self.n_params:
-            if reset_parameters or self._diverged:
+            if reset_parameters or self._diverged or self.episode_start == "restart":
                 theta, p_theta = self._theta_prior
+            elif self.episode_start == "reopen":  # another aircraft: the last estimate, the prior's width
+                theta, p_theta = f.x[0, N_STATE:].copy(), self._theta_prior[1]
             else:
                 theta, p_theta = f.x[0, N_STATE:].copy(), f.P[0, N_STATE:, N_STATE:].copy()
             P0 = np.zeros((f.dim_x, f.dim_x))
@@ -218,7 +229,8 @@ class EKFWrapper(EstimatorWrapper):
     def load(self, path: str) -> None:
         """Restore the learned parameters of a file :meth:`save` wrote.
 
-        ``Theta_hat`` and its covariance (``model="joint"``) are restored; the state estimate and
+        ``Theta_hat`` and its covariance (``model="joint"``; with ``episode_start="reopen"`` the
+        prior's covariance, as for an estimate carried into an episode) are restored; the state estimate and
         its covariance stay this episode's, uncorrelated with the loaded parameters (as
         :meth:`estimators.CLOEWrapper.load`): the saved ones describe another flight. A filter
         without parameters only checks the file's model.
@@ -241,7 +253,8 @@ class EKFWrapper(EstimatorWrapper):
         if saved_x.shape != x.shape or saved_P.shape != P.shape:
             raise ValueError(f"`path` holds a filter of shape {saved_x.shape}, this wrapper's is {x.shape}")
         x[:, N_STATE:] = saved_x[:, N_STATE:]
-        P[:, N_STATE:, N_STATE:] = saved_P[:, N_STATE:, N_STATE:]
+        # "reopen": the file describes another aircraft: its estimate, the prior's width
+        P[:, N_STATE:, N_STATE:] = self._theta_prior[1] if self.episode_start == "reopen" else saved_P[:, N_STATE:, N_STATE:]
         P[:, :N_STATE, N_STATE:] = 0.0
         P[:, N_STATE:, :N_STATE] = 0.0
         self._filter.reset(x0=x, P0=P)

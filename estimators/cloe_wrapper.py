@@ -453,12 +453,18 @@ class CLOEWrapper(EstimatorWrapper):
     def load(self, path: str | os.PathLike) -> None:
         """Load a file written by :meth:`save`; the case and law must match.
 
+        With ``episode_start="reopen"`` (the default where the env draws an aircraft per reset)
+        only the estimate is loaded, its covariance the initial one: the file describes another
+        aircraft, as the last episode's estimate does.
+
         Raises
         ------
         ValueError
             If the file was saved by a wrapper of another case or law.
         """
         load_learned(path, self.case, self.law, self.estimator)
+        if self.episode_start == "reopen":
+            self.estimator.reset_theta(self.estimator.theta_hat.copy())
 
 
 # ---- the wrapper's observation in one compiled call (batch of one) -------------------------

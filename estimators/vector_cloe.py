@@ -243,12 +243,17 @@ class CLOEVectorWrapper(EstimatorVectorWrapper):
     def load(self, path: str | os.PathLike) -> None:
         """Load a file written by :meth:`save` (same case, law and number of rows).
 
+        With ``episode_start="reopen"`` only the estimates are loaded, each row's covariance the
+        initial one (as :meth:`estimators.CLOEWrapper.load`).
+
         Raises
         ------
         ValueError
             If the file was saved by a wrapper of another case or law, or with other rows.
         """
         load_learned(path, self.case, self.law, self.estimator)
+        if self.episode_start == "reopen":
+            self.estimator.reset_theta(self.estimator.theta_hat.copy())
 
 
 @numba.njit(cache=True)

@@ -27,7 +27,7 @@ from estimators.ekf_models import MODELS, ModelName, make_f16_ekf, training_setu
 from estimators.kalman import BatchEKF, FilterDivergenceError
 from estimators.lowpass import LowPassFilter
 from estimators.vector_base import EstimatorVectorWrapper, Mask, vector_env_config
-from estimators.wrapper_base import noise_floor
+from estimators.wrapper_base import episode_start_mode, noise_floor
 from estimators.vector_cloe import CLOEVectorWrapper
 from f16_env.model import K_SEED, N_STATE, N_THETA
 
@@ -52,7 +52,8 @@ class EKFVectorWrapper(EstimatorVectorWrapper):
     ``"theta_hat"`` / ``"theta_std"`` (N, 22)). A row that starts a new episode restarts its
     filter at its first measurement (``x_0 = z_0``, ``P_0 = R``); the joint filter's
     ``theta_hat`` and covariance persist unless the reset is seeded or
-    ``options={"reset_estimator": True}``.
+    ``options={"reset_estimator": True}`` (with ``episode_start``, as the single wrapper: where
+    ``theta_spread`` draws each row's aircraft, the covariance restarts at the prior).
 
     A row whose filter diverges (:class:`~estimators.kalman.FilterDivergenceError`) cannot end
     its episode here (the vector env owns the episodes): it is restarted at once at its
@@ -63,7 +64,7 @@ class EKFVectorWrapper(EstimatorVectorWrapper):
     ----------
     envs : gymnasium.vector.VectorEnv
         The native ``F16Lateral-v0`` vector env.
-    model, use_input, process_noise, param_noise, measurement_noise, theta_prior_std, K, observation
+    model, use_input, process_noise, param_noise, measurement_noise, theta_prior_std, K, observation, episode_start
         As :class:`~estimators.EKFWrapper`.
 
     Raises
@@ -84,15 +85,18 @@ class EKFVectorWrapper(EstimatorVectorWrapper):
         theta_prior_std: float | npt.ArrayLike = 3.0,
         K: npt.ArrayLike | None = None,
         observation: str = "dict",
+        episode_start: str = "auto",
     ) -> None:
         if model not in MODELS:
             raise ValueError(f"`model` must be one of {MODELS}, got {model!r}")
         config = vector_env_config(envs)
+        episode_start = episode_start_mode(episode_start, getattr(config, "theta_spread", None))
         super().__init__(
             envs, observation=observation, n_params=N_THETA if model == "joint" else 0,
             model=model, use_input=use_input, process_noise=process_noise, param_noise=param_noise,
-            measurement_noise=measurement_noise, theta_prior_std=theta_prior_std, K=K,
+            measurement_noise=measurement_noise, theta_prior_std=theta_prior_std, K=K, episode_start=episode_start,
         )  # fmt: skip
+        self.episode_start: Final = episode_start
         model_kwargs: dict[str, Any] = {"g_sign": config.g_sign, "action_limits": tuple(config.action_limits)}
         if model == "true":
             if config.theta_spread.any():
@@ -138,11 +142,13 @@ class EKFVectorWrapper(EstimatorVectorWrapper):
             theta, p_theta = f.x[rows, N_STATE:].copy(), f.P[rows, N_STATE:, N_STATE:].copy()
             use_prior = prior[rows]
             theta[use_prior], p_theta[use_prior] = self._theta_prior
+            if self.episode_start == "reopen":  # another aircraft: the last estimate, the prior's width
+                p_theta[~use_prior] = self._theta_prior[1]
             x0[:, N_STATE:], P0[:, N_STATE:, N_STATE:] = theta, p_theta
         f.reset(x0=x0, P0=P0, rows=rows)
 
     def _reset_rows(self, info: dict, rows: Mask, *, reset_parameters: bool) -> None:
-        prior = np.full(self.num_envs, reset_parameters)
+        prior = np.full(self.num_envs, reset_parameters or self.episode_start == "restart")
         self._start_rows(np.asarray(info["measurement"], dtype=np.float64), rows, prior)
         self._reference_prev[rows] = info["reference"][rows]
         self._restarted[rows] = False
@@ -220,7 +226,8 @@ class EKFVectorWrapper(EstimatorVectorWrapper):
         if saved_x.shape != f.x.shape or saved_P.shape != f.P.shape:
             raise ValueError(f"`path` holds a filter of shape {saved_x.shape}, this wrapper's is {f.x.shape}")
         f.x[:, N_STATE:] = saved_x[:, N_STATE:]
-        f.P[:, N_STATE:, N_STATE:] = saved_P[:, N_STATE:, N_STATE:]
+        # "reopen": the file describes other aircraft: their estimates, the prior's width
+        f.P[:, N_STATE:, N_STATE:] = self._theta_prior[1] if self.episode_start == "reopen" else saved_P[:, N_STATE:, N_STATE:]
         f.P[:, :N_STATE, N_STATE:] = 0.0
         f.P[:, N_STATE:, :N_STATE] = 0.0
 

@@ -113,6 +113,28 @@ def test_lowpass_and_raw_wrappers_match_their_definitions() -> None:
         np.testing.assert_array_equal(info["x_hat"], info["measurement"])
 
 
+def test_joint_ekf_episode_start_reopens_the_covariance_where_the_aircraft_varies(tmp_path) -> None:
+    assert EKFWrapper(gym.make("F16Lateral-v0"), model="joint").episode_start == "continue"
+    env = EKFWrapper(gym.make("F16Lateral-v0", theta_spread=0.3), model="joint")
+    assert env.episode_start == "reopen"
+    prior = env.reset(seed=0)[1]["theta_std"].copy()
+    learned = _roll(env, 100)[-1]
+    assert np.any(learned["theta_std"] < 0.9 * prior)
+    _, info = env.reset()  # unseeded: the estimate kept, its covariance the prior's
+    np.testing.assert_array_equal(info["theta_hat"], learned["theta_hat"])
+    np.testing.assert_allclose(info["theta_std"], prior)
+    env.save(tmp_path / "ekf.npz")  # a loaded state is reopened too (it describes another aircraft)
+    other = EKFWrapper(gym.make("F16Lateral-v0", theta_spread=0.3), model="joint")
+    _, info = other.reset(seed=3, options={"estimator_state": tmp_path / "ekf.npz"})
+    np.testing.assert_array_equal(info["theta_hat"], learned["theta_hat"])
+    np.testing.assert_allclose(info["theta_std"], prior)
+    restart = EKFWrapper(gym.make("F16Lateral-v0"), model="joint", episode_start="restart")
+    _roll(restart, 100, seed=0)
+    np.testing.assert_array_equal(restart.reset()[1]["theta_hat"], 0.0)
+    with pytest.raises(ValueError, match="`episode_start`"):
+        EKFWrapper(gym.make("F16Lateral-v0"), model="joint", episode_start="carry")
+
+
 def test_theta_persists_across_reset_and_training_flag_freezes_it(tmp_path) -> None:
     env = EKFWrapper(gym.make("F16Lateral-v0"), model="joint")
     infos = _roll(env, 100, seed=0)

@@ -7,17 +7,18 @@ import pytest
 from benchmarks.bench_episodes import fly_episodes, main
 
 
-def test_each_episode_is_scored_against_its_own_aircraft():
-    runs = fly_episodes(0, 2, seconds=3.0, theta_spread=0.3, episode_start="reopen")
+@pytest.mark.parametrize("estimator", ["cloe", "joint_ekf"])
+def test_each_episode_is_scored_against_its_own_aircraft(estimator):
+    runs = fly_episodes(0, 2, seconds=3.0, theta_spread=0.3, episode_start="reopen", estimator=estimator)
     assert [sorted(r) for r in runs] == [["attenuation", "median_pct", "reason", "steps", "terminated", "within_3crb"]] * 2
     for r in runs:
         assert r["steps"] == 300 and not r["terminated"]
         assert 0 < r["attenuation"] < 1 and 0 <= r["within_3crb"] <= 1
     # the first episode is seeded: the same numbers whatever the later episodes carry
-    again = fly_episodes(0, 1, seconds=3.0, theta_spread=0.3, episode_start="restart")
+    again = fly_episodes(0, 1, seconds=3.0, theta_spread=0.3, episode_start="restart", estimator=estimator)
     assert again[0] == runs[0]
     # scored against the episode's aircraft, not the nominal one: a nominal-theta run differs
-    nominal = fly_episodes(0, 1, seconds=3.0, score_crb=False)
+    nominal = fly_episodes(0, 1, seconds=3.0, score_crb=False, estimator=estimator)
     assert nominal[0]["median_pct"] != runs[0]["median_pct"] and np.isnan(nominal[0]["within_3crb"])
 
 
@@ -32,3 +33,5 @@ def test_main_prints_the_table_and_writes_json(tmp_path, capsys, monkeypatch):
     assert json.loads((tmp_path / "r.json").read_text())["args"]["theta_spread"] == 0.5
     with pytest.raises(SystemExit):
         main(["--episode-start", "keep"])
+    with pytest.raises(ValueError, match="`estimator`"):
+        fly_episodes(0, 1, estimator="ukf")

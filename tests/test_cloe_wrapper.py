@@ -128,6 +128,19 @@ def test_episode_start_modes_carry_what_they_name():
         np.testing.assert_array_equal(env.reset(seed=1)[1]["theta_hat"], 0.0)
 
 
+def test_a_loaded_state_is_reopened_where_the_aircraft_varies(tmp_path):
+    varied = {"theta_spread": 0.3}
+    env = make(case="E", env_kwargs=varied)
+    _, info = fly(env, 300, seed=0)
+    env.save(tmp_path / "cloe.npz")
+    initial_std = make(case="E").reset(seed=0)[1]["theta_std"]
+    _, warm = make(case="E", env_kwargs=varied).reset(seed=5, options={"estimator_state": tmp_path / "cloe.npz"})
+    np.testing.assert_array_equal(warm["theta_hat"], info["theta_hat"])
+    np.testing.assert_allclose(warm["theta_std"], initial_std)
+    _, kept = make(case="E", env_kwargs=varied, episode_start="continue").reset(seed=5, options={"estimator_state": tmp_path / "cloe.npz"})
+    np.testing.assert_allclose(kept["theta_std"], info["theta_std"])
+
+
 def test_training_false_freezes_theta_hat():
     env = make(case="E")
     _, info = fly(env, 100, seed=0)

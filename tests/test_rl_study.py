@@ -14,7 +14,7 @@ def test_plan_covers_the_issue_s_grid():
     for obs in ("raw", "stack", "cloe", "oracle"):
         assert count(algo="ppo", obs=obs, noise=0.1) == 5
     assert count(algo="recurrent_ppo", obs="raw") == 5
-    for obs in ("lowpass", "ekf", "joint_ekf", "cloe_notau", "cloe_theta", "cloe_theta_cold", "oracle_theta"):
+    for obs in ("lowpass", "ekf", "joint_ekf", "cloe_notau", "cloe_theta", "cloe_theta_cold", "cloe_global", "oracle_theta"):
         assert count(algo="ppo", obs=obs, noise=0.1) == 3
     for noise in (0.01, 0.5):
         for obs in ("raw", "cloe"):
@@ -24,6 +24,11 @@ def test_plan_covers_the_issue_s_grid():
             assert count(algo="lqr", obs=obs, noise=noise) == 1
     assert len({r.key for r in runs}) == len(runs)
     assert {r.timesteps for r in runs if r.algo != "lqr"} == {BUDGETS["full"].timesteps}
+    more = plan("full", other_seeds=6, only=["ppo:cloe_theta", "ppo:cloe"])
+    assert sorted(r.seed for r in more if r.obs == "cloe_theta") == list(range(6))
+    assert sorted(r.seed for r in more if r.obs == "cloe" and r.noise == 0.1) == list(range(5))  # the main sources keep theirs
+    with pytest.raises(ValueError, match="`other_seeds` must be a positive integer"):
+        plan("full", other_seeds=0)
     with pytest.raises(ValueError, match="`budget` must be one of"):
         plan("huge")
 

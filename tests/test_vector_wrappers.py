@@ -185,6 +185,8 @@ CASES = {
     "ekf": (lambda envs: EKFVectorWrapper(envs, model="true"), lambda env: EKFWrapper(env, model="true"), ["x_hat", "x_cov", "innovation"]),
     "ekf_joint": (lambda envs: EKFVectorWrapper(envs, model="joint"), lambda env: EKFWrapper(env, model="joint"),
                   ["x_hat", "theta_hat", "theta_std", "x_cov", "innovation"]),
+    "ekf_joint_reopen": (lambda envs: EKFVectorWrapper(envs, model="joint", episode_start="reopen"),
+                         lambda env: EKFWrapper(env, model="joint", episode_start="reopen"), ["x_hat", "theta_hat", "theta_std", "x_cov", "innovation"]),
     "lowpass": (lambda envs: LowPassVectorWrapper(envs, observation="flat"), lambda env: LowPassWrapper(env, observation="flat"), ["x_hat"]),
 }
 
@@ -282,7 +284,7 @@ def test_bad_arguments():
         LowPassVectorWrapper(make_envs()).reset(options={"estimator_state": "x.npz"})
 
 
-def test_cloe_reopens_each_rows_covariance_where_the_aircraft_varies():
+def test_cloe_reopens_each_rows_covariance_where_the_aircraft_varies(tmp_path):
     vec = CLOEVectorWrapper(make_envs(2, max_episode_steps=50, theta_spread=0.3), observation="flat")
     assert vec.episode_start == "reopen"
     assert CLOEVectorWrapper(make_envs(2)).episode_start == "continue"
@@ -295,6 +297,24 @@ def test_cloe_reopens_each_rows_covariance_where_the_aircraft_varies():
     *_, info = vec.step(np.zeros((2, 2)))  # the dummy step: each row keeps its estimate, its covariance reopened
     np.testing.assert_array_equal(info["theta_hat"], theta)
     np.testing.assert_allclose(info["theta_std"], initial_std)
+    vec.save(tmp_path / "rows.npz")  # a loaded state is reopened too
+    *_, info = CLOEVectorWrapper(make_envs(2, theta_spread=0.3)).reset(seed=4, options={"estimator_state": tmp_path / "rows.npz"})
+    np.testing.assert_array_equal(info["theta_hat"], vec.theta_hat)
+    np.testing.assert_allclose(info["theta_std"], initial_std)
+
+
+def test_joint_ekf_loads_a_reopened_state_where_the_aircraft_varies(tmp_path):
+    vec = EKFVectorWrapper(make_envs(2, max_episode_steps=50, theta_spread=0.3), model="joint")
+    *_, info = vec.reset(seed=0)
+    prior_std = info["theta_std"].copy()
+    for _ in range(40):
+        *_, info = vec.step(np.full((2, 2), 0.2))
+    assert np.any(info["theta_std"] < 0.9 * prior_std)
+    vec.save(tmp_path / "ekf.npz")
+    other = EKFVectorWrapper(make_envs(2, theta_spread=0.3), model="joint")
+    *_, loaded = other.reset(seed=1, options={"estimator_state": tmp_path / "ekf.npz"})
+    np.testing.assert_array_equal(loaded["theta_hat"], info["theta_hat"])
+    np.testing.assert_allclose(loaded["theta_std"], prior_std)
 
 
 def test_joint_ekf_keeps_theta_across_an_autoreset():
