@@ -29,22 +29,15 @@ import gymnasium as gym
 import numpy as np
 
 from agents.lqr import LQRPolicy
-from benchmarks.harness import attenuation_of
+from benchmarks.harness import Episode, attenuation
+from benchmarks.identification_grid import crb_up_to
 from estimators import CLOEWrapper, EKFWrapper
-from estimators.crb import cramer_rao_bound
 from estimators.metrics import determined_within_crb
 from estimators.wrapper_base import EPISODE_START_MODES
 
 __all__ = ["fly_episodes", "main"]
 
 _DT = 0.01
-
-
-def _within_3crb(states: np.ndarray, inputs: np.ndarray, theta_hat: np.ndarray, theta: np.ndarray, noise: float) -> float:
-    """Fraction of the determined parameters within 3 CRB-sigma of ``theta`` (the episode's data)."""
-    held = np.vstack([inputs[1:], inputs[-1:]])  # the input held over each step; the last row unused
-    crb = cramer_rao_bound(states, held, _DT, theta=theta, noise_cov=noise, include_initial_state=True)
-    return float(determined_within_crb(theta_hat, crb.std[: theta.shape[0]], theta, sigmas=3.0)["within_3crb"])
 
 
 def fly_episodes(
@@ -105,7 +98,7 @@ def fly_episodes(
     for episode in range(episodes):
         obs, info = env.reset(seed=seed) if episode == 0 else env.reset()
         theta = env.unwrapped.theta.copy()
-        log = {key: [info[key]] for key in ("x_hat", "measurement", "state", "applied_action")}
+        log = {key: [info[key]] for key in ("time", "x_hat", "measurement", "state", "reference", "applied_action")}
         terminated = False
         for _ in range(n):
             obs, _, terminated, truncated, info = env.step(policy(info["x_hat"], info["reference"]))
@@ -113,17 +106,20 @@ def fly_episodes(
                 values.append(info[key])
             if terminated or truncated:
                 break
-        rec = {key: np.array(values) for key, values in log.items()}
+        ep = Episode(**{key: np.array(values) for key, values in log.items()})
         theta_hat = np.asarray(info["theta_hat"], dtype=float)  # refine="episode_end": the refined estimate
         pct = 100 * np.abs(theta_hat - theta) / np.abs(theta)
-        w3 = _within_3crb(rec["state"], rec["applied_action"], theta_hat, theta, noise) if score_crb else float("nan")
+        w3 = float("nan")
+        if score_crb:
+            crb = crb_up_to(ep, ep.n_steps, noise_cov=noise, theta=theta)
+            w3 = float(determined_within_crb(theta_hat, crb.std[: theta.shape[0]], theta, sigmas=3.0)["within_3crb"])
         out.append({
-            "attenuation": attenuation_of(rec["x_hat"], rec["measurement"], rec["state"]),
+            "attenuation": attenuation(ep),
             "median_pct": float(np.median(pct)),
             "within_3crb": w3,
             "terminated": bool(terminated),
             "reason": str(info.get("termination_reason", "")) if terminated else "",
-            "steps": int(rec["state"].shape[0] - 1),
+            "steps": ep.n_steps,
         })  # fmt: skip
     env.close()
     return out

@@ -171,7 +171,7 @@ class _StepTimer(gym.Wrapper):
         return out
 
 
-def crb_up_to(ep: Episode, k: int, *, noise_cov: float) -> CRBResult:
+def crb_up_to(ep: Episode, k: int, *, noise_cov: float, theta: np.ndarray = THETA_TRUE) -> CRBResult:
     """Cramer-Rao bound of the 22 parameters from the data up to entry ``k`` of a flight.
 
     The measurements ``z_0 .. z_k`` of the true states ``x_0 .. x_k``, with the inputs held over
@@ -186,6 +186,8 @@ def crb_up_to(ep: Episode, k: int, *, noise_cov: float) -> CRBResult:
         Last entry used, ``1 <= k <= ep.n_steps``.
     noise_cov : float
         R = ``noise_cov`` I of the flight.
+    theta : ndarray of shape (22,)
+        The aircraft flown (``env.unwrapped.theta``; another one per episode with ``theta_spread``).
 
     Returns
     -------
@@ -200,7 +202,7 @@ def crb_up_to(ep: Episode, k: int, *, noise_cov: float) -> CRBResult:
     if not 1 <= k <= ep.n_steps:
         raise ValueError(f"`k` must be in [1, {ep.n_steps}] (the flight's steps), got {k}")
     inputs = np.vstack([ep.applied_action[1 : k + 1], ep.applied_action[k : k + 1]])  # the last row is not used
-    return cramer_rao_bound(ep.state[: k + 1], inputs, DT, noise_cov=noise_cov, include_initial_state=True)
+    return cramer_rao_bound(ep.state[: k + 1], inputs, DT, theta=theta, noise_cov=noise_cov, include_initial_state=True)
 
 
 def _first_time_staying(t: np.ndarray, ok: np.ndarray) -> float:
