@@ -2,7 +2,11 @@
 
 Contents
 --------
-- :mod:`agents.lqr` -- :class:`~agents.lqr.LQRPolicy`, the seed's gain or one designed from a model.
+- :mod:`agents.lqr` -- :class:`~agents.lqr.LQRPolicy`, the seed's gain or one designed from a model;
+  :class:`~agents.lqr.AdaptiveLQRPolicy`, the design re-done from ``theta_hat``; the named fixed
+  controllers :data:`~agents.lqr.CONTROLLERS`.
+- :mod:`agents.residual` -- :class:`~agents.residual.ResidualAction`, residual policy learning on a
+  fixed controller (an rl-zoo3 ``env_wrapper``).
 - :mod:`agents.sources` -- observation sources (``raw``, ``stack``, ``cloe``, ``oracle``, ...),
   each registered as ``F16Lateral-<source>-v0``.
 - :mod:`agents.metrics` -- tracking metrics (``roll_rmse_settled``, ``surface_rate_rms_deg``, ...).

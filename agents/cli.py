@@ -8,6 +8,7 @@ Examples
     f16-cloe train --algo ppo --obs cloe --timesteps 300000 --seed 0 --out runs/ppo_cloe_0 --resume
     f16-cloe evaluate --model runs/ppo_cloe_0 --obs cloe --episodes 10 --seed 1000000
     f16-cloe evaluate --model lqr --obs oracle --episodes 10
+    f16-cloe evaluate --model lqr_adaptive --obs cloe_theta --episodes 10
 """
 
 from __future__ import annotations
@@ -104,12 +105,13 @@ def evaluate_main(argv: Sequence[str] | None = None) -> int:
         Exit status (2 on a usage or argument error).
     """
     from agents.evaluation import EVAL_SEED_BASE, evaluate_policy
-    from agents.lqr import LQRPolicy
+    from agents.lqr import ADAPTIVE_SOURCES, CONTROLLERS, make_controller
     from agents.sources import SOURCES
     from agents.training import evaluate_run
 
     p = argparse.ArgumentParser(prog="f16-cloe evaluate", description="score a policy on full flights")
-    p.add_argument("--model", required=True, help="a run folder of `f16-cloe train` (or its model.zip), or 'lqr'")
+    p.add_argument("--model", required=True,
+                   help=f"a run folder of `f16-cloe train` (or its model.zip), or a fixed controller: {', '.join(CONTROLLERS)}")
     p.add_argument("--obs", choices=list(SOURCES), default=None, help="observation source (default: the run's)")
     p.add_argument("--episodes", type=int, default=10)
     p.add_argument("--seed", type=int, default=EVAL_SEED_BASE, help="first flight's seed")
@@ -121,14 +123,17 @@ def evaluate_main(argv: Sequence[str] | None = None) -> int:
         print(f"f16-cloe evaluate: --episodes must be >= 1, got {args.episodes}", file=sys.stderr)
         return 2
     env_kwargs = {} if args.noise is None else {"noise_cov": args.noise}
-    if args.model == "lqr":
-        source = args.obs or "raw"
+    if args.model in CONTROLLERS:
+        source = args.obs or ("oracle_theta" if args.model == "lqr_adaptive" else "raw")
         if source == "stack":
             print("f16-cloe evaluate: the LQR reads [x_hat, x_d]; --obs stack has no such layout", file=sys.stderr)
             return 2
+        if args.model == "lqr_adaptive" and source not in ADAPTIVE_SOURCES:
+            print(f"f16-cloe evaluate: lqr_adaptive reads theta_hat; --obs must be one of {', '.join(ADAPTIVE_SOURCES)}", file=sys.stderr)
+            return 2
         seeds = [args.seed + k for k in range(args.episodes)]
-        res = evaluate_policy(LQRPolicy(), source=source, seeds=seeds, seconds=args.seconds, env_kwargs=env_kwargs)
-        metrics: dict[str, Any] = {"algo": "lqr", "obs": source, **res["summary"], "flights": res["flights"]}
+        res = evaluate_policy(make_controller(args.model), source=source, seeds=seeds, seconds=args.seconds, env_kwargs=env_kwargs)
+        metrics: dict[str, Any] = {"algo": args.model, "obs": source, **res["summary"], "flights": res["flights"]}
     else:
         run_dir = Path(args.model)
         run_dir = run_dir.parent if run_dir.suffix == ".zip" else run_dir

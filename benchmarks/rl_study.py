@@ -1,8 +1,10 @@
 """``f16-cloe rl-study``: does CLOE help an agent learn, against the field's own answers to noise?
 
 PPO is trained on every observation source of :mod:`agents.sources` at the same budget,
-sb3-contrib's recurrent PPO on the raw measurement, and the seed's LQR flies as a fixed
-reference; every agent is scored on the same held-out 100 s flights (seeds from
+sb3-contrib's recurrent PPO on the raw measurement, and fixed controllers fly as references
+(:data:`agents.lqr.CONTROLLERS`: the seed's LQR and the CARE design on the nominal model on
+``raw``, ``cloe`` and ``oracle``; the certainty-equivalence LQR on the sources with
+parameters, :data:`agents.lqr.ADAPTIVE_SOURCES`); every agent is scored on the same held-out 100 s flights (seeds from
 :data:`agents.evaluation.EVAL_SEED_BASE`). A noise sweep repeats ``raw``, ``cloe`` and
 ``oracle`` at R = 0.01 I and 0.5 I.
 
@@ -44,6 +46,7 @@ from typing import Any, Final, Sequence
 
 import numpy as np
 
+from agents.lqr import ADAPTIVE_SOURCES, CONTROLLERS
 from benchmarks.task_pool import SINGLE_THREAD_ENV, check_pool_arguments, run_tasks
 
 __all__ = ["RunSpec", "BUDGETS", "plan", "run_task", "check_env_kwargs", "iqm", "bootstrap_ci", "probability_of_improvement", "summarise_runs", "run_outcome", "outcome_table", "main"]
@@ -65,7 +68,8 @@ class RunSpec:
     Parameters
     ----------
     algo : str
-        A key of :data:`agents.training.ALGOS`, or ``"lqr"`` (the seed's LQR, not trained).
+        A key of :data:`agents.training.ALGOS`, or a fixed controller of
+        :data:`agents.lqr.CONTROLLERS` (``"lqr"``, ``"lqr_care"``, ``"lqr_adaptive"``: not trained).
     obs : str
         The observation source.
     noise : float
@@ -111,7 +115,7 @@ MAIN_SOURCES: Final = ("raw", "stack", "cloe", "oracle")
 # oracle_theta: the upper bound for cloe_theta where the aircraft varies (env kwarg theta_spread);
 # cloe_global: theta_hat from the online output-error fit, the estimator for a varied aircraft (BENCHMARKS §4b)
 OTHER_SOURCES: Final = ("lowpass", "ekf", "joint_ekf", "cloe_notau", "cloe_theta", "cloe_theta_cold", "cloe_global", "oracle_theta")
-SWEEP_SOURCES: Final = ("raw", "cloe")  # PPO; the LQR flies "oracle" too
+SWEEP_SOURCES: Final = ("raw", "cloe")  # PPO; the LQRs fly "oracle" too
 # The oracle needs no sweep run: neither its observation (the true state) nor the aircraft
 # depends on R, so its runs at R = 0.01 and 0.5 repeat the R = 0.1 run to the last digit
 # (checked: seed 0, return 8315.417404352596 at all three).
@@ -163,7 +167,8 @@ def plan(
         if not isinstance(value, int) or isinstance(value, bool) or value < 1:
             raise ValueError(f"`{name}` must be a positive integer, got {value!r}")
         b = dataclasses.replace(b, **{name: value})
-    runs = [RunSpec("lqr", obs, noise, 0, 0) for noise in (NOISE, *SWEEP_NOISE) for obs in (*SWEEP_SOURCES, "oracle")]
+    runs = [RunSpec(lqr, obs, noise, 0, 0) for lqr in ("lqr", "lqr_care") for noise in (NOISE, *SWEEP_NOISE) for obs in (*SWEEP_SOURCES, "oracle")]
+    runs += [RunSpec("lqr_adaptive", obs, NOISE, 0, 0) for obs in ADAPTIVE_SOURCES]
     for seed in range(max(b.main_seeds, b.other_seeds)):  # seed-major, so that a partial study covers every source
         if seed < b.main_seeds:
             runs += [RunSpec("ppo", obs, NOISE, seed, b.timesteps) for obs in MAIN_SOURCES]
@@ -185,6 +190,17 @@ def plan(
             raise ValueError(f"`noise` levels {unknown} name no run; the plan has {sorted({r.noise for r in runs})}")
         runs = [r for r in runs if r.noise in levels]
     return runs
+
+
+def is_fixed(algo: str) -> bool:
+    """Whether ``algo`` is a fixed controller of :data:`agents.lqr.CONTROLLERS` (evaluated, not trained).
+
+    Parameters
+    ----------
+    algo : str
+        A run's ``algo``.
+    """
+    return algo in CONTROLLERS
 
 
 def _single_threaded() -> None:
@@ -249,14 +265,14 @@ def run_task(
     """
     b = BUDGETS[budget]
     env_kwargs = dict(env_kwargs or {})
-    if spec.algo == "lqr":
+    if is_fixed(spec.algo):
         from agents.evaluation import EVAL_SEED_BASE, evaluate_policy
-        from agents.lqr import LQRPolicy
+        from agents.lqr import make_controller
         from agents.training import evaluation_env_kwargs
 
         start = time.perf_counter()
         seeds = [EVAL_SEED_BASE + k for k in range(b.eval_episodes)]
-        res = evaluate_policy(LQRPolicy(), source=spec.obs, seeds=seeds, seconds=b.eval_seconds,
+        res = evaluate_policy(make_controller(spec.algo), source=spec.obs, seeds=seeds, seconds=b.eval_seconds,
                               env_kwargs={**evaluation_env_kwargs(env_kwargs), "noise_cov": spec.noise})  # fmt: skip
         return _row(spec, {**res["summary"], "wall_s": round(time.perf_counter() - start, 1)})
     from agents.training import score_run, train_agent
@@ -453,7 +469,7 @@ def summarise_runs(rows: list[dict[str, Any]]) -> list[dict[str, Any]]:
     for r in rows:
         groups.setdefault((r["algo"], r["obs"], r["noise"]), []).append(r)
     out = []
-    for (algo, obs, noise), members in sorted(groups.items(), key=lambda kv: (kv[0][2], kv[0][0] != "lqr", kv[0][0], kv[0][1])):
+    for (algo, obs, noise), members in sorted(groups.items(), key=lambda kv: (kv[0][2], not is_fixed(kv[0][0]), kv[0][0], kv[0][1])):
         entry: dict[str, Any] = {"algo": algo, "obs": obs, "noise": noise, "n": len(members)}
         for key in (*REPORTED, "attenuation", "within_3crb", "n_determined", "crb_median_pct", "cold_mean_return",
                     "cold_roll_rmse_settled", "cold_attenuation", "cold_within_3crb"):
@@ -495,7 +511,7 @@ def outcome_table(rows: list[dict[str, Any]]) -> list[str]:
     """
     groups: dict[tuple, list[tuple[str, int]]] = {}
     for r in rows:
-        if r["algo"] != "lqr":
+        if not is_fixed(r["algo"]):
             groups.setdefault((r["noise"], r["algo"], r["obs"]), []).append((run_outcome(r), int(r["seed"])))
     if not groups:
         return []
@@ -551,7 +567,7 @@ def report(rows: list[dict[str, Any]], *, budget: str, env_kwargs: dict[str, Any
         env_line += f" Hyper-parameters over the YAML files': `{json.dumps(hyperparams)}`."
     lines = [
         f"# RL study ({budget} budget)", "",
-        f"PPO on every observation source, {b.timesteps} steps per run, the seed's LQR as a fixed reference; "
+        f"PPO on every observation source, {b.timesteps} steps per run, fixed controllers as references (`lqr`: the seed's gain; `lqr_care`: the CARE design on the nominal model; `lqr_adaptive`: that design re-done from the observed theta); "
         f"{b.eval_episodes} held-out flights of {b.eval_seconds:g} s per run. Interquartile mean over the training "
         "seeds, with its 95 % percentile-bootstrap interval (resampling runs). Estimator sources are scored warm "
         "(the training's theta_hat loaded); the `cold` columns start each flight from theta_hat = 0. " + env_line, "",
@@ -621,7 +637,7 @@ def improvement_table(rows: list[dict[str, Any]], *, source: str = "cloe") -> li
         return [r["mean_return"] for r in rows if r["algo"] == algo and r["obs"] == obs and r["noise"] == NOISE]
 
     mine = returns("ppo", source)
-    others = sorted({(r["algo"], r["obs"]) for r in rows if r["algo"] != "lqr" and r["noise"] == NOISE} - {("ppo", source)})
+    others = sorted({(r["algo"], r["obs"]) for r in rows if not is_fixed(r["algo"]) and r["noise"] == NOISE} - {("ppo", source)})
     if not mine or not others:
         return []
     lines = [f"## Is PPO on `{source}` ahead? (R = {NOISE:g} I, return)", "",
@@ -647,7 +663,7 @@ def learning_curves(out: Path, rows: list[dict[str, Any]], path: Path, *, n_bins
     curves: dict[str, list[np.ndarray]] = {}
     edges = None
     for r in rows:
-        if r["algo"] == "lqr" or r["noise"] != NOISE:
+        if is_fixed(r["algo"]) or r["noise"] != NOISE:
             continue
         spec = RunSpec(r["algo"], r["obs"], r["noise"], int(r["seed"]), int(r["timesteps"]))
         steps, returns = read_monitor(out / "runs" / spec.key / "monitor")
@@ -672,7 +688,12 @@ def learning_curves(out: Path, rows: list[dict[str, Any]], path: Path, *, n_bins
             mid = np.array([iqm(data[:, k]) for k in range(n_bins)])
             ax.plot(centres, mid, label=f"{label} ({data.shape[0]})")
             if data.shape[0] > 1:
-                lo, hi = np.nanpercentile(data, 25, axis=0), np.nanpercentile(data, 75, axis=0)
+                # A bin before any run's first episode ended is NaN in every run: no band there.
+                seen = ~np.all(np.isnan(data), axis=0)
+                lo = np.full(n_bins, np.nan)
+                hi = np.full(n_bins, np.nan)
+                lo[seen] = np.nanpercentile(data[:, seen], 25, axis=0)
+                hi[seen] = np.nanpercentile(data[:, seen], 75, axis=0)
                 ax.fill_between(centres, lo, hi, alpha=0.15)
     ax.set_xlabel("training timesteps")
     ax.set_ylabel("return of a 20 s training episode (max 2000)")
@@ -749,7 +770,7 @@ def run_study(
                              f"not {hyperparams}; use another folder")  # fmt: skip
     meta.write_text(json.dumps({"budget": budget, "env_kwargs": env_kwargs, "timesteps": steps, "hyperparams": hyperparams}))
     rows = read_results(results)
-    again = [s for s in specs if s.algo != "lqr" and s.obs in set(reevaluate) and s.key in _done_keys(rows)]
+    again = [s for s in specs if not is_fixed(s.algo) and s.obs in set(reevaluate) and s.key in _done_keys(rows)]
     if again:  # their rows go; the tasks below write the new ones
         keep = [r for r in rows if _done_keys([r]).isdisjoint({s.key for s in again})]
         results.unlink()

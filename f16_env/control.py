@@ -8,6 +8,7 @@ Contents
 --------
 - :func:`effective_input_matrix` -- ``B + g_sign g`` at a frozen ``gamma``, the input matrix an LQR sees.
 - :func:`lqr_gain` -- ``K = R^-1 B^T S``, S from the continuous algebraic Riccati equation (scipy).
+- :func:`care_gain` -- the LQR gain of an aircraft ``theta`` (its linearisation at zero sideslip).
 - :func:`state_feedback_action` -- ``clip(-K (x - x_d) / limits, -1, 1)``, the env's normalised action.
 - :func:`reward_optimal_hold` -- the steady state and action that cost least, per the env's reward,
   while the roll reference holds: what the reward asks of a settled controller.
@@ -22,16 +23,31 @@ array([-0.457,  0.064])
 
 from __future__ import annotations
 
-from typing import Any
+from typing import Any, Final
 
 import numpy as np
 import numpy.typing as npt
 from scipy.linalg import solve_continuous_are
 
 from f16_env.config import DEFAULT_ACTION_COST, DEFAULT_STATE_COST, make_config
-from f16_env.model import ACTION_LIMITS_DEG, B_MATRIX, G_SIGN_DEFAULT, N_INPUT, N_STATE, THETA_TRUE, check_g_sign
+from f16_env.model import ACTION_LIMITS_DEG, B_MATRIX, G_SIGN_DEFAULT, N_INPUT, N_STATE, N_THETA, THETA_TRUE, check_g_sign, theta_to_matrices
 
-__all__ = ["check_matrix", "effective_input_matrix", "lqr_gain", "reward_optimal_hold", "state_feedback_action"]
+__all__ = [
+    "CARE_Q",
+    "CARE_R",
+    "care_gain",
+    "check_matrix",
+    "check_theta",
+    "effective_input_matrix",
+    "lqr_gain",
+    "reward_optimal_hold",
+    "state_feedback_action",
+]
+
+# The weights of the CARE designs (``LQRPolicy.from_model``, ``lqr_care``): the seed's roll
+# emphasis (the reference is a roll angle), inputs per degree.
+CARE_Q: Final = np.diag([1.0, 100.0, 1.0, 1.0])
+CARE_R: Final = 0.01 * np.eye(2)
 
 
 def check_matrix(name: str, value: Any, shape: tuple[int, int]) -> np.ndarray:
@@ -54,7 +70,7 @@ def check_matrix(name: str, value: Any, shape: tuple[int, int]) -> np.ndarray:
     return arr
 
 
-def effective_input_matrix(g_sign: float = G_SIGN_DEFAULT, gamma: float = 1.0) -> np.ndarray:
+def effective_input_matrix(g_sign: float = G_SIGN_DEFAULT, gamma: float = 1.0, theta: npt.ArrayLike | None = None) -> np.ndarray:
     """``B + g_sign g`` at a frozen ``gamma`` (1 at zero sideslip): the input matrix the LQR sees.
 
     Parameters
@@ -63,11 +79,69 @@ def effective_input_matrix(g_sign: float = G_SIGN_DEFAULT, gamma: float = 1.0) -
         Sign of g.
     gamma : float
         Frozen value of ``gamma(x)`` in [0, 1].
+    theta : array of shape (22,), optional
+        The aircraft's parameters (Table II order), whose B entries and g coefficients are used;
+        default the seed's (``THETA_TRUE``).
     """
-    b = np.array(B_MATRIX)
-    b[2, 0] += check_g_sign(g_sign) * 0.7 * gamma
-    b[3, 1] += g_sign * 0.7 * gamma
+    if theta is None:
+        b, g = np.array(B_MATRIX), (0.7, 0.7)
+    else:
+        _, b, nonlinear = theta_to_matrices(check_theta(theta))
+        g = (nonlinear[4], nonlinear[5])
+    b[2, 0] += check_g_sign(g_sign) * g[0] * gamma
+    b[3, 1] += g_sign * g[1] * gamma
     return b
+
+
+def care_gain(
+    theta: npt.ArrayLike = THETA_TRUE, Q: npt.ArrayLike = CARE_Q, R: npt.ArrayLike = CARE_R, *, g_sign: float = G_SIGN_DEFAULT
+) -> np.ndarray:
+    """The LQR gain of the aircraft ``theta``: :func:`lqr_gain` of its ``A`` and its
+    :func:`effective_input_matrix` at ``gamma = 1`` (the linearisation at zero sideslip).
+
+    Parameters
+    ----------
+    theta : array of shape (22,)
+        Parameters in Table II order (default the seed's).
+    Q, R : arrays (4, 4) and (2, 2)
+        Weights of the design (default :data:`CARE_Q`, :data:`CARE_R`, ``LQRPolicy.from_model``'s).
+    g_sign : float
+        Sign of g.
+
+    Returns
+    -------
+    K : (2, 4) array, deg per rad (rad/s)
+
+    Raises
+    ------
+    ValueError
+        If ``theta`` is not 22 finite numbers, or the Riccati equation has no stabilising
+        solution for this aircraft (e.g. ``theta = 0``: no input reaches the state).
+    """
+    theta = check_theta(theta)
+    a, _, _ = theta_to_matrices(theta)
+    b = effective_input_matrix(g_sign, 1.0, theta)
+    try:
+        gain = lqr_gain(a, b, Q, R)
+    except np.linalg.LinAlgError as err:  # no stabilising solution of the Riccati equation
+        raise ValueError(f"no LQR gain for this `theta`: {err}") from err
+    if not np.all(np.isfinite(gain)) or np.linalg.eigvals(a - b @ gain).real.max() >= 0.0:
+        raise ValueError("no stabilising LQR gain for this `theta`")
+    return gain
+
+
+def check_theta(theta: npt.ArrayLike) -> np.ndarray:
+    """``theta`` as a finite float array of shape (22,); raises ``ValueError`` naming it otherwise.
+
+    Parameters
+    ----------
+    theta : array_like
+        A parameter vector in Table II order.
+    """
+    arr = np.array(theta, dtype=float)
+    if arr.shape != (N_THETA,) or not np.all(np.isfinite(arr)):
+        raise ValueError(f"`theta` must be {N_THETA} finite numbers, got shape {arr.shape}")
+    return arr
 
 
 def lqr_gain(A: npt.ArrayLike, B: npt.ArrayLike, Q: npt.ArrayLike, R: npt.ArrayLike) -> np.ndarray:

@@ -98,3 +98,79 @@ def test_reward_optimal_hold_is_a_steady_state_that_trades_only_when_told():
         reward_optimal_hold(float("nan"))
     with pytest.raises(ValueError, match="`state_cost`"):  # the env's own check of its arguments
         reward_optimal_hold(1.0, state_cost=(-1, 1, 1, 1))
+
+
+def test_care_gain_of_an_aircraft():
+    from f16_env.control import care_gain
+    from f16_env.model import THETA_TRUE
+
+    np.testing.assert_array_equal(care_gain(), LQRPolicy.from_model().K)
+    np.testing.assert_array_equal(effective_input_matrix(theta=THETA_TRUE), effective_input_matrix())
+    other = THETA_TRUE * np.linspace(0.6, 1.4, 22)  # another aircraft
+    k = care_gain(other)
+    a = np.zeros((4, 4))
+    from f16_env.model import theta_to_matrices
+
+    a, _, _ = theta_to_matrices(other)
+    b = effective_input_matrix(theta=other)
+    assert b[2, 0] == pytest.approx(other[12] - other[20]) and b[3, 1] == pytest.approx(other[15] - other[21])  # g_sign -1
+    s = solve_continuous_are(a, b, np.diag([1.0, 100.0, 1.0, 1.0]), 0.01 * np.eye(2))
+    np.testing.assert_allclose(k, np.linalg.solve(0.01 * np.eye(2), b.T @ s), rtol=1e-10)
+    assert np.abs(k - care_gain()).max() > 1.0  # the design follows the aircraft
+    with pytest.raises(ValueError, match="no LQR gain for this `theta`"):
+        care_gain(np.zeros(22))  # no input reaches the state
+    with pytest.raises(ValueError, match="`theta` must be 22 finite numbers"):
+        care_gain(np.full(22, np.nan))
+
+
+def test_adaptive_lqr_redesigns_from_the_observed_theta():
+    from agents.lqr import AdaptiveLQRPolicy
+    from f16_env.control import care_gain
+    from f16_env.model import THETA_TRUE
+
+    policy = AdaptiveLQRPolicy(tolerance=0.01)
+    x, x_d = np.array([0.01, -0.2, 0.05, 0.0]), np.array([0.0, 0.3, 0.0, 0.0])
+    other = THETA_TRUE * np.linspace(0.6, 1.4, 22)
+    obs = np.stack([np.concatenate([x, x_d, THETA_TRUE]), np.concatenate([x, x_d, other])])
+    actions, state = policy.predict(obs)
+    assert state is None and actions.shape == (2, 2) and actions.dtype == np.float32
+    np.testing.assert_allclose(actions[0], LQRPolicy.from_model()(x, x_d), rtol=1e-6)
+    np.testing.assert_allclose(actions[1], LQRPolicy(care_gain(other))(x, x_d), rtol=1e-6)
+    assert np.abs(actions[0] - actions[1]).max() > 1e-3 and policy.redesigns == 2
+    # a change within the tolerance keeps each row's design; a larger one designs again
+    obs[1, 8:] = other * 1.005
+    policy.predict(obs)
+    assert policy.redesigns == 2
+    obs[1, 8:] = other * 1.05
+    policy.predict(obs)
+    assert policy.redesigns == 3
+    np.testing.assert_array_equal(policy.gain(obs[1, 8:], 1), care_gain(other * 1.05))
+    # an estimate with no stabilising design keeps the gain flown so far (the nominal one at first)
+    fresh = AdaptiveLQRPolicy()
+    cold = np.concatenate([x, x_d, np.zeros(22)])
+    np.testing.assert_allclose(fresh.predict(cold[None])[0][0], LQRPolicy.from_model()(x, x_d), rtol=1e-6)
+    assert fresh.fallbacks == 1 and fresh.redesigns == 0
+    fresh.predict(np.concatenate([x, x_d, other])[None])
+    fresh.predict(cold[None])
+    assert fresh.fallbacks == 2
+    np.testing.assert_array_equal(fresh.gain(np.zeros(22)), care_gain(other))
+    # a flight's start forgets the row's design; dict observations read the same
+    policy.predict(obs, episode_start=np.array([False, True]))
+    assert policy.redesigns == 4
+    as_dict = {"x_hat": obs[:, :4], "reference": obs[:, 4:8], "theta_hat": obs[:, 8:]}
+    np.testing.assert_array_equal(policy.predict(as_dict)[0], policy.predict(obs)[0])
+    with pytest.raises(ValueError, match="30 entries"):
+        policy.predict(np.zeros((2, 8)))
+    with pytest.raises(ValueError, match="`tolerance`"):
+        AdaptiveLQRPolicy(tolerance=-1.0)
+
+
+def test_controllers_by_name():
+    from agents.lqr import AdaptiveLQRPolicy, CONTROLLERS, make_controller
+
+    assert set(CONTROLLERS) == {"lqr", "lqr_care", "lqr_adaptive"}
+    np.testing.assert_array_equal(make_controller("lqr").K, K_SEED)
+    np.testing.assert_array_equal(make_controller("lqr_care").K, LQRPolicy.from_model().K)
+    assert isinstance(make_controller("lqr_adaptive"), AdaptiveLQRPolicy)
+    with pytest.raises(ValueError, match="`name` must be one of"):
+        make_controller("pid")

@@ -22,8 +22,13 @@ def test_plan_covers_the_issue_s_grid():
         assert count(algo="ppo", obs="oracle", noise=noise) == 0  # R does not reach the oracle
         for obs in ("raw", "cloe", "oracle"):
             assert count(algo="lqr", obs=obs, noise=noise) == 1
+            assert count(algo="lqr_care", obs=obs, noise=noise) == 1
+    for obs in ("cloe_theta", "cloe_global", "oracle_theta"):  # the certainty-equivalence LQR reads theta
+        assert count(algo="lqr_adaptive", obs=obs, noise=0.1) == 1 and count(algo="lqr_adaptive", obs=obs) == 1
+    assert count(algo="lqr_adaptive") == 3
     assert len({r.key for r in runs}) == len(runs)
-    assert {r.timesteps for r in runs if r.algo != "lqr"} == {BUDGETS["full"].timesteps}
+    assert {r.timesteps for r in runs if r.algo.startswith("lqr")} == {0}
+    assert {r.timesteps for r in runs if not r.algo.startswith("lqr")} == {BUDGETS["full"].timesteps}
     more = plan("full", other_seeds=6, only=["ppo:cloe_theta", "ppo:cloe"])
     assert sorted(r.seed for r in more if r.obs == "cloe_theta") == list(range(6))
     assert sorted(r.seed for r in more if r.obs == "cloe" and r.noise == 0.1) == list(range(5))  # the main sources keep theirs
@@ -93,7 +98,8 @@ def test_smoke_study_writes_its_outputs_and_resumes(tmp_path):
     # re-scoring one source from its saved models replaces its row, trains nothing
     mtime = (tmp_path / "runs" / "ppo_cloe_theta_R0.1_s0" / "model.zip").stat().st_mtime
     again = run_study(budget="smoke", out=tmp_path, workers=1, progress=False, reevaluate=["cloe_theta"])
-    assert len(again) == len(rows) and sum(r["obs"] == "cloe_theta" for r in again) == 1
+    assert len(again) == len(rows) and sum(r["obs"] == "cloe_theta" and r["algo"] == "ppo" for r in again) == 1
+    assert any(r["algo"] == "lqr_adaptive" and r["obs"] == "cloe_theta" for r in again)  # flown, never re-scored
     assert (tmp_path / "runs" / "ppo_cloe_theta_R0.1_s0" / "model.zip").stat().st_mtime == mtime
     with pytest.raises(ValueError, match="another budget"):
         run_study(budget="full", out=tmp_path, workers=1, progress=False)

@@ -197,6 +197,11 @@ def test_cli_train_and_evaluate(tmp_path, capsys):
     assert main(["evaluate", "--model", "lqr", "--obs", "cloe", "--episodes", "1", "--seconds", "1"]) == 0
     assert "lqr on cloe" in capsys.readouterr().out
     assert main(["evaluate", "--model", "lqr", "--obs", "stack", "--episodes", "1"]) == 2
+    assert main(["evaluate", "--model", "lqr_adaptive", "--episodes", "1", "--seconds", "0.5", "--out", str(tmp_path / "a")]) == 0
+    adaptive = json.loads((tmp_path / "a" / "metrics.json").read_text())
+    assert (adaptive["algo"], adaptive["obs"]) == ("lqr_adaptive", "oracle_theta")  # the default source with theta
+    assert main(["evaluate", "--model", "lqr_adaptive", "--obs", "cloe", "--episodes", "1"]) == 2  # no theta_hat in it
+    assert "lqr_adaptive reads theta_hat" in capsys.readouterr().err
     assert main(["evaluate", "--model", str(tmp_path), "--episodes", "1"]) == 2
     assert main(["train", "--algo", "ppo", "--obs", "oracle", "--timesteps", "128", "--out", str(out)]) == 2
     assert "already holds a run" in capsys.readouterr().err
