@@ -6,8 +6,8 @@ Learning"; Johannink et al. 2019, "Residual Reinforcement Learning for Robot Con
 agent at a controller and lets it learn a correction: :class:`ResidualAction` applies
 ``clip(base(obs) + scale * action, -1, 1)``, ``base`` a controller of
 :data:`agents.lqr.CONTROLLERS` acting on the observation the agent sees (its first eight entries,
-``[x_hat, x_d]``, or ``[z, x_d]`` on ``raw``), so that an agent whose action is 0 flies the
-controller on that source.
+``[x_hat, x_d]``, or ``[z, x_d]`` on ``raw``; on ``stack``, the newest frame's ``[z, x_d]``), so
+that an agent whose action is 0 flies the controller on that source.
 
 A YAML entry (or ``--hyperparams``)::
 
@@ -48,8 +48,9 @@ class ResidualAction(gym.Wrapper, gym.utils.RecordConstructorArgs):
     ----------
     env : gymnasium.Env
         An observation source with a flat observation whose first 8 entries are
-        ``[x_hat, x_d]`` (every source but ``stack``; ``lqr_adaptive`` needs the 30 of the
-        sources with ``theta_hat``).
+        ``[x_hat, x_d]`` (``lqr_adaptive`` needs the 30 of the sources with ``theta_hat``), or
+        a flattened ``FrameStackObservation`` of such observations (``stack``: the controller
+        reads the newest frame, the last entries).
     controller : str
         A key of :data:`agents.lqr.CONTROLLERS`.
     scale : float
@@ -80,10 +81,17 @@ class ResidualAction(gym.Wrapper, gym.utils.RecordConstructorArgs):
         space = env.observation_space
         if not isinstance(space, spaces.Box) or len(space.shape) != 1 or space.shape[0] < 2 * N_STATE:
             raise ValueError(f"`env` must have a flat Box observation starting with [x_hat, x_d] (8 entries or more), got {space}")
+        self._frame = slice(0, None)  # the entries the controller reads: the whole observation
         inner = env
         while isinstance(inner, gym.Wrapper):
-            if isinstance(inner, FrameStackObservation):  # its first entries are the oldest frame
-                raise ValueError("`env` stacks frames: its observation does not start with the latest [z, x_d]")
+            if isinstance(inner, FrameStackObservation):
+                # Flattened, the stack is oldest frame first: the newest is the last entries.
+                if any(isinstance(w, FrameStackObservation) for w in _wrappers_below(inner)):
+                    raise ValueError("`env` stacks frames twice: the newest [z, x_d] cannot be found")
+                frame_width = space.shape[0] // inner.stack_size
+                if frame_width * inner.stack_size != space.shape[0] or frame_width < 2 * N_STATE:
+                    raise ValueError(f"`env` stacks frames of an observation that does not start with [x_hat, x_d]: {space}")
+                self._frame = slice(space.shape[0] - frame_width, None)
             inner = inner.env
         gym.utils.RecordConstructorArgs.__init__(self, controller=controller, scale=scale)
         gym.Wrapper.__init__(self, env)
@@ -118,10 +126,20 @@ class ResidualAction(gym.Wrapper, gym.utils.RecordConstructorArgs):
         if self._last_obs is None:
             raise gym.error.ResetNeeded("call reset() before step()")
         residual = np.clip(np.asarray(action, dtype=np.float64).reshape(N_INPUT), -1.0, 1.0)
-        base, _ = self.controller.predict(self._last_obs[None], episode_start=np.array([self._episode_start]))
+        latest = self._last_obs[self._frame]
+        base, _ = self.controller.predict(latest[None], episode_start=np.array([self._episode_start]))
         base = np.asarray(base[0], dtype=np.float64)
         applied = np.clip(base + self.scale * residual, -1.0, 1.0).astype(np.float32)
         obs, reward, terminated, truncated, info = self.env.step(applied)
         self._last_obs, self._episode_start = np.asarray(obs), False
         info["base_action"] = base
         return obs, reward, terminated, truncated, info
+
+
+def _wrappers_below(env: gym.Wrapper) -> list[gym.Env]:
+    """The envs wrapped by ``env``, outermost first (``env`` itself not included)."""
+    below, inner = [], env.env
+    while isinstance(inner, gym.Wrapper):
+        below.append(inner)
+        inner = inner.env
+    return below

@@ -2,6 +2,7 @@
 import gymnasium as gym
 import numpy as np
 import pytest
+from gymnasium.wrappers import FlattenObservation, FrameStackObservation
 
 import agents.sources  # noqa: F401  (registers the source ids)
 from agents.evaluation import fly
@@ -42,6 +43,17 @@ def test_a_zero_residual_flies_the_controller(source, controller):
         assert a["return"] == b["return"]
 
 
+def test_on_stacked_frames_the_controller_reads_the_newest():
+    # The newest frame of `stack` is raw's [z, x_d]: a zero residual flies the controller on `raw`.
+    seeds = [1_000_000, 1_000_001]
+    plain = fly(make_controller("lqr_care"), source="raw", seeds=seeds, seconds=1.0)
+    residual = fly(_Constant([0.0, 0.0]), source="stack", seeds=seeds, seconds=1.0,
+                   env_wrapper=lambda env: ResidualAction(env, controller="lqr_care"))  # fmt: skip
+    for a, b in zip(plain, residual):
+        np.testing.assert_array_equal(a["state"], b["state"])
+        assert a["return"] == b["return"]
+
+
 def test_the_residual_is_scaled_and_the_sum_clipped():
     env = ResidualAction(gym.make("F16Lateral-oracle-v0"), controller="lqr_care", scale=0.25)
     obs, _ = env.reset(seed=3)
@@ -63,8 +75,9 @@ def test_bad_arguments():
             ResidualAction(gym.make("F16Lateral-oracle-v0"), scale=scale)
     with pytest.raises(ValueError, match="starting with \\[x_hat, x_d\\]"):
         ResidualAction(_DictObs(gym.make("F16Lateral-oracle-v0")))
-    with pytest.raises(ValueError, match="stacks frames"):
-        ResidualAction(gym.make("F16Lateral-stack-v0"))
+    twice = FlattenObservation(FrameStackObservation(gym.make("F16Lateral-stack-v0"), stack_size=2))
+    with pytest.raises(ValueError, match="stacks frames twice"):
+        ResidualAction(twice)
     with pytest.raises(gym.error.ResetNeeded):
         ResidualAction(gym.make("F16Lateral-oracle-v0")).step(np.zeros(2))
 
