@@ -9,7 +9,9 @@ the network for all flights). It is correct for every kind of policy:
 - ``VecNormalize`` statistics, when given, normalise the observations (frozen, as SB3's
   evaluation does; rewards are scored raw);
 - an estimator is scored *cold* (a seeded reset: ``theta_hat = 0``) or *warm* (the state
-  saved at the end of training loaded after the seeded reset).
+  saved at the end of training loaded after the seeded reset); for a policy that is not
+  trained (an LQR), :func:`warm_up_estimator` gives the warm state: what the estimator learned
+  while the policy flew training flights.
 
 The seeds are the flights' own: give seeds that training never used
 (:data:`EVAL_SEED_BASE` and on).
@@ -28,6 +30,7 @@ from __future__ import annotations
 
 import os
 from collections.abc import Callable
+from pathlib import Path
 from typing import Any, Final, Sequence, SupportsFloat
 
 import gymnasium as gym
@@ -38,7 +41,7 @@ from agents.sources import env_id, estimator_of
 from estimators.crb import cramer_rao_bound
 from estimators.metrics import attenuation_of, determined_within_crb
 
-__all__ = ["EVAL_SEED_BASE", "evaluate_policy", "fly"]
+__all__ = ["EVAL_SEED_BASE", "evaluate_policy", "fly", "warm_up_estimator"]
 
 EVAL_SEED_BASE: Final = 1_000_000  # evaluation seeds start here; training seeds stay far below
 
@@ -209,3 +212,74 @@ def evaluate_policy(
     )  # fmt: skip
     flights = [_score_flight(rec) for rec in records]
     return {"flights": flights, "summary": summarise(flights)}
+
+
+def warm_up_estimator(
+    policy: Any,
+    *,
+    source: str,
+    path: str | os.PathLike,
+    seed: int = 0,
+    flights: int = 10,
+    seconds: float = 100.0,
+    env_kwargs: dict | None = None,
+    source_kwargs: dict | None = None,
+) -> Path:
+    """Fly ``policy`` for ``flights`` flights on one env, the estimator learning across them, and save its state.
+
+    The untrained policy's counterpart of the state a trained agent's estimator saves at the
+    end of training: the first reset is seeded (``theta_hat = 0``), the later ones are not, so
+    ``theta_hat`` carries over from flight to flight as it does in training (the env draws each
+    flight's initial state, and aircraft where ``theta_spread`` is set, from its own generator).
+
+    Parameters
+    ----------
+    policy : object
+        Anything with an SB3-like batched ``predict`` (see :func:`fly`).
+    source : str
+        An observation source with an estimator that saves its state (``cloe``, ``cloe_theta``,
+        ``joint_ekf``, ...).
+    path : path
+        Where the state is saved (the estimator wrapper's ``save``); load it with
+        ``fly(..., estimator_state=path)``.
+    seed : int
+        Seed of the first flight; use training seeds (far below :data:`EVAL_SEED_BASE`).
+    flights : int
+        Number of flights (>= 1).
+    seconds : float
+        Length of each flight, s (a flight may end earlier by termination).
+    env_kwargs, source_kwargs : dict, optional
+        Arguments of the env and of the source's wrapper.
+
+    Returns
+    -------
+    Path
+        ``path``.
+
+    Raises
+    ------
+    ValueError
+        If ``source`` has no estimator that saves a state, or ``flights`` is not a positive integer.
+    """
+    if isinstance(flights, bool) or not isinstance(flights, (int, np.integer)) or flights < 1:
+        raise ValueError(f"`flights` must be a positive integer, got {flights!r}")
+    env_kwargs = dict(env_kwargs or {})
+    n_steps = int(round(seconds / float(env_kwargs.get("dt", 0.01))))
+    if n_steps < 1:
+        raise ValueError(f"`seconds` must cover at least one step, got {seconds!r}")
+    env = gym.make(env_id(source), max_episode_steps=n_steps, source_kwargs=source_kwargs, **env_kwargs)
+    try:
+        estimator = estimator_of(env)
+        if estimator is None or not hasattr(estimator, "save"):
+            raise ValueError(f"`source` {source!r} has no estimator whose state can be saved")
+        for k in range(int(flights)):
+            obs, _ = env.reset(seed=int(seed)) if k == 0 else env.reset()
+            episode_start, done = True, False
+            while not done:
+                action, _ = policy.predict(np.asarray(obs)[None], episode_start=np.array([episode_start]), deterministic=True)
+                obs, _, terminated, truncated, _ = env.step(action[0])
+                episode_start, done = False, terminated or truncated
+        estimator.save(path)
+    finally:
+        env.close()
+    return Path(path)

@@ -21,11 +21,12 @@ import numpy as np
 import numpy.typing as npt
 
 from f16_env.control import CARE_Q, CARE_R, care_gain, check_matrix, effective_input_matrix, lqr_gain, state_feedback_action
-from f16_env.model import ACTION_LIMITS_DEG, A_MATRIX, G_SIGN_DEFAULT, K_SEED, N_INPUT, N_STATE, N_THETA, THETA_TRUE
+from f16_env.model import ACTION_LIMITS_DEG, A_MATRIX, G_SIGN_DEFAULT, K_SEED, N_INPUT, N_STATE, N_THETA, THETA_TRUE, theta_to_matrices
 
-__all__ = ["LQRPolicy", "AdaptiveLQRPolicy", "ADAPTIVE_SOURCES", "CONTROLLERS", "make_controller", "lqr_gain", "effective_input_matrix"]
+__all__ = ["LQRPolicy", "AdaptiveLQRPolicy", "ADAPTIVE_SOURCES", "CONTROLLERS", "design_model", "make_controller", "lqr_gain", "effective_input_matrix"]
 
-# The observation sources whose flat observation is [x_hat, x_d, theta_hat]: what AdaptiveLQRPolicy reads.
+# The sources the study flies AdaptiveLQRPolicy on: flat observations [x_hat, x_d, theta_hat] (``cloe_theta_cold``
+# has the same layout but differs from ``cloe_theta`` only in training, so it adds nothing for a fixed controller).
 ADAPTIVE_SOURCES: Final = ("cloe_theta", "cloe_global", "oracle_theta")
 
 
@@ -104,8 +105,10 @@ class AdaptiveLQRPolicy:
     Each row of the observation ``[x_hat, x_d, theta_hat]`` (30 entries: the ``cloe_theta``,
     ``cloe_global`` and ``oracle_theta`` sources) is flown with ``u = -K(theta_hat) (x_hat - x_d)``,
     ``K(theta)`` from :func:`f16_env.control.care_gain` (the CARE on the linearisation at zero
-    sideslip). The gain is designed again when ``theta_hat`` has moved by more than
-    ``tolerance`` (relative, in the max-norm) since the row's last try; an estimate with no
+    sideslip). The gain is designed again when an entry of the model the design sees, ``A`` or
+    ``B + g`` (:func:`design_model`), has moved by more than ``tolerance`` of its own size since
+    the row's last try (entries under 1 % of their matrix's largest count as that 1 %, so that
+    the small input entries are watched as closely as the large ones); an estimate with no
     stabilising design (``theta_hat = 0`` at a cold start, or a wrong one) keeps the row's last
     gain, and the nominal design before any (counted in ``fallbacks``). This is the classic
     indirect adaptive controller, the model-based answer to "what is ``theta_hat`` worth to a
@@ -116,7 +119,7 @@ class AdaptiveLQRPolicy:
     Q, R : arrays (4, 4) and (2, 2)
         Weights of the design (default those of ``lqr_care``).
     tolerance : float
-        Relative change of ``theta_hat`` that triggers a new design.
+        Relative change of an entry of the design model that triggers a new design.
     g_sign : float
         Sign of g in the design model.
     action_limits : (2,) array
@@ -149,7 +152,7 @@ class AdaptiveLQRPolicy:
         self.nominal = LQRPolicy(care_gain(THETA_TRUE, self.Q, self.R, g_sign=g_sign), action_limits=action_limits)
         self.redesigns = 0  # designs done
         self.fallbacks = 0  # estimates with no stabilising design
-        self._designs: dict[int, tuple[np.ndarray, np.ndarray]] = {}  # row -> (theta last tried, K flown)
+        self._designs: dict[int, tuple[tuple[np.ndarray, np.ndarray], np.ndarray]] = {}  # row -> ((A, B) last tried, K flown)
 
     def gain(self, theta_hat: npt.ArrayLike, row: int = 0) -> np.ndarray:
         """Row ``row``'s gain for ``theta_hat``: its last design, or a new one if ``theta_hat`` moved.
@@ -167,7 +170,8 @@ class AdaptiveLQRPolicy:
         """
         theta_hat = np.asarray(theta_hat, dtype=float)
         last = self._designs.get(row)
-        if last is not None and np.max(np.abs(theta_hat - last[0])) <= self.tolerance * np.max(np.abs(last[0])):
+        model = design_model(theta_hat, g_sign=self.g_sign) if np.all(np.isfinite(theta_hat)) else None
+        if last is not None and model is not None and not _moved(model, last[0], self.tolerance):
             return last[1]
         try:
             gain = care_gain(theta_hat, self.Q, self.R, g_sign=self.g_sign)
@@ -175,7 +179,8 @@ class AdaptiveLQRPolicy:
         except ValueError:  # no stabilising design for this estimate: keep the gain flown so far
             self.fallbacks += 1
             gain = self.nominal.K if last is None else last[1]
-        self._designs[row] = (theta_hat.copy(), gain)
+        if model is not None:
+            self._designs[row] = (model, gain)
         return gain
 
     def predict(
@@ -214,6 +219,34 @@ class AdaptiveLQRPolicy:
             k = self.gain(row[2 * N_STATE :], i)
             actions[i] = state_feedback_action(row[:N_STATE], row[N_STATE : 2 * N_STATE], k, self.nominal.action_limits)
         return actions.reshape(obs.shape[:-1] + (N_INPUT,)), None
+
+
+def design_model(theta: npt.ArrayLike, *, g_sign: float = G_SIGN_DEFAULT) -> tuple[np.ndarray, np.ndarray]:
+    """``(A, B + g_sign g)`` of the aircraft ``theta`` at zero sideslip: the model
+    :func:`f16_env.control.care_gain` designs with.
+
+    Parameters
+    ----------
+    theta : array of shape (22,)
+        Parameters in Table II order.
+    g_sign : float
+        Sign of g.
+
+    Returns
+    -------
+    A : (4, 4) array
+    B : (4, 2) array
+    """
+    return theta_to_matrices(np.asarray(theta, dtype=float))[0], effective_input_matrix(g_sign, 1.0, theta)
+
+
+def _moved(model: tuple[np.ndarray, np.ndarray], last: tuple[np.ndarray, np.ndarray], tolerance: float) -> bool:
+    """Whether an entry of ``model`` moved by more than ``tolerance`` of its size in ``last``."""
+    for new, old in zip(model, last):
+        size = np.maximum(np.abs(old), 0.01 * np.max(np.abs(old)))
+        if np.any(np.abs(new - old) > tolerance * size):
+            return True
+    return False
 
 
 CONTROLLERS: Final[dict[str, tuple[Callable[[], Any], str]]] = {

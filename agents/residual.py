@@ -23,6 +23,7 @@ so the agent is scored with the same base controller beneath it.
 from __future__ import annotations
 
 import math
+import numbers
 from typing import Any
 
 import gymnasium as gym
@@ -31,7 +32,7 @@ from gymnasium import spaces
 from gymnasium.wrappers import FrameStackObservation
 
 from agents.lqr import CONTROLLERS, make_controller
-from f16_env.model import N_INPUT, N_STATE
+from f16_env.model import N_INPUT, N_STATE, N_THETA
 
 __all__ = ["ResidualAction"]
 
@@ -76,7 +77,7 @@ class ResidualAction(gym.Wrapper, gym.utils.RecordConstructorArgs):
     def __init__(self, env: gym.Env, controller: str = "lqr_care", scale: float = 0.2) -> None:
         if controller not in CONTROLLERS:
             raise ValueError(f"`controller` must be one of {list(CONTROLLERS)}, got {controller!r}")
-        if isinstance(scale, bool) or not isinstance(scale, (int, float)) or not (math.isfinite(scale) and scale > 0):
+        if isinstance(scale, bool) or not isinstance(scale, numbers.Real) or not (math.isfinite(scale) and scale > 0):
             raise ValueError(f"`scale` must be a finite number > 0, got {scale!r}")
         space = env.observation_space
         if not isinstance(space, spaces.Box) or len(space.shape) != 1 or space.shape[0] < 2 * N_STATE:
@@ -88,11 +89,14 @@ class ResidualAction(gym.Wrapper, gym.utils.RecordConstructorArgs):
                 # Flattened, the stack is oldest frame first: the newest is the last entries.
                 if any(isinstance(w, FrameStackObservation) for w in _wrappers_below(inner)):
                     raise ValueError("`env` stacks frames twice: the newest [z, x_d] cannot be found")
-                frame_width = space.shape[0] // inner.stack_size
+                frame_width = spaces.flatdim(inner.env.observation_space)
                 if frame_width * inner.stack_size != space.shape[0] or frame_width < 2 * N_STATE:
-                    raise ValueError(f"`env` stacks frames of an observation that does not start with [x_hat, x_d]: {space}")
+                    raise ValueError(f"`env` must be the flattened stack of frames that start with [z, x_d] and nothing else, got {space}")
                 self._frame = slice(space.shape[0] - frame_width, None)
             inner = inner.env
+        width = len(range(space.shape[0])[self._frame])
+        if controller == "lqr_adaptive" and width != 2 * N_STATE + N_THETA:
+            raise ValueError(f"`controller` 'lqr_adaptive' reads [x_hat, x_d, theta_hat] ({2 * N_STATE + N_THETA} entries); `env`'s observation has {width}")
         gym.utils.RecordConstructorArgs.__init__(self, controller=controller, scale=scale)
         gym.Wrapper.__init__(self, env)
         self.controller = make_controller(controller)

@@ -5,8 +5,10 @@ sb3-contrib's recurrent PPO on the raw measurement, and fixed controllers fly as
 (:data:`agents.lqr.CONTROLLERS`: the seed's LQR and the CARE design on the nominal model on
 ``raw``, ``cloe`` and ``oracle``; the certainty-equivalence LQR on the sources with
 parameters, :data:`agents.lqr.ADAPTIVE_SOURCES`); every agent is scored on the same held-out 100 s flights (seeds from
-:data:`agents.evaluation.EVAL_SEED_BASE`). A noise sweep repeats ``raw``, ``cloe`` and
-``oracle`` at R = 0.01 I and 0.5 I.
+:data:`agents.evaluation.EVAL_SEED_BASE`). An estimator source is scored warm (what its
+estimator learned in training: for a fixed controller, in as many flights of its own as are
+scored, :func:`agents.evaluation.warm_up_estimator`) and cold. A noise sweep repeats ``raw``,
+``cloe`` and ``oracle`` at R = 0.01 I and 0.5 I.
 
 Runs are independent tasks in a process pool (:func:`benchmarks.task_pool.run_tasks`; one torch,
 BLAS and numba thread each, one process per run even with one worker). Each
@@ -266,15 +268,7 @@ def run_task(
     b = BUDGETS[budget]
     env_kwargs = dict(env_kwargs or {})
     if is_fixed(spec.algo):
-        from agents.evaluation import EVAL_SEED_BASE, evaluate_policy
-        from agents.lqr import make_controller
-        from agents.training import evaluation_env_kwargs
-
-        start = time.perf_counter()
-        seeds = [EVAL_SEED_BASE + k for k in range(b.eval_episodes)]
-        res = evaluate_policy(make_controller(spec.algo), source=spec.obs, seeds=seeds, seconds=b.eval_seconds,
-                              env_kwargs={**evaluation_env_kwargs(env_kwargs), "noise_cov": spec.noise})  # fmt: skip
-        return _row(spec, {**res["summary"], "wall_s": round(time.perf_counter() - start, 1)})
+        return _fly_fixed(spec, b, env_kwargs)
     from agents.training import score_run, train_agent
 
     run_dir = Path(out) / "runs" / spec.key
@@ -288,6 +282,34 @@ def run_task(
         eval_episodes=b.eval_episodes, eval_seconds=b.eval_seconds,
     )  # fmt: skip
     return _row(spec, metrics)
+
+
+def _fly_fixed(spec: RunSpec, b: Budget, env_kwargs: dict[str, Any]) -> dict[str, Any]:
+    """A fixed controller's row: warm (the estimator it warmed up itself) and cold, as a trained agent's."""
+    import tempfile
+
+    import gymnasium as gym
+
+    from agents.evaluation import EVAL_SEED_BASE, evaluate_policy, warm_up_estimator
+    from agents.lqr import make_controller
+    from agents.sources import env_id, estimator_of
+    from agents.training import evaluation_env_kwargs
+
+    start = time.perf_counter()
+    kwargs = {**evaluation_env_kwargs(env_kwargs), "noise_cov": spec.noise}
+    common = dict(source=spec.obs, seeds=[EVAL_SEED_BASE + k for k in range(b.eval_episodes)], seconds=b.eval_seconds, env_kwargs=kwargs)
+    metrics: dict[str, Any] = {"cold": evaluate_policy(make_controller(spec.algo), **common)["summary"]}
+    probe = gym.make(env_id(spec.obs))
+    learns = hasattr(estimator_of(probe), "save")
+    probe.close()
+    if learns:
+        # What a trained agent's estimator has at the end of training, the controller's own way:
+        # the estimator learns while the controller flies as many training flights as are scored.
+        with tempfile.TemporaryDirectory() as tmp:
+            state = warm_up_estimator(make_controller(spec.algo), source=spec.obs, path=Path(tmp) / "estimator.npz", seed=spec.seed,
+                                      flights=b.eval_episodes, seconds=b.eval_seconds, env_kwargs=kwargs)  # fmt: skip
+            metrics["warm"] = evaluate_policy(make_controller(spec.algo), estimator_state=state, **common)["summary"]
+    return _row(spec, {**metrics.get("warm", metrics["cold"]), **metrics, "wall_s": round(time.perf_counter() - start, 1)})
 
 
 def check_env_kwargs(env_kwargs: dict[str, Any] | None) -> dict[str, Any]:
@@ -570,7 +592,8 @@ def report(rows: list[dict[str, Any]], *, budget: str, env_kwargs: dict[str, Any
         f"PPO on every observation source, {b.timesteps} steps per run, fixed controllers as references (`lqr`: the seed's gain; `lqr_care`: the CARE design on the nominal model; `lqr_adaptive`: that design re-done from the observed theta); "
         f"{b.eval_episodes} held-out flights of {b.eval_seconds:g} s per run. Interquartile mean over the training "
         "seeds, with its 95 % percentile-bootstrap interval (resampling runs). Estimator sources are scored warm "
-        "(the training's theta_hat loaded); the `cold` columns start each flight from theta_hat = 0. " + env_line, "",
+        "(the training's theta_hat loaded; for a fixed controller, what the estimator learned while it flew "
+        f"{b.eval_episodes} training flights of {b.eval_seconds:g} s); the `cold` columns start each flight from theta_hat = 0. " + env_line, "",
     ]  # fmt: skip
     by_noise: dict[float, list[dict[str, Any]]] = {}
     for entry in summarise_runs(rows):

@@ -145,6 +145,17 @@ def test_adaptive_lqr_redesigns_from_the_observed_theta():
     policy.predict(obs)
     assert policy.redesigns == 3
     np.testing.assert_array_equal(policy.gain(obs[1, 8:], 1), care_gain(other * 1.05))
+    # each entry of the design model is watched at its own size: the small rudder-on-roll-rate
+    # input entry (theta[13], 0.14 against A's 30.6) moving by 5 % designs again, the nonlinear
+    # terms the linear design does not see (theta[16:20]) do not
+    moved = obs[1, 8:].copy()
+    moved[13] *= 1.05
+    policy.gain(moved, 1)
+    assert policy.redesigns == 4
+    np.testing.assert_array_equal(policy.gain(moved, 1), care_gain(moved))
+    moved[16:20] *= 2.0
+    policy.gain(moved, 1)
+    assert policy.redesigns == 4
     # an estimate with no stabilising design keeps the gain flown so far (the nominal one at first)
     fresh = AdaptiveLQRPolicy()
     cold = np.concatenate([x, x_d, np.zeros(22)])
@@ -156,7 +167,7 @@ def test_adaptive_lqr_redesigns_from_the_observed_theta():
     np.testing.assert_array_equal(fresh.gain(np.zeros(22)), care_gain(other))
     # a flight's start forgets the row's design; dict observations read the same
     policy.predict(obs, episode_start=np.array([False, True]))
-    assert policy.redesigns == 4
+    assert policy.redesigns == 5
     as_dict = {"x_hat": obs[:, :4], "reference": obs[:, 4:8], "theta_hat": obs[:, 8:]}
     np.testing.assert_array_equal(policy.predict(as_dict)[0], policy.predict(obs)[0])
     with pytest.raises(ValueError, match="30 entries"):

@@ -23,6 +23,18 @@ class _DictObs(gym.ObservationWrapper):
         return {"obs": observation}
 
 
+class _Appended(gym.ObservationWrapper):
+    """Eight more entries after the observation (over a stack: its frames are no longer the end)."""
+
+    def __init__(self, env):
+        super().__init__(env)
+        n = env.observation_space.shape[0] + 8
+        self.observation_space = gym.spaces.Box(-np.inf, np.inf, (n,), dtype=np.float32)
+
+    def observation(self, observation):
+        return np.concatenate([observation, np.zeros(8, dtype=np.float32)])
+
+
 class _Constant:
     """A policy that always answers ``action``."""
 
@@ -54,17 +66,25 @@ def test_on_stacked_frames_the_controller_reads_the_newest():
         assert a["return"] == b["return"]
 
 
+class _Received(gym.Wrapper):
+    """Keeps the action the env beneath ResidualAction was handed (the env clips its own too)."""
+
+    def step(self, action):
+        self.received = np.array(action)
+        return self.env.step(action)
+
+
 def test_the_residual_is_scaled_and_the_sum_clipped():
-    env = ResidualAction(gym.make("F16Lateral-oracle-v0"), controller="lqr_care", scale=0.25)
-    obs, _ = env.reset(seed=3)
-    limits = env.unwrapped.config.action_limits
-    base = LQRPolicy.from_model()(obs[:4], obs[4:8])
-    _, _, _, _, info = env.step(np.array([1.0, -4.0], dtype=np.float32))  # the residual is clipped to [-1, 1] first
-    np.testing.assert_allclose(info["base_action"], base, rtol=1e-6)
-    np.testing.assert_allclose(info["applied_action"] / limits, np.clip(base + 0.25 * np.array([1.0, -1.0]), -1, 1), rtol=1e-5)
-    obs = env.reset(seed=3)[0]
-    _, _, _, _, info = env.step(np.array([1.0, 1.0], dtype=np.float32))
-    assert env.action_space.shape == (2,) and np.all(np.abs(info["applied_action"] / limits) <= 1.0)
+    for scale, residual in [(0.25, [1.0, -4.0]), (1.5, [1.0, -1.0])]:
+        env = ResidualAction(_Received(gym.make("F16Lateral-oracle-v0")), controller="lqr_care", scale=scale)
+        obs, _ = env.reset(seed=3)
+        base = LQRPolicy.from_model()(obs[:4], obs[4:8])
+        _, _, _, _, info = env.step(np.array(residual, dtype=np.float32))  # the residual is clipped to [-1, 1] first
+        np.testing.assert_allclose(info["base_action"], base, rtol=1e-6)
+        wanted = base + scale * np.clip(residual, -1.0, 1.0)
+        np.testing.assert_allclose(env.env.received, np.clip(wanted, -1.0, 1.0), rtol=1e-6)
+        assert env.action_space.shape == (2,)
+    assert np.all(np.abs(wanted) > 1.0)  # the last case is clipped by the wrapper, not only by the env
 
 
 def test_bad_arguments():
@@ -78,6 +98,11 @@ def test_bad_arguments():
     twice = FlattenObservation(FrameStackObservation(gym.make("F16Lateral-stack-v0"), stack_size=2))
     with pytest.raises(ValueError, match="stacks frames twice"):
         ResidualAction(twice)
+    with pytest.raises(ValueError, match="flattened stack of frames"):
+        ResidualAction(_Appended(gym.make("F16Lateral-stack-v0")))
+    with pytest.raises(ValueError, match="`controller` 'lqr_adaptive' reads"):
+        ResidualAction(gym.make("F16Lateral-raw-v0"), controller="lqr_adaptive")
+    ResidualAction(gym.make("F16Lateral-oracle-v0"), scale=np.float32(0.2))  # numpy numbers are numbers
     with pytest.raises(gym.error.ResetNeeded):
         ResidualAction(gym.make("F16Lateral-oracle-v0")).step(np.zeros(2))
 
@@ -91,3 +116,4 @@ def test_training_a_residual_agent_from_the_yaml_entry(tmp_path):
     m = train_agent(algo="ppo", source="cloe", out=tmp_path / "run", timesteps=128, seed=0, hyperparams=hp,
                     eval_episodes=1, eval_seconds=0.5)  # fmt: skip
     assert 0 < m["mean_return"] <= 50 and m["terminated_fraction"] == 0.0
+

@@ -87,6 +87,12 @@ def test_smoke_study_writes_its_outputs_and_resumes(tmp_path):
     assert (tmp_path / "learning_curves.png").stat().st_size > 0
     for r in rows:
         assert np.isfinite(r["mean_return"]) and np.isfinite(r["roll_rmse_settled"])
+    # a fixed controller on an estimator source is scored warm (its own warm-up) and cold, as PPO is
+    fixed = {(r["algo"], r["obs"]): r for r in rows if r["algo"].startswith("lqr") and r["noise"] == 0.1}
+    for key in [("lqr", "cloe"), ("lqr_care", "cloe"), ("lqr_adaptive", "cloe_theta")]:
+        assert np.isfinite(fixed[key]["cold_mean_return"]), key
+    assert fixed[("lqr_adaptive", "cloe_theta")]["cold_mean_return"] != fixed[("lqr_adaptive", "cloe_theta")]["mean_return"]
+    assert not np.isfinite(fixed[("lqr", "raw")]["cold_mean_return"]) and not np.isfinite(fixed[("lqr", "oracle")]["cold_mean_return"])
     # an interrupted study: drop the last finished row; the re-run completes it, adds no duplicate
     with open(tmp_path / "results.csv") as fh:
         lines = fh.readlines()
@@ -97,9 +103,15 @@ def test_smoke_study_writes_its_outputs_and_resumes(tmp_path):
     assert len(set(keys)) == len(keys)
     # re-scoring one source from its saved models replaces its row, trains nothing
     mtime = (tmp_path / "runs" / "ppo_cloe_theta_R0.1_s0" / "model.zip").stat().st_mtime
+    def adaptive():
+        return [(r["mean_return"], r["wall_s"]) for r in read_results(tmp_path / "results.csv")
+                if r["algo"] == "lqr_adaptive" and r["obs"] == "cloe_theta"]  # fmt: skip
+
+    before = adaptive()
     again = run_study(budget="smoke", out=tmp_path, workers=1, progress=False, reevaluate=["cloe_theta"])
     assert len(again) == len(rows) and sum(r["obs"] == "cloe_theta" and r["algo"] == "ppo" for r in again) == 1
-    assert any(r["algo"] == "lqr_adaptive" and r["obs"] == "cloe_theta" for r in again)  # flown, never re-scored
+    # the fixed controller's row is kept as it was (not flown again: its wall_s would differ)
+    assert len(before) == 1 and adaptive() == before
     assert (tmp_path / "runs" / "ppo_cloe_theta_R0.1_s0" / "model.zip").stat().st_mtime == mtime
     with pytest.raises(ValueError, match="another budget"):
         run_study(budget="full", out=tmp_path, workers=1, progress=False)

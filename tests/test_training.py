@@ -221,3 +221,20 @@ def test_cli_env_kwargs_reach_training_and_evaluation(tmp_path, capsys):
     assert main(["train", "--algo", "ppo", "--obs", "oracle", "--timesteps", "128", "--out", str(tmp_path / "bad"),
                  "--hyperparams", "n_steps:64", "n_envs:2", "--no-progress", "--env-kwargs", "state_cost:[1, 1]"]) == 2
     assert "state_cost" in capsys.readouterr().err
+
+
+def test_warm_up_gives_a_fixed_controller_the_estimator_state_of_its_own_flights(tmp_path):
+    from agents.evaluation import warm_up_estimator
+    from agents.lqr import make_controller
+
+    path = warm_up_estimator(make_controller("lqr_care"), source="cloe_theta", path=tmp_path / "state.npz", flights=2, seconds=3.0)
+    learned = np.load(path)["theta_hat"]
+    assert np.all(np.isfinite(learned)) and np.abs(learned).max() > 0  # it learned from theta_hat = 0
+    # the warm flight starts from what was learned; a seeded flight without it starts cold
+    [warm] = fly(make_controller("lqr_care"), source="cloe_theta", seeds=[1_000_000], seconds=0.05, estimator_state=path)
+    [cold] = fly(make_controller("lqr_care"), source="cloe_theta", seeds=[1_000_000], seconds=0.05)
+    assert np.abs(warm["theta_hat"] - learned.reshape(-1)).max() < np.abs(cold["theta_hat"] - learned.reshape(-1)).max()
+    with pytest.raises(ValueError, match="`source` 'raw' has no estimator"):
+        warm_up_estimator(make_controller("lqr_care"), source="raw", path=tmp_path / "x.npz")
+    with pytest.raises(ValueError, match="`flights` must be a positive integer"):
+        warm_up_estimator(make_controller("lqr_care"), source="cloe", path=tmp_path / "x.npz", flights=0)
