@@ -104,7 +104,7 @@ def evaluate_main(argv: Sequence[str] | None = None) -> int:
     int
         Exit status (2 on a usage or argument error).
     """
-    from agents.evaluation import EVAL_SEED_BASE, evaluate_policy
+    from agents.evaluation import EVAL_SEED_BASE, evaluate_untrained
     from agents.lqr import ADAPTIVE_SOURCES, CONTROLLERS, make_controller
     from agents.sources import SOURCES
     from agents.training import evaluate_run
@@ -117,10 +117,15 @@ def evaluate_main(argv: Sequence[str] | None = None) -> int:
     p.add_argument("--seed", type=int, default=EVAL_SEED_BASE, help="first flight's seed")
     p.add_argument("--seconds", type=float, default=100.0)
     p.add_argument("--noise", type=float, default=None, help="sensor noise R = NOISE * I (default 0.1)")
+    p.add_argument("--warm-up", type=int, default=10, metavar="FLIGHTS",
+                   help="a fixed controller on an estimator source: training flights its estimator learns in before the warm score (0: cold only)")
     p.add_argument("--out", default=None, help="folder for metrics.json")
     args = p.parse_args(argv)
     if args.episodes < 1:
         print(f"f16-cloe evaluate: --episodes must be >= 1, got {args.episodes}", file=sys.stderr)
+        return 2
+    if args.warm_up < 0:
+        print(f"f16-cloe evaluate: --warm-up must be >= 0, got {args.warm_up}", file=sys.stderr)
         return 2
     env_kwargs = {} if args.noise is None else {"noise_cov": args.noise}
     if args.model in CONTROLLERS:
@@ -132,8 +137,13 @@ def evaluate_main(argv: Sequence[str] | None = None) -> int:
             print(f"f16-cloe evaluate: lqr_adaptive reads theta_hat; --obs must be one of {', '.join(ADAPTIVE_SOURCES)}", file=sys.stderr)
             return 2
         seeds = [args.seed + k for k in range(args.episodes)]
-        res = evaluate_policy(make_controller(args.model), source=source, seeds=seeds, seconds=args.seconds, env_kwargs=env_kwargs)
-        metrics: dict[str, Any] = {"algo": args.model, "obs": source, **res["summary"], "flights": res["flights"]}
+        res = evaluate_untrained(lambda: make_controller(args.model), source=source, seeds=seeds, seconds=args.seconds,
+                                 env_kwargs=env_kwargs, warm_up_flights=args.warm_up)  # fmt: skip
+        scored = res.get("warm", res["cold"])
+        metrics: dict[str, Any] = {"algo": args.model, "obs": source, **scored["summary"], "cold": res["cold"]["summary"]}
+        if "warm" in res:
+            metrics["warm"] = res["warm"]["summary"]
+        metrics["flights"] = scored["flights"]
     else:
         run_dir = Path(args.model)
         run_dir = run_dir.parent if run_dir.suffix == ".zip" else run_dir

@@ -11,7 +11,7 @@ the network for all flights). It is correct for every kind of policy:
 - an estimator is scored *cold* (a seeded reset: ``theta_hat = 0``) or *warm* (the state
   saved at the end of training loaded after the seeded reset); for a policy that is not
   trained (an LQR), :func:`warm_up_estimator` gives the warm state: what the estimator learned
-  while the policy flew training flights.
+  while the policy flew training flights (:func:`evaluate_untrained` scores it both ways).
 
 The seeds are the flights' own: give seeds that training never used
 (:data:`EVAL_SEED_BASE` and on).
@@ -29,6 +29,7 @@ True
 from __future__ import annotations
 
 import os
+import tempfile
 from collections.abc import Callable
 from pathlib import Path
 from typing import Any, Final, Sequence, SupportsFloat
@@ -41,7 +42,7 @@ from agents.sources import env_id, estimator_of
 from estimators.crb import cramer_rao_bound
 from estimators.metrics import attenuation_of, determined_within_crb
 
-__all__ = ["EVAL_SEED_BASE", "evaluate_policy", "fly", "warm_up_estimator"]
+__all__ = ["EVAL_SEED_BASE", "evaluate_policy", "evaluate_untrained", "fly", "warm_up_estimator"]
 
 EVAL_SEED_BASE: Final = 1_000_000  # evaluation seeds start here; training seeds stay far below
 
@@ -283,3 +284,51 @@ def warm_up_estimator(
     finally:
         env.close()
     return Path(path)
+
+
+def evaluate_untrained(
+    make_policy: Callable[[], Any],
+    *,
+    source: str,
+    seeds: Sequence[int],
+    seconds: float = 100.0,
+    env_kwargs: dict | None = None,
+    warm_up_flights: int = 10,
+    warm_up_seed: int = 0,
+) -> dict[str, Any]:
+    """Score a policy that is not trained (an LQR) as a trained agent is scored: warm and cold.
+
+    On a source whose estimator saves a state, the warm state is what the estimator learned while
+    the policy flew ``warm_up_flights`` training flights (:func:`warm_up_estimator`), the
+    counterpart of a trained agent's estimator at the end of its training.
+
+    Parameters
+    ----------
+    make_policy : callable
+        Returns a fresh policy (one for the warm-up, one per evaluation: no state carries over).
+    source, seeds, seconds, env_kwargs
+        As in :func:`fly`; the warm-up flies ``seconds``-long flights with the same env arguments.
+    warm_up_flights : int
+        Training flights before the warm evaluation; 0 scores cold only.
+    warm_up_seed : int
+        Seed of the first warm-up flight (a training seed, far below :data:`EVAL_SEED_BASE`).
+
+    Returns
+    -------
+    dict
+        ``"cold"`` and, where the source's estimator learns and ``warm_up_flights > 0``,
+        ``"warm"``: each an :func:`evaluate_policy` result (``"flights"``, ``"summary"``).
+    """
+    if isinstance(warm_up_flights, bool) or not isinstance(warm_up_flights, (int, np.integer)) or warm_up_flights < 0:
+        raise ValueError(f"`warm_up_flights` must be an integer >= 0, got {warm_up_flights!r}")
+    common = dict(source=source, seeds=seeds, seconds=seconds, env_kwargs=env_kwargs)
+    out = {"cold": evaluate_policy(make_policy(), **common)}
+    probe = gym.make(env_id(source))
+    learns = hasattr(estimator_of(probe), "save")
+    probe.close()
+    if learns and warm_up_flights > 0:
+        with tempfile.TemporaryDirectory() as tmp:
+            state = warm_up_estimator(make_policy(), source=source, path=Path(tmp) / "estimator.npz", seed=warm_up_seed,
+                                      flights=warm_up_flights, seconds=seconds, env_kwargs=env_kwargs)  # fmt: skip
+            out["warm"] = evaluate_policy(make_policy(), estimator_state=state, **common)
+    return out

@@ -286,29 +286,17 @@ def run_task(
 
 def _fly_fixed(spec: RunSpec, b: Budget, env_kwargs: dict[str, Any]) -> dict[str, Any]:
     """A fixed controller's row: warm (the estimator it warmed up itself) and cold, as a trained agent's."""
-    import tempfile
-
-    import gymnasium as gym
-
-    from agents.evaluation import EVAL_SEED_BASE, evaluate_policy, warm_up_estimator
+    from agents.evaluation import EVAL_SEED_BASE, evaluate_untrained
     from agents.lqr import make_controller
-    from agents.sources import env_id, estimator_of
     from agents.training import evaluation_env_kwargs
 
     start = time.perf_counter()
-    kwargs = {**evaluation_env_kwargs(env_kwargs), "noise_cov": spec.noise}
-    common = dict(source=spec.obs, seeds=[EVAL_SEED_BASE + k for k in range(b.eval_episodes)], seconds=b.eval_seconds, env_kwargs=kwargs)
-    metrics: dict[str, Any] = {"cold": evaluate_policy(make_controller(spec.algo), **common)["summary"]}
-    probe = gym.make(env_id(spec.obs))
-    learns = hasattr(estimator_of(probe), "save")
-    probe.close()
-    if learns:
-        # What a trained agent's estimator has at the end of training, the controller's own way:
-        # the estimator learns while the controller flies as many training flights as are scored.
-        with tempfile.TemporaryDirectory() as tmp:
-            state = warm_up_estimator(make_controller(spec.algo), source=spec.obs, path=Path(tmp) / "estimator.npz", seed=spec.seed,
-                                      flights=b.eval_episodes, seconds=b.eval_seconds, env_kwargs=kwargs)  # fmt: skip
-            metrics["warm"] = evaluate_policy(make_controller(spec.algo), estimator_state=state, **common)["summary"]
+    # as many warm-up flights as are scored, from the run's (training) seed
+    res = evaluate_untrained(lambda: make_controller(spec.algo), source=spec.obs, seconds=b.eval_seconds,
+                             seeds=[EVAL_SEED_BASE + k for k in range(b.eval_episodes)], warm_up_seed=spec.seed,
+                             env_kwargs={**evaluation_env_kwargs(env_kwargs), "noise_cov": spec.noise},
+                             warm_up_flights=b.eval_episodes)  # fmt: skip
+    metrics = {key: value["summary"] for key, value in res.items()}
     return _row(spec, {**metrics.get("warm", metrics["cold"]), **metrics, "wall_s": round(time.perf_counter() - start, 1)})
 
 

@@ -194,8 +194,18 @@ def test_cli_train_and_evaluate(tmp_path, capsys):
     assert (out / "metrics.json").exists()
     assert main(["evaluate", "--model", str(out), "--episodes", "1", "--seconds", "1", "--out", str(tmp_path / "e")]) == 0
     assert json.loads((tmp_path / "e" / "metrics.json").read_text())["obs"] == "oracle"
-    assert main(["evaluate", "--model", "lqr", "--obs", "cloe", "--episodes", "1", "--seconds", "1"]) == 0
-    assert "lqr on cloe" in capsys.readouterr().out
+    assert main(["evaluate", "--model", "lqr", "--obs", "cloe", "--episodes", "1", "--seconds", "1", "--warm-up", "2",
+                 "--out", str(tmp_path / "l")]) == 0  # fmt: skip
+    printed = capsys.readouterr().out
+    assert "lqr on cloe" in printed and "cold estimator" in printed  # scored warm and cold, as a trained agent
+    fixed = json.loads((tmp_path / "l" / "metrics.json").read_text())
+    assert fixed["mean_return"] == fixed["warm"]["mean_return"] != fixed["cold"]["mean_return"]
+    assert main(["evaluate", "--model", "lqr", "--obs", "cloe", "--episodes", "1", "--seconds", "1", "--warm-up", "0",
+                 "--out", str(tmp_path / "c")]) == 0  # fmt: skip
+    cold_only = json.loads((tmp_path / "c" / "metrics.json").read_text())
+    assert "warm" not in cold_only and cold_only["mean_return"] == fixed["cold"]["mean_return"]
+    assert main(["evaluate", "--model", "lqr", "--obs", "cloe", "--episodes", "1", "--warm-up", "-1"]) == 2
+    assert "--warm-up must be >= 0" in capsys.readouterr().err
     assert main(["evaluate", "--model", "lqr", "--obs", "stack", "--episodes", "1"]) == 2
     assert main(["evaluate", "--model", "lqr_adaptive", "--episodes", "1", "--seconds", "0.5", "--out", str(tmp_path / "a")]) == 0
     adaptive = json.loads((tmp_path / "a" / "metrics.json").read_text())
