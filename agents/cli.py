@@ -104,7 +104,7 @@ def evaluate_main(argv: Sequence[str] | None = None) -> int:
     int
         Exit status (2 on a usage or argument error).
     """
-    from agents.evaluation import EVAL_SEED_BASE, evaluate_untrained
+    from agents.evaluation import EVAL_SEED_BASE, evaluate_untrained, headline_metrics
     from agents.lqr import ADAPTIVE_SOURCES, CONTROLLERS, make_controller
     from agents.sources import SOURCES
     from agents.training import evaluate_run
@@ -139,11 +139,7 @@ def evaluate_main(argv: Sequence[str] | None = None) -> int:
         seeds = [args.seed + k for k in range(args.episodes)]
         res = evaluate_untrained(lambda: make_controller(args.model), source=source, seeds=seeds, seconds=args.seconds,
                                  env_kwargs=env_kwargs, warm_up_flights=args.warm_up)  # fmt: skip
-        scored = res.get("warm", res["cold"])
-        metrics: dict[str, Any] = {"algo": args.model, "obs": source, **scored["summary"], "cold": res["cold"]["summary"]}
-        if "warm" in res:
-            metrics["warm"] = res["warm"]["summary"]
-        metrics["flights"] = scored["flights"]
+        algo, obs = args.model, source
     else:
         run_dir = Path(args.model)
         run_dir = run_dir.parent if run_dir.suffix == ".zip" else run_dir
@@ -155,10 +151,8 @@ def evaluate_main(argv: Sequence[str] | None = None) -> int:
             print(f"f16-cloe evaluate: the run was trained on --obs {cfg['obs']}, not {args.obs}", file=sys.stderr)
             return 2
         res = evaluate_run(run_dir, episodes=args.episodes, seconds=args.seconds, seed=args.seed, env_kwargs=env_kwargs)
-        metrics = {"algo": cfg["algo"], "obs": cfg["obs"], **res.get("warm", res["cold"]), "cold": res["cold"]}
-        if "warm" in res:
-            metrics["warm"] = res["warm"]
-        metrics["flights"] = res.get("flights_warm", res["flights_cold"])
+        algo, obs = cfg["algo"], cfg["obs"]
+    metrics: dict[str, Any] = {"algo": algo, "obs": obs, **headline_metrics(res)}
     _print_summary(f"{metrics['algo']} on {metrics['obs']}", metrics)
     if "warm" in metrics:
         _print_summary("  cold estimator", metrics["cold"])

@@ -42,7 +42,7 @@ from agents.sources import env_id, estimator_of
 from estimators.crb import cramer_rao_bound
 from estimators.metrics import attenuation_of, determined_within_crb
 
-__all__ = ["EVAL_SEED_BASE", "evaluate_policy", "evaluate_untrained", "fly", "warm_up_estimator"]
+__all__ = ["EVAL_SEED_BASE", "evaluate_policy", "evaluate_untrained", "fly", "headline_metrics", "warm_up_estimator"]
 
 EVAL_SEED_BASE: Final = 1_000_000  # evaluation seeds start here; training seeds stay far below
 
@@ -316,13 +316,15 @@ def evaluate_untrained(
     Returns
     -------
     dict
-        ``"cold"`` and, where the source's estimator learns and ``warm_up_flights > 0``,
-        ``"warm"``: each an :func:`evaluate_policy` result (``"flights"``, ``"summary"``).
+        As :func:`agents.training.evaluate_run`'s: ``"cold"`` and, where the source's estimator
+        learns and ``warm_up_flights > 0``, ``"warm"``: each the :func:`evaluate_policy`
+        summary; ``"flights_cold"`` / ``"flights_warm"`` their per-flight scores.
     """
     if isinstance(warm_up_flights, bool) or not isinstance(warm_up_flights, (int, np.integer)) or warm_up_flights < 0:
         raise ValueError(f"`warm_up_flights` must be an integer >= 0, got {warm_up_flights!r}")
     common = dict(source=source, seeds=seeds, seconds=seconds, env_kwargs=env_kwargs)
-    out = {"cold": evaluate_policy(make_policy(), **common)}
+    cold = evaluate_policy(make_policy(), **common)
+    out = {"cold": cold["summary"], "flights_cold": cold["flights"]}
     probe = gym.make(env_id(source))
     learns = hasattr(estimator_of(probe), "save")
     probe.close()
@@ -330,5 +332,22 @@ def evaluate_untrained(
         with tempfile.TemporaryDirectory() as tmp:
             state = warm_up_estimator(make_policy(), source=source, path=Path(tmp) / "estimator.npz", seed=warm_up_seed,
                                       flights=warm_up_flights, seconds=seconds, env_kwargs=env_kwargs)  # fmt: skip
-            out["warm"] = evaluate_policy(make_policy(), estimator_state=state, **common)
+            warm = evaluate_policy(make_policy(), estimator_state=state, **common)
+        out["warm"], out["flights_warm"] = warm["summary"], warm["flights"]
     return out
+
+
+def headline_metrics(evaluation: dict[str, Any]) -> dict[str, Any]:
+    """The headline summary of a warm/cold evaluation (warm where there is one), then ``"cold"``,
+    ``"warm"`` and the headline's per-flight scores under ``"flights"``: the body of ``metrics.json``.
+
+    Parameters
+    ----------
+    evaluation : dict
+        What :func:`evaluate_untrained` or :func:`agents.training.evaluate_run` returns.
+    """
+    metrics = {**evaluation.get("warm", evaluation["cold"]), "cold": evaluation["cold"]}
+    if "warm" in evaluation:
+        metrics["warm"] = evaluation["warm"]
+    metrics["flights"] = evaluation.get("flights_warm", evaluation["flights_cold"])
+    return metrics

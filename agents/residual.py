@@ -82,19 +82,21 @@ class ResidualAction(gym.Wrapper, gym.utils.RecordConstructorArgs):
         space = env.observation_space
         if not isinstance(space, spaces.Box) or len(space.shape) != 1 or space.shape[0] < 2 * N_STATE:
             raise ValueError(f"`env` must have a flat Box observation starting with [x_hat, x_d] (8 entries or more), got {space}")
-        self._frame = slice(0, None)  # the entries the controller reads: the whole observation
+        stacks = []
         inner = env
         while isinstance(inner, gym.Wrapper):
             if isinstance(inner, FrameStackObservation):
-                # Flattened, the stack is oldest frame first: the newest is the last entries.
-                if any(isinstance(w, FrameStackObservation) for w in _wrappers_below(inner)):
-                    raise ValueError("`env` stacks frames twice: the newest [z, x_d] cannot be found")
-                frame_width = spaces.flatdim(inner.env.observation_space)
-                if frame_width * inner.stack_size != space.shape[0] or frame_width < 2 * N_STATE:
-                    raise ValueError(f"`env` must be the flattened stack of frames that start with [z, x_d] and nothing else, got {space}")
-                self._frame = slice(space.shape[0] - frame_width, None)
+                stacks.append(inner)
             inner = inner.env
-        width = len(range(space.shape[0])[self._frame])
+        if len(stacks) > 1:
+            raise ValueError("`env` stacks frames twice: the newest [z, x_d] cannot be found")
+        width = space.shape[0]  # the controller reads the last `width` entries
+        if stacks:
+            # Flattened, the stack is oldest frame first: the newest frame is the last entries.
+            width = spaces.flatdim(stacks[0].env.observation_space)
+            if width * stacks[0].stack_size != space.shape[0] or width < 2 * N_STATE:
+                raise ValueError(f"`env` must be the flattened stack of frames that start with [z, x_d] and nothing else, got {space}")
+        self._frame = slice(space.shape[0] - width, None)
         if controller == "lqr_adaptive" and width != 2 * N_STATE + N_THETA:
             raise ValueError(f"`controller` 'lqr_adaptive' reads [x_hat, x_d, theta_hat] ({2 * N_STATE + N_THETA} entries); `env`'s observation has {width}")
         gym.utils.RecordConstructorArgs.__init__(self, controller=controller, scale=scale)
@@ -139,11 +141,3 @@ class ResidualAction(gym.Wrapper, gym.utils.RecordConstructorArgs):
         info["base_action"] = base
         return obs, reward, terminated, truncated, info
 
-
-def _wrappers_below(env: gym.Wrapper) -> list[gym.Env]:
-    """The envs wrapped by ``env``, outermost first (``env`` itself not included)."""
-    below, inner = [], env.env
-    while isinstance(inner, gym.Wrapper):
-        below.append(inner)
-        inner = inner.env
-    return below

@@ -40,7 +40,7 @@ import gymnasium as gym
 import numpy as np
 import yaml
 
-from agents.evaluation import EVAL_SEED_BASE, evaluate_policy
+from agents.evaluation import EVAL_SEED_BASE, evaluate_policy, headline_metrics
 from agents.sources import env_id, estimator_of
 
 __all__ = [
@@ -729,16 +729,11 @@ def score_run(
     run_dir = Path(run_dir)
     cfg = json.loads((run_dir / "run.json").read_text())
     evaluation = evaluate_run(run_dir, episodes=episodes, seconds=seconds)
-    headline = evaluation.get("warm", evaluation["cold"])
     metrics: dict[str, Any] = {"algo": cfg["algo"], "obs": cfg["obs"], "seed": int(cfg["seed"]),
                                "timesteps": int(timesteps), "wall_s": round(float(wall_s), 1),
                                "noise": float(cfg["eval_env_kwargs"].get("noise_cov", 0.1)),
                                "eval_seeds": [EVAL_SEED_BASE, EVAL_SEED_BASE + episodes - 1],
-                               "eval_seconds": seconds, **headline}  # fmt: skip
-    metrics["cold"] = evaluation["cold"]
-    if "warm" in evaluation:
-        metrics["warm"] = evaluation["warm"]
-    metrics["flights"] = evaluation.get("flights_warm", evaluation["flights_cold"])
+                               "eval_seconds": seconds, **headline_metrics(evaluation)}  # fmt: skip
     tmp = run_dir / "metrics.json.tmp"
     tmp.write_text(json.dumps(metrics, indent=1, default=_json_default))
     os.replace(tmp, run_dir / "metrics.json")  # metrics.json marks a finished run: written whole or not at all

@@ -286,7 +286,7 @@ def run_task(
 
 def _fly_fixed(spec: RunSpec, b: Budget, env_kwargs: dict[str, Any]) -> dict[str, Any]:
     """A fixed controller's row: warm (the estimator it warmed up itself) and cold, as a trained agent's."""
-    from agents.evaluation import EVAL_SEED_BASE, evaluate_untrained
+    from agents.evaluation import EVAL_SEED_BASE, evaluate_untrained, headline_metrics
     from agents.lqr import make_controller
     from agents.training import evaluation_env_kwargs
 
@@ -296,8 +296,7 @@ def _fly_fixed(spec: RunSpec, b: Budget, env_kwargs: dict[str, Any]) -> dict[str
                              seeds=[EVAL_SEED_BASE + k for k in range(b.eval_episodes)], warm_up_seed=spec.seed,
                              env_kwargs={**evaluation_env_kwargs(env_kwargs), "noise_cov": spec.noise},
                              warm_up_flights=b.eval_episodes)  # fmt: skip
-    metrics = {key: value["summary"] for key, value in res.items()}
-    return _row(spec, {**metrics.get("warm", metrics["cold"]), **metrics, "wall_s": round(time.perf_counter() - start, 1)})
+    return _row(spec, {**headline_metrics(res), "wall_s": round(time.perf_counter() - start, 1)})
 
 
 def check_env_kwargs(env_kwargs: dict[str, Any] | None) -> dict[str, Any]:
