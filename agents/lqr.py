@@ -1,7 +1,7 @@
 """The LQR baseline policies: ``u = -K (x_hat - x_d)``, mapped to the env's normalised action.
 
 The law and the gain design live in :mod:`f16_env.control` (the estimators' excitation design flies
-the same law); ``lqr_gain`` and ``effective_input_matrix`` are re-exported here.
+the same law); ``lqr_gain``, ``effective_input_matrix`` and ``design_model`` are re-exported here.
 
 :data:`CONTROLLERS` names the fixed (untrained) references of the RL study and of
 ``f16-cloe evaluate --model NAME``:
@@ -20,8 +20,8 @@ from typing import Any, Callable, Final
 import numpy as np
 import numpy.typing as npt
 
-from f16_env.control import CARE_Q, CARE_R, care_gain, check_matrix, effective_input_matrix, lqr_gain, state_feedback_action
-from f16_env.model import ACTION_LIMITS_DEG, A_MATRIX, G_SIGN_DEFAULT, K_SEED, N_INPUT, N_STATE, N_THETA, THETA_TRUE, theta_to_matrices
+from f16_env.control import CARE_Q, CARE_R, care_gain, check_matrix, design_model, effective_input_matrix, lqr_gain, state_feedback_action
+from f16_env.model import ACTION_LIMITS_DEG, A_MATRIX, G_SIGN_DEFAULT, K_SEED, N_INPUT, N_STATE, N_THETA, THETA_TRUE
 
 __all__ = ["LQRPolicy", "AdaptiveLQRPolicy", "ADAPTIVE_SOURCES", "CONTROLLERS", "design_model", "make_controller", "lqr_gain", "effective_input_matrix"]
 
@@ -106,11 +106,11 @@ class AdaptiveLQRPolicy:
     ``cloe_global`` and ``oracle_theta`` sources) is flown with ``u = -K(theta_hat) (x_hat - x_d)``,
     ``K(theta)`` from :func:`f16_env.control.care_gain` (the CARE on the linearisation at zero
     sideslip). The gain is designed again when an entry of the model the design sees, ``A`` or
-    ``B + g`` (:func:`design_model`), has moved by more than ``tolerance`` of its own size since
-    the row's last try (entries under 1 % of their matrix's largest count as that 1 %, so that
-    the small input entries are watched as closely as the large ones); an estimate with no
-    stabilising design (``theta_hat = 0`` at a cold start, or a wrong one) keeps the row's last
-    gain, and the nominal design before any (counted in ``fallbacks``). This is the classic
+    ``B + g`` (:func:`f16_env.control.design_model`), has moved by more than ``tolerance`` of
+    its own size since the row's last try (entries under 1 % of their matrix's largest count as
+    that 1 %, so that the small input entries are watched as closely as the large ones); an
+    estimate with no stabilising design (``theta_hat = 0`` at a cold start, or a wrong one) keeps
+    the row's last gain, and the nominal design before any (counted in ``fallbacks``). This is the classic
     indirect adaptive controller, the model-based answer to "what is ``theta_hat`` worth to a
     controller"; it trusts every estimate it can design with (no gating on ``theta_std``).
 
@@ -219,25 +219,6 @@ class AdaptiveLQRPolicy:
             k = self.gain(row[2 * N_STATE :], i)
             actions[i] = state_feedback_action(row[:N_STATE], row[N_STATE : 2 * N_STATE], k, self.nominal.action_limits)
         return actions.reshape(obs.shape[:-1] + (N_INPUT,)), None
-
-
-def design_model(theta: npt.ArrayLike, *, g_sign: float = G_SIGN_DEFAULT) -> tuple[np.ndarray, np.ndarray]:
-    """``(A, B + g_sign g)`` of the aircraft ``theta`` at zero sideslip: the model
-    :func:`f16_env.control.care_gain` designs with.
-
-    Parameters
-    ----------
-    theta : array of shape (22,)
-        Parameters in Table II order.
-    g_sign : float
-        Sign of g.
-
-    Returns
-    -------
-    A : (4, 4) array
-    B : (4, 2) array
-    """
-    return theta_to_matrices(np.asarray(theta, dtype=float))[0], effective_input_matrix(g_sign, 1.0, theta)
 
 
 def _moved(model: tuple[np.ndarray, np.ndarray], last: tuple[np.ndarray, np.ndarray], tolerance: float) -> bool:

@@ -8,7 +8,8 @@ Contents
 --------
 - :func:`effective_input_matrix` -- ``B + g_sign g`` at a frozen ``gamma``, the input matrix an LQR sees.
 - :func:`lqr_gain` -- ``K = R^-1 B^T S``, S from the continuous algebraic Riccati equation (scipy).
-- :func:`care_gain` -- the LQR gain of an aircraft ``theta`` (its linearisation at zero sideslip).
+- :func:`design_model` -- ``(A, B + g)`` of an aircraft ``theta`` at zero sideslip, the model an LQR design sees.
+- :func:`care_gain` -- the LQR gain of an aircraft ``theta`` (of its :func:`design_model`).
 - :func:`state_feedback_action` -- ``clip(-K (x - x_d) / limits, -1, 1)``, the env's normalised action.
 - :func:`reward_optimal_hold` -- the steady state and action that cost least, per the env's reward,
   while the roll reference holds: what the reward asks of a settled controller.
@@ -38,6 +39,7 @@ __all__ = [
     "care_gain",
     "check_matrix",
     "check_theta",
+    "design_model",
     "effective_input_matrix",
     "lqr_gain",
     "reward_optimal_hold",
@@ -93,11 +95,31 @@ def effective_input_matrix(g_sign: float = G_SIGN_DEFAULT, gamma: float = 1.0, t
     return b
 
 
+def design_model(theta: npt.ArrayLike = THETA_TRUE, *, g_sign: float = G_SIGN_DEFAULT) -> tuple[np.ndarray, np.ndarray]:
+    """``(A, B + g_sign g)`` of the aircraft ``theta`` at zero sideslip (``gamma = 1``): the
+    model :func:`care_gain` designs with.
+
+    Parameters
+    ----------
+    theta : array of shape (22,)
+        Parameters in Table II order (default the seed's).
+    g_sign : float
+        Sign of g.
+
+    Returns
+    -------
+    A : (4, 4) array
+    B : (4, 2) array
+    """
+    theta = check_theta(theta)
+    return theta_to_matrices(theta)[0], effective_input_matrix(g_sign, 1.0, theta)
+
+
 def care_gain(
     theta: npt.ArrayLike = THETA_TRUE, Q: npt.ArrayLike = CARE_Q, R: npt.ArrayLike = CARE_R, *, g_sign: float = G_SIGN_DEFAULT
 ) -> np.ndarray:
-    """The LQR gain of the aircraft ``theta``: :func:`lqr_gain` of its ``A`` and its
-    :func:`effective_input_matrix` at ``gamma = 1`` (the linearisation at zero sideslip).
+    """The LQR gain of the aircraft ``theta``: :func:`lqr_gain` of its :func:`design_model` (its
+    ``A`` and :func:`effective_input_matrix` at ``gamma = 1``, the linearisation at zero sideslip).
 
     Parameters
     ----------
@@ -118,9 +140,7 @@ def care_gain(
         If ``theta`` is not 22 finite numbers, or the Riccati equation has no stabilising
         solution for this aircraft (e.g. ``theta = 0``: no input reaches the state).
     """
-    theta = check_theta(theta)
-    a, _, _ = theta_to_matrices(theta)
-    b = effective_input_matrix(g_sign, 1.0, theta)
+    a, b = design_model(theta, g_sign=g_sign)
     try:
         gain = lqr_gain(a, b, Q, R)
     except np.linalg.LinAlgError as err:  # no stabilising solution of the Riccati equation
