@@ -11,8 +11,10 @@ random actions drawn before the clock starts (uniform in the action box, a pool 
 cycled), so the F-16s leave the envelope and autoreset as they would under a fresh policy. Each
 size is timed ``repeats`` times; each F-16 run comes right after a CartPole run of the same size,
 and the ratio of that pair is measured under the same machine load (on a shared 2-core machine
-the load drifts by tens of per cent). The table gives median env-steps/s and the median and
-range of the paired ratios; ``--out`` gets ``.json`` (every run, and the machine) and ``.csv``.
+the load drifts by tens of per cent). The table gives median env-steps/s, the median and range
+of the paired ratios, and the share of the F-16 env's timed steps that its
+:class:`~f16_env.simulation.KernelChooser` gave the parallel kernel; ``--out`` gets ``.json``
+(every run, and the machine) and ``.csv``.
 
 The issue #10 targets: ratio >= 0.5 at N = 1024 and >= 0.3 at N = 8192.
 """
@@ -41,7 +43,7 @@ TARGETS = {1024: 0.5, 8192: 0.3}  # issue #10: F16 / CartPole env-steps/s
 _POOL = 16  # pre-drawn action batches, cycled
 
 
-def measure(env_id: str, num_envs: int, steps: int, seed: int, **kwargs: Any) -> float:
+def measure(env_id: str, num_envs: int, steps: int, seed: int, **kwargs: Any) -> tuple[float, float | None]:
     """Env-steps per second of ``gym.make_vec(env_id, num_envs, "vector_entry_point")``.
 
     Parameters
@@ -59,8 +61,10 @@ def measure(env_id: str, num_envs: int, steps: int, seed: int, **kwargs: Any) ->
 
     Returns
     -------
-    float
+    rate : float
         ``num_envs * steps`` divided by the wall time of the timed steps.
+    parallel_share : float or None
+        The F-16 env's timed steps that ran the parallel kernel, as a fraction (None for others).
     """
     envs = gym.make_vec(env_id, num_envs=num_envs, vectorization_mode="vector_entry_point", **kwargs)
     rng = np.random.default_rng(seed)
@@ -72,12 +76,15 @@ def measure(env_id: str, num_envs: int, steps: int, seed: int, **kwargs: Any) ->
     envs.reset(seed=seed)
     for k in range(10):
         envs.step(actions[k % _POOL])
+    chooser = getattr(envs.unwrapped, "_kernel", None)
+    parallel_before = chooser.picks[True] if chooser is not None else 0
     start = time.perf_counter()
     for k in range(steps):
         envs.step(actions[k % _POOL])
     elapsed = time.perf_counter() - start
     envs.close()
-    return num_envs * steps / elapsed
+    share = None if chooser is None else (chooser.picks[True] - parallel_before) / steps
+    return num_envs * steps / elapsed, share
 
 
 def run(sizes: Sequence[int], *, env_steps: int, repeats: int, seed: int, autoreset_mode: str) -> list[dict[str, Any]]:
@@ -104,15 +111,18 @@ def run(sizes: Sequence[int], *, env_steps: int, repeats: int, seed: int, autore
     rows = []
     for n in sizes:
         steps = int(np.clip(env_steps // n, 20, 5000))
-        f16, cartpole = [], []
+        f16, cartpole, shares = [], [], []
         for r in range(repeats):
-            cartpole.append(measure("CartPole-v1", n, steps, seed + r))
-            f16.append(measure("F16Lateral-v0", n, steps, seed + r, autoreset_mode=autoreset_mode))
+            cartpole.append(measure("CartPole-v1", n, steps, seed + r)[0])
+            rate, share = measure("F16Lateral-v0", n, steps, seed + r, autoreset_mode=autoreset_mode)
+            f16.append(rate)
+            shares.append(share)
         ratios = [a / b for a, b in zip(f16, cartpole)]
         rows.append({
             "num_envs": n, "steps": steps, "f16_rates": f16, "cartpole_rates": cartpole, "ratios": ratios,
             "f16_median": float(np.median(f16)), "cartpole_median": float(np.median(cartpole)),
             "ratio_median": float(np.median(ratios)), "ratio_min": min(ratios), "ratio_max": max(ratios),
+            "parallel_shares": shares, "parallel_share_median": float(np.median(shares)),
         })  # fmt: skip
     return rows
 
@@ -134,15 +144,15 @@ def format_table(rows: list[dict[str, Any]], repeats: int) -> str:
     """
     lines = [
         f"| N | F16Lateral-v0 env-steps/s (median of {repeats}) | ns per env-step | CartPole-v1 env-steps/s "
-        "| ratio F16 / CartPole (median of the pairs) | range | target |",
-        "|---:|---:|---:|---:|---:|---:|---|",
+        "| ratio F16 / CartPole (median of the pairs) | range | F16 steps on the parallel kernel (median) | target |",
+        "|---:|---:|---:|---:|---:|---:|---:|---|",
     ]
     for row in rows:
         target = TARGETS.get(row["num_envs"])
         verdict = "" if target is None else f">= {target}: {'met' if row['ratio_median'] >= target else 'NOT met'}"
         lines.append(
             f"| {row['num_envs']} | {row['f16_median']:,.0f} | {1e9 / row['f16_median']:.0f} | {row['cartpole_median']:,.0f} "
-            f"| {row['ratio_median']:.2f} | {row['ratio_min']:.2f}-{row['ratio_max']:.2f} | {verdict} |"
+            f"| {row['ratio_median']:.2f} | {row['ratio_min']:.2f}-{row['ratio_max']:.2f} | {row['parallel_share_median']:.2f} | {verdict} |"
         )
     return "\n".join(lines)
 
@@ -183,10 +193,11 @@ def main(argv: Sequence[str] | None = None) -> int:
     out.with_suffix(".json").write_text(json.dumps({"settings": settings, "machine": machine, "rows": rows}, indent=1))
     with out.with_suffix(".csv").open("w", newline="") as f:
         writer = csv.writer(f)
-        writer.writerow(["num_envs", "steps", "f16_env_steps_per_s", "cartpole_env_steps_per_s", "ratio", "ratio_min", "ratio_max"])
+        writer.writerow(["num_envs", "steps", "f16_env_steps_per_s", "cartpole_env_steps_per_s", "ratio", "ratio_min", "ratio_max", "parallel_share"])
         for row in rows:
             writer.writerow([row["num_envs"], row["steps"], round(row["f16_median"]), round(row["cartpole_median"]),
-                             round(row["ratio_median"], 4), round(row["ratio_min"], 4), round(row["ratio_max"], 4)])  # fmt: skip
+                             round(row["ratio_median"], 4), round(row["ratio_min"], 4), round(row["ratio_max"], 4),
+                             round(row["parallel_share_median"], 3)])  # fmt: skip
     return 0
 
 

@@ -348,6 +348,7 @@ class KernelChooser:
         self.burst = int(burst)
         self.seconds = {False: 0.0, True: 0.0}  # time per call of each kernel
         self.calls = 0
+        self.picks = {False: 0, True: 0}  # calls given to each kernel
         self._probing = False
 
     def choose(self, n_rows: int) -> bool:
@@ -369,10 +370,13 @@ class KernelChooser:
         self.calls += 1
         if self.calls <= 2 * self.burst:  # the start: a burst of each
             self._probing = True
-            return self.calls > self.burst
-        faster = self.seconds[True] <= self.seconds[False]
-        self._probing = phase < self.burst
-        return (not faster) if self._probing else faster
+            parallel = self.calls > self.burst
+        else:
+            faster = self.seconds[True] <= self.seconds[False]
+            self._probing = phase < self.burst
+            parallel = (not faster) if self._probing else faster
+        self.picks[parallel] += 1
+        return parallel
 
     def record(self, parallel: bool, seconds: float) -> None:
         """Fold the measured time of one call into that kernel's time.

@@ -289,12 +289,14 @@ def test_kernel_chooser_takes_the_faster_kernel_and_probes_the_other():
         chooser.record(parallel, 8e-3 if parallel else 2e-4)  # threads stalled by a busy core
     assert picks[:6] == [False] * 3 + [True] * 3  # a burst of each
     assert picks[6:10] == [False] * 4 and sum(picks) == 3 + 3 * 3  # then serial, but for a burst of parallel every 10 calls
+    parallel_calls = sum(picks)
     picks = []
     for _ in range(20):
         parallel = chooser.choose(n)
         picks.append(parallel)
         chooser.record(parallel, 1e-4 if parallel else 2e-4)  # the cores are free again
     assert picks[-7:] == [True] * 7  # the next burst found parallel faster and kept it
+    assert chooser.picks == {False: 60 - parallel_calls - sum(picks), True: parallel_calls + sum(picks)}  # every call counted
 
 
 def test_vector_env_uses_the_serial_kernel_when_it_is_faster():
