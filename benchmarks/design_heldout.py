@@ -1,0 +1,260 @@
+"""Issue #12 with more held-out flights: does the designed tau beat the tuned and default signals?
+
+The study (:mod:`benchmarks.study`) compares its signals on 20 held-out seeds, where at R = 0.1 I
+the designed tau wins 12-15 of 20 paired seeds (a sign test cannot tell that from chance) and at
+R = 0.5 I 9-12. This benchmark flies the study's own signals (read from its ``designs.json``, no
+search) on more seeds that neither the searches nor the study used, so that the paired comparison
+has the power to tell a small gain from none.
+
+Usage::
+
+    python -m benchmarks.design_heldout [--noise 0.01 0.1 0.5] [--seeds 20 120] [--workers 2]
+        [--designs docs/study/designs.json] [--out results/design_heldout]
+
+(or ``f16-cloe bench design-heldout ...``). Each flight is the study's design slice: the seed's LQR on
+CLOE's ``x_hat``, case E, 100 s, the signal at the default multi-sine's RMS budget. Rows go to
+``rows.csv`` as they arrive (the study's columns), and a rerun flies only the missing ones;
+``report.md`` gives, per noise level, each signal's median criterion D.1 with a bootstrap interval,
+and for the designed signal against each other one: the seeds it wins, a one-sided sign test and
+the median paired difference with its bootstrap interval.
+"""
+
+from __future__ import annotations
+
+import argparse
+import functools
+from pathlib import Path
+from typing import Any, Callable, Sequence
+
+import numpy as np
+from scipy import stats
+
+from benchmarks.csv_rows import write_csv, write_text
+from benchmarks.study import DEFAULT_AMPLITUDE_DEG, DESIGNED, FIELDS, NOISE_LEVELS, SEARCH_SEEDS, _key, _runs, _task, read_rows
+from benchmarks.task_pool import BACKENDS, check_pool_arguments, run_tasks
+
+__all__ = ["SIGNALS", "plan", "compare", "format_report", "run", "main"]
+
+SIGNALS = ("designed", "tuned_prbs", "tuned_multisine", "multisine", "off")  # the study's design slice
+_BOOTSTRAP = 2000
+
+
+def plan(noise_levels: Sequence[float], seeds: Sequence[int]) -> list:
+    """The flights: every signal at every noise level and seed (the study's design slice).
+
+    Parameters
+    ----------
+    noise_levels : sequence of float
+        R = c I.
+    seeds : sequence of int
+        Held-out seeds (none of them a search seed).
+
+    Returns
+    -------
+    list of benchmarks.study.StudyRun
+    """
+    clash = sorted(set(seeds) & set(SEARCH_SEEDS))
+    if clash:
+        raise ValueError(f"`seeds` must not include the searches' noise draws {SEARCH_SEEDS[0]}-{SEARCH_SEEDS[-1]}, got {clash}")
+    return _runs(("lqr",), ("x_hat",), ("cloe",), ("E",), SIGNALS, (DEFAULT_AMPLITUDE_DEG,), noise_levels, seeds)
+
+
+def _median_interval(values: np.ndarray, rng: np.random.Generator) -> tuple[float, float]:
+    """95 % percentile-bootstrap interval of the median."""
+    draws = rng.choice(values, size=(_BOOTSTRAP, values.size), replace=True)
+    low, high = np.percentile(np.median(draws, axis=1), [2.5, 97.5])
+    return float(low), float(high)
+
+
+def compare(rows: list[dict[str, Any]], noise: float, seed: int = 0) -> dict[str, Any]:
+    """The designed signal against each other one at one noise level, paired by seed.
+
+    Parameters
+    ----------
+    rows : list of dict
+        Rows of ``rows.csv``.
+    noise : float
+        The noise level to compare at.
+    seed : int
+        Seed of the bootstrap.
+
+    Returns
+    -------
+    dict
+        ``n_seeds`` (seeds every signal flew), ``signals`` (name -> median D.1, its interval, lost
+        flights) and ``against`` (name -> wins of the designed signal, the sign test's p-value,
+        the median of ``other - designed`` and its interval).
+    """
+    rng = np.random.default_rng(seed)
+    cost: dict[str, dict[int, float]] = {s: {} for s in SIGNALS}
+    lost = {s: 0 for s in SIGNALS}
+    for r in rows:
+        if r["noise"] == noise and r["excitation"] in cost:
+            cost[r["excitation"]][r["seed"]] = r["info_cost"]
+            lost[r["excitation"]] += bool(r["lost"])
+    common = sorted(set.intersection(*(set(c) for c in cost.values())))
+    table = {s: np.array([cost[s][k] for k in common]) for s in SIGNALS}
+    out: dict[str, Any] = {"noise": noise, "n_seeds": len(common), "signals": {}, "against": {}}
+    if not common:
+        return out
+    for s, values in table.items():
+        out["signals"][s] = {"median": float(np.median(values)), "interval": _median_interval(values, rng), "lost": lost[s]}
+    designed = table["designed"]
+    for s in SIGNALS[1:]:
+        diff = table[s] - designed  # > 0 where the designed signal informs more (lower D.1)
+        wins, ties = int(np.sum(diff > 0)), int(np.sum(diff == 0))
+        trials = len(diff) - ties
+        p = float(stats.binomtest(wins, trials, 0.5, alternative="greater").pvalue) if trials else 1.0
+        out["against"][s] = {"wins": wins, "ties": ties, "p_sign": p, "median_diff": float(np.median(diff)),
+                             "interval": _median_interval(diff, rng)}  # fmt: skip
+    return out
+
+
+def format_report(comparisons: list[dict[str, Any]], command: str) -> str:
+    """``report.md``: a table of medians and one of paired comparisons per noise level.
+
+    Parameters
+    ----------
+    comparisons : list of dict
+        :func:`compare` at each noise level.
+    command : str
+        The command line, for the header.
+
+    Returns
+    -------
+    str
+        Markdown.
+    """
+    lines = ["# The designed tau on more held-out seeds (issue #12)", "", f"Command: `{command}`", "",
+             "D.1: the study's information criterion (lower = more information). Medians over the seeds every signal flew, "
+             "[95 % bootstrap interval]; paired: the designed signal against each other one on the same seed (same noise draw).", ""]  # fmt: skip
+    lines += ["| R | seeds | " + " | ".join(SIGNALS) + " |", "|---|---:|" + "---:|" * len(SIGNALS)]
+    for c in comparisons:
+        if c["n_seeds"]:
+            cells = [f"{v['median']:.2f} [{v['interval'][0]:.2f}, {v['interval'][1]:.2f}]" + (f", {v['lost']} lost" if v["lost"] else "")
+                     for v in c["signals"].values()]  # fmt: skip
+            lines.append(f"| {c['noise']:g} | {c['n_seeds']} | " + " | ".join(cells) + " |")
+    lines += ["", "| R | designed against | seeds it has the lower D.1 | one-sided sign test p | median (other - designed) [95 %] |", "|---|---|---:|---:|---:|"]
+    for c in comparisons:
+        for s, a in c["against"].items():
+            lines.append(f"| {c['noise']:g} | {s} | {a['wins']}/{c['n_seeds']} | {a['p_sign']:.2g} | {a['median_diff']:+.2f} [{a['interval'][0]:+.2f}, {a['interval'][1]:+.2f}] |")
+    return "\n".join(lines) + "\n"
+
+
+def run(
+    out_dir: str | Path,
+    *,
+    noise_levels: Sequence[float] = NOISE_LEVELS,
+    seeds: Sequence[int] = tuple(range(20, 120)),
+    designs_path: str | Path = "docs/study/designs.json",
+    seconds: float = 100.0,
+    workers: int = 1,
+    backend: str = "local",
+    address: str | None = None,
+    command: str = "python -m benchmarks.design_heldout",
+    log: Callable[[str], None] = functools.partial(print, flush=True),
+) -> list[dict[str, Any]]:
+    """Fly the flights of :func:`plan` not yet in ``out_dir/rows.csv``, then write ``report.md``.
+
+    Parameters
+    ----------
+    out_dir : str or Path
+        Folder of ``rows.csv`` and ``report.md`` (created).
+    noise_levels : sequence of float
+        R = c I; each needs the study's signals in ``designs_path``.
+    seeds : sequence of int
+        Held-out seeds.
+    designs_path : str or Path
+        The study's ``designs.json``.
+    seconds : float
+        Flight length.
+    workers : int
+        Parallel flights.
+    backend : {"local", "ray"}
+        Where they run (:func:`benchmarks.task_pool.run_tasks`).
+    address : str, optional
+        A Ray cluster to join.
+    command : str
+        The command line, for the report.
+    log : callable
+        Receives a line per flight.
+
+    Returns
+    -------
+    list of dict
+        :func:`compare` at each noise level.
+
+    Raises
+    ------
+    ValueError
+        On an invalid argument (the message names it).
+    """
+    import json
+
+    check_pool_arguments(workers, backend)
+    if seconds <= 0:
+        raise ValueError(f"`seconds` must be positive, got {seconds!r}")
+    path = Path(designs_path)
+    if not path.exists():
+        raise ValueError(f"`designs_path` must be the study's designs.json, got {str(path)!r} (not found)")
+    designs = json.loads(path.read_text())
+    missing = [f"{r:g}" for r in noise_levels if any(name not in designs.get(f"{r:g}", {}) for name in DESIGNED)]
+    if missing:
+        raise ValueError(f"`designs_path` has no designed signals at R = {', '.join(missing)}: run `f16-cloe study` there first")
+    runs = plan(noise_levels, seeds)
+    out = Path(out_dir)
+    out.mkdir(parents=True, exist_ok=True)
+    csv_path = out / "rows.csv"
+    rows = [r for r in read_rows(csv_path) if r["seconds"] == seconds]
+    done = {_key(r) for r in rows}
+    todo = [r for r in runs if r.key() not in done]
+    log(f"{len(runs) - len(todo)} of {len(runs)} flights already in {csv_path}; flying {len(todo)} ({backend}, {workers} worker(s))")
+    tasks = [(r, designs, seconds, None) for r in todo]
+    for i, (task, row) in enumerate(run_tasks(_task, tasks, workers=workers, backend=backend, address=address), 1):
+        rows.append(row)
+        write_csv(csv_path, rows, FIELDS)  # complete rows only, at every moment
+        r = task[0]
+        log(f"[{i}/{len(todo)}] {r.excitation} R={r.noise:g} seed {r.seed}: D.1 {row['info_cost']:.2f} lost={row['lost']}")
+    comparisons = [compare(rows, float(r)) for r in noise_levels]
+    write_text(out / "report.md", format_report(comparisons, command))
+    return comparisons
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    """Run the benchmark from the command line (see the module docstring).
+
+    Parameters
+    ----------
+    argv : sequence of str, optional
+        Command-line arguments.
+
+    Returns
+    -------
+    int
+        0.
+    """
+    import sys
+
+    p = argparse.ArgumentParser(prog="python -m benchmarks.design_heldout", description=__doc__.splitlines()[0])
+    p.add_argument("--noise", type=float, nargs="+", default=list(NOISE_LEVELS), help="R = c I (default 0.01 0.1 0.5)")
+    p.add_argument("--seeds", type=int, nargs=2, default=[20, 120], metavar=("START", "STOP"), help="held-out seeds START..STOP-1")
+    p.add_argument("--seconds", type=float, default=100.0)
+    p.add_argument("--designs", default="docs/study/designs.json", help="the study's designs.json")
+    p.add_argument("--workers", type=int, default=1)
+    p.add_argument("--backend", choices=BACKENDS, default="local")
+    p.add_argument("--address", default=None)
+    p.add_argument("--out", default="results/design_heldout")
+    args = p.parse_args(argv)
+    if args.seeds[1] <= args.seeds[0]:
+        p.error(f"--seeds: STOP must be above START, got {args.seeds}")
+    try:
+        comparisons = run(args.out, noise_levels=args.noise, seeds=range(*args.seeds), designs_path=args.designs, seconds=args.seconds,
+                          workers=args.workers, backend=args.backend, address=args.address, command=" ".join(sys.argv))  # fmt: skip
+    except ValueError as err:
+        p.error(str(err))
+    print(format_report(comparisons, " ".join(sys.argv)))
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
