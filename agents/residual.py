@@ -1,7 +1,7 @@
 """Residual policy learning: the agent's action corrects a fixed controller's, for rl-zoo3's ``env_wrapper``.
 
 PPO from scratch returns less than the LQR of the CARE on the nominal model on every source
-(BENCHMARKS.md §8, §8g). Residual policy learning (Silver et al. 2018, "Residual Policy
+(BENCHMARKS.md §8h). Residual policy learning (Silver et al. 2018, "Residual Policy
 Learning"; Johannink et al. 2019, "Residual Reinforcement Learning for Robot Control") starts the
 agent at a controller and lets it learn a correction: :class:`ResidualAction` applies
 ``clip(base(obs) + scale * action, -1, 1)``, ``base`` a controller of

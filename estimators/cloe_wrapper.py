@@ -103,7 +103,7 @@ class CLOEWrapper(EstimatorWrapper):
         How ``theta_hat`` is found during the flight (case E with a least-squares law).
         ``"recursive"`` (default): the recursive law alone, the cheapest; it ends near, not at, the
         maximum-likelihood estimate (the output-error cost has local minima; BENCHMARKS.md §11).
-        ``"global"``: also the output-error fit of the data so far, every ``period_s`` (5 s) from
+        ``"global"``: also the output-error fit of the data so far, every ``period_s`` (2 s) from
         10 s on, spread over the steps (:class:`estimators.refinement.OnlineRefinement`, a fixed
         amount of work per step); each accepted fit is loaded into the recursive law, which
         continues from it. Online (data up to t only), but a step costs more (BENCHMARKS.md §11).

@@ -17,7 +17,7 @@ sequential likelihood-ratio test of the two: with ``e`` each one's output error 
 
 is twice the log-likelihood ratio of the shadow over the loaded model over the last ``window_s``
 seconds (Gaussian errors of covariance R; a leaky version of Page's CUSUM). Two equally good
-models keep it near 0 (|D| <= 20 on the 1 s window in the flights of BENCHMARKS.md §11); when it
+models keep it near 0 (|D| <= 20 on the 1 s window in the nine flights of docs/cloe_design.md §9); when it
 passes ``threshold`` (default 50: the shadow ``e^25`` times more likely over the last second) the
 guard *rolls back*: the recursive law's row is replaced by the shadow's, so that ``x_hat`` and the
 law continue as they would have without any loaded fit. Fits are then reported (as with

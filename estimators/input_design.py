@@ -728,7 +728,8 @@ def design(
 
     # Two starts, each given half the candidates: the flat spectrum, and one whose gains fall by
     # 3x per band from the lowest (the slow modes -- spiral, roll -- carry most of the information
-    # a denoised loop lets through: a PRBS with a 1 s clock is hard to beat, BENCHMARKS.md §12).
+    # a denoised loop lets through: the CLOE-loop design at R = 0.1 puts its power below 0.25 Hz,
+    # half of it at 0.01-0.03 Hz, docs/benchmarks/12-study.md).
     starts = (np.zeros((N_INPUT, n_bands)), -_LOG_STEP0 * np.tile(np.arange(n_bands, dtype=float), (N_INPUT, 1)))
     for j, start in enumerate(starts):
         x = start.reshape(-1).copy()

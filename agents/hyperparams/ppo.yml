@@ -5,9 +5,9 @@
 # `f16-cloe train --algo ppo` reads the same entries. Every source uses the same values (the
 # study compares sources at an equal budget); override one with --hyperparams.
 # 8 envs x 256 steps per update with 128-sample minibatches (160 gradient steps per 2048 env
-# steps, a quarter of SB3's default 64-sample minibatches over 2048-step rollouts): about twice
+# steps, half the 320 of SB3's default: 64-sample minibatches over 2048-step rollouts): about twice
 # the env-steps/s on one core; in pilot runs on `oracle` the return of 20 s episodes flattened
-# by 50-100k steps, on `raw` by 100-150k. 150k steps per run (BENCHMARKS.md, "RL agents").
+# by 50-100k steps, on `raw` by 100-150k. 150k steps per run (BENCHMARKS.md §8).
 F16Lateral-raw-v0: &ppo
   n_envs: 8
   n_timesteps: !!float 1.5e5

@@ -1,7 +1,8 @@
 # rl-zoo3 hyper-parameters of SAC on F16Lateral's observation sources (see ppo.yml).
 #   python -m rl_zoo3.train --algo sac --env F16Lateral-cloe-v0 --gym-packages agents.sources \
 #       -conf agents/hyperparams/sac.yml
-# rl-zoo3's usual continuous-control values; SAC runs at about 55 env steps/s on one core here.
+# rl-zoo3's usual continuous-control values; 100k steps took 43-74 min a run, two runs side by side
+# on 2 cores, evaluation included (BENCHMARKS.md §8c).
 F16Lateral-raw-v0: &sac
   n_envs: 1
   n_timesteps: !!float 1e5
