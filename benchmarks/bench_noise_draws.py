@@ -56,6 +56,18 @@ def philox4x32(c0, c1, c2, c3, k0, k1):
     Each round multiplies two words by fixed constants and mixes the high halves of the products
     into the other two words with the key, which a Weyl sequence bumps between rounds. Words are
     held in uint64 so that a 32 x 32-bit product is exact.
+
+    Parameters
+    ----------
+    c0, c1, c2, c3 : uint64
+        The counter's words (each under 2**32).
+    k0, k1 : uint64
+        The key's words (each under 2**32).
+
+    Returns
+    -------
+    tuple of 4 uint64
+        The output block's words.
     """
     for _ in range(_ROUNDS):
         p0 = _MULTIPLIERS[0] * c0
@@ -238,6 +250,8 @@ def main(argv: Sequence[str] | None = None) -> int:
     parser.add_argument("--calls", type=int, default=None, help="timed calls per scheme and round (default 20-2000 by N)")
     parser.add_argument("--out", default="results/bench_noise_draws", help="path stem of the .json result")
     args = parser.parse_args(argv)
+    if min(args.sizes) < 1 or args.repeats < 1 or (args.calls is not None and args.calls < 1):
+        parser.error(f"--sizes, --repeats and --calls must be at least 1, got {args.sizes}, {args.repeats}, {args.calls}")
     rows = [measure(n, args.repeats, args.seed, args.calls) for n in args.sizes]
     machine = {"platform": platform.platform(), "cpu_count": os.cpu_count(), "numba_threads": numba.get_num_threads(),
                "numpy": np.__version__, "numba": numba.__version__}  # fmt: skip

@@ -76,7 +76,7 @@ def measure(env_id: str, num_envs: int, steps: int, seed: int, **kwargs: Any) ->
     envs.reset(seed=seed)
     for k in range(10):
         envs.step(actions[k % _POOL])
-    chooser = getattr(envs.unwrapped, "_kernel", None)
+    chooser = envs.unwrapped.kernel_chooser if env_id.startswith("F16Lateral") else None
     parallel_before = chooser.picks[True] if chooser is not None else 0
     start = time.perf_counter()
     for k in range(steps):

@@ -1,10 +1,10 @@
 """Issue #12 with more held-out flights: does the designed tau beat the tuned and default signals?
 
 The study (:mod:`benchmarks.study`) compares its signals on 20 held-out seeds, where at R = 0.1 I
-the designed tau wins 12-15 of 20 paired seeds (a sign test cannot tell that from chance) and at
-R = 0.5 I 9-12. This benchmark flies the study's own signals (read from its ``designs.json``, no
-search) on more seeds that neither the searches nor the study used, so that the paired comparison
-has the power to tell a small gain from none.
+the designed tau wins 13-15 of 20 paired seeds (one-sided sign test p = 0.13 to 0.02, before any
+correction for the four comparisons) and at R = 0.5 I 10-12. This benchmark flies the study's own
+signals (read from its ``designs.json``, no search) on more seeds that neither the searches nor
+the study used, so that the paired comparison has the power to tell a small gain from none.
 
 Usage::
 
@@ -15,8 +15,10 @@ Usage::
 CLOE's ``x_hat``, case E, 100 s, the signal at the default multi-sine's RMS budget. Rows go to
 ``rows.csv`` as they arrive (the study's columns), and a rerun flies only the missing ones;
 ``report.md`` gives, per noise level, each signal's median criterion D.1 with a bootstrap interval,
-and for the designed signal against each other one: the seeds it wins, a one-sided sign test and
-the median paired difference with its bootstrap interval.
+and for the designed signal against each other one: the seeds it wins, a one-sided sign test (raw,
+and Holm-adjusted over the four comparisons) and the median paired difference with its bootstrap
+interval. A lost flight scores the worst D.1 (+inf), as the search scores a candidate
+(:func:`benchmarks.study_report.design_cost`).
 """
 
 from __future__ import annotations
@@ -30,13 +32,17 @@ import numpy as np
 from scipy import stats
 
 from benchmarks.csv_rows import write_csv, write_text
-from benchmarks.study import DEFAULT_AMPLITUDE_DEG, DESIGNED, FIELDS, NOISE_LEVELS, SEARCH_SEEDS, _key, _runs, _task, read_rows
+from benchmarks.study import (
+    DEFAULT_AMPLITUDE_DEG, DESIGN_LOOP, DESIGN_SLICE_SEEDS, DESIGNED, FIELDS, NOISE_LEVELS, SEARCH_SEEDS, _key, _runs, _task, read_rows,
+)  # fmt: skip
+from benchmarks.study_report import design_cost
 from benchmarks.task_pool import BACKENDS, check_pool_arguments, run_tasks
 
-__all__ = ["SIGNALS", "plan", "compare", "format_report", "run", "main"]
+__all__ = ["SIGNALS", "DEFAULT_DESIGNS", "plan", "holm", "compare", "format_report", "run", "main"]
 
 SIGNALS = ("designed", "tuned_prbs", "tuned_multisine", "multisine", "off")  # the study's design slice
 _BOOTSTRAP = 2000
+DEFAULT_DESIGNS = Path(__file__).resolve().parents[1] / "docs" / "study" / "designs.json"  # the study's, in the repository
 
 
 def plan(noise_levels: Sequence[float], seeds: Sequence[int]) -> list:
@@ -53,21 +59,50 @@ def plan(noise_levels: Sequence[float], seeds: Sequence[int]) -> list:
     -------
     list of benchmarks.study.StudyRun
     """
-    clash = sorted(set(seeds) & set(SEARCH_SEEDS))
+    if not len(seeds) or not len(noise_levels):
+        raise ValueError(f"`seeds` and `noise_levels` must not be empty, got {list(seeds)} and {list(noise_levels)}")
+    clash = sorted(set(seeds) & (set(SEARCH_SEEDS) | set(DESIGN_SLICE_SEEDS)))
     if clash:
-        raise ValueError(f"`seeds` must not include the searches' noise draws {SEARCH_SEEDS[0]}-{SEARCH_SEEDS[-1]}, got {clash}")
+        raise ValueError(f"`seeds` must be held out: not the searches' noise draws {SEARCH_SEEDS[0]}-{SEARCH_SEEDS[-1]} "
+                         f"nor the study's seeds {DESIGN_SLICE_SEEDS[0]}-{DESIGN_SLICE_SEEDS[-1]}, got {clash}")  # fmt: skip
     return _runs(("lqr",), ("x_hat",), ("cloe",), ("E",), SIGNALS, (DEFAULT_AMPLITUDE_DEG,), noise_levels, seeds)
 
 
 def _median_interval(values: np.ndarray, rng: np.random.Generator) -> tuple[float, float]:
-    """95 % percentile-bootstrap interval of the median."""
+    """95 % percentile-bootstrap interval of the median (its ends taken from the draws: +-inf where lost flights reach them)."""
     draws = rng.choice(values, size=(_BOOTSTRAP, values.size), replace=True)
-    low, high = np.percentile(np.median(draws, axis=1), [2.5, 97.5])
+    low, high = np.percentile(np.median(draws, axis=1), [2.5, 97.5], method="nearest")
     return float(low), float(high)
 
 
-def compare(rows: list[dict[str, Any]], noise: float, seed: int = 0) -> dict[str, Any]:
+def holm(p_values: Sequence[float]) -> list[float]:
+    """Holm's step-down adjustment of p-values for several comparisons (family-wise error).
+
+    Parameters
+    ----------
+    p_values : sequence of float
+        The raw p-values.
+
+    Returns
+    -------
+    list of float
+        The adjusted p-values, in the input's order.
+    """
+    p = np.asarray(p_values, dtype=float)
+    order = np.argsort(p)
+    adjusted = np.empty_like(p)
+    running = 0.0
+    for rank, i in enumerate(order):
+        running = max(running, min(1.0, (p.size - rank) * p[i]))
+        adjusted[i] = running
+    return adjusted.tolist()
+
+
+def compare(rows: list[dict[str, Any]], noise: float, seeds: Sequence[int] | None = None, seed: int = 0) -> dict[str, Any]:
     """The designed signal against each other one at one noise level, paired by seed.
+
+    Each flight is scored by :func:`benchmarks.study_report.design_cost` (a lost flight the worst);
+    two lost flights of a pair are a tie, left out of the sign test.
 
     Parameters
     ----------
@@ -75,6 +110,8 @@ def compare(rows: list[dict[str, Any]], noise: float, seed: int = 0) -> dict[str
         Rows of ``rows.csv``.
     noise : float
         The noise level to compare at.
+    seeds : sequence of int, optional
+        The seeds to compare on (default: every seed in ``rows``); each must have flown every signal.
     seed : int
         Seed of the bootstrap.
 
@@ -82,31 +119,35 @@ def compare(rows: list[dict[str, Any]], noise: float, seed: int = 0) -> dict[str
     -------
     dict
         ``n_seeds`` (seeds every signal flew), ``signals`` (name -> median D.1, its interval, lost
-        flights) and ``against`` (name -> wins of the designed signal, the sign test's p-value,
-        the median of ``other - designed`` and its interval).
+        flights among those seeds) and ``against`` (name -> wins of the designed signal, ties, the
+        sign test's p-value raw and Holm-adjusted over the comparisons, the median of
+        ``other - designed`` and its interval).
     """
     rng = np.random.default_rng(seed)
-    cost: dict[str, dict[int, float]] = {s: {} for s in SIGNALS}
-    lost = {s: 0 for s in SIGNALS}
+    wanted = None if seeds is None else set(seeds)
+    flights: dict[str, dict[int, dict[str, Any]]] = {s: {} for s in SIGNALS}
     for r in rows:
-        if r["noise"] == noise and r["excitation"] in cost:
-            cost[r["excitation"]][r["seed"]] = r["info_cost"]
-            lost[r["excitation"]] += bool(r["lost"])
-    common = sorted(set.intersection(*(set(c) for c in cost.values())))
-    table = {s: np.array([cost[s][k] for k in common]) for s in SIGNALS}
+        if r["noise"] == noise and r["excitation"] in flights and (wanted is None or r["seed"] in wanted):
+            flights[r["excitation"]][r["seed"]] = r
+    common = sorted(set.intersection(*(set(f) for f in flights.values())))
+    table = {s: np.array([design_cost(flights[s][k]) for k in common]) for s in SIGNALS}
     out: dict[str, Any] = {"noise": noise, "n_seeds": len(common), "signals": {}, "against": {}}
     if not common:
         return out
     for s, values in table.items():
-        out["signals"][s] = {"median": float(np.median(values)), "interval": _median_interval(values, rng), "lost": lost[s]}
+        lost = sum(bool(flights[s][k]["lost"]) for k in common)
+        out["signals"][s] = {"median": float(np.median(values)), "interval": _median_interval(values, rng), "lost": lost}
     designed = table["designed"]
     for s in SIGNALS[1:]:
-        diff = table[s] - designed  # > 0 where the designed signal informs more (lower D.1)
+        both_worst = np.isinf(table[s]) & np.isinf(designed)
+        diff = np.where(both_worst, 0.0, table[s] - np.where(both_worst, 0.0, designed))  # > 0: the designed signal informs more
         wins, ties = int(np.sum(diff > 0)), int(np.sum(diff == 0))
         trials = len(diff) - ties
         p = float(stats.binomtest(wins, trials, 0.5, alternative="greater").pvalue) if trials else 1.0
         out["against"][s] = {"wins": wins, "ties": ties, "p_sign": p, "median_diff": float(np.median(diff)),
                              "interval": _median_interval(diff, rng)}  # fmt: skip
+    for s, p_holm in zip(out["against"], holm([a["p_sign"] for a in out["against"].values()])):
+        out["against"][s]["p_holm"] = p_holm
     return out
 
 
@@ -126,18 +167,21 @@ def format_report(comparisons: list[dict[str, Any]], command: str) -> str:
         Markdown.
     """
     lines = ["# The designed tau on more held-out seeds (issue #12)", "", f"Command: `{command}`", "",
-             "D.1: the study's information criterion (lower = more information). Medians over the seeds every signal flew, "
-             "[95 % bootstrap interval]; paired: the designed signal against each other one on the same seed (same noise draw).", ""]  # fmt: skip
+             "D.1: the study's information criterion (lower = more information; a lost flight the worst, inf). Medians over the "
+             "seeds every signal flew, [95 % bootstrap interval]; paired: the designed signal against each other one on the same "
+             "seed (same noise draw).", ""]  # fmt: skip
     lines += ["| R | seeds | " + " | ".join(SIGNALS) + " |", "|---|---:|" + "---:|" * len(SIGNALS)]
     for c in comparisons:
         if c["n_seeds"]:
             cells = [f"{v['median']:.2f} [{v['interval'][0]:.2f}, {v['interval'][1]:.2f}]" + (f", {v['lost']} lost" if v["lost"] else "")
                      for v in c["signals"].values()]  # fmt: skip
             lines.append(f"| {c['noise']:g} | {c['n_seeds']} | " + " | ".join(cells) + " |")
-    lines += ["", "| R | designed against | seeds it has the lower D.1 | one-sided sign test p | median (other - designed) [95 %] |", "|---|---|---:|---:|---:|"]
+    lines += ["", "| R | designed against | seeds it has the lower D.1 (ties) | one-sided sign test p | p, Holm over the 4 | median (other - designed) [95 %] |",
+              "|---|---|---:|---:|---:|---:|"]  # fmt: skip
     for c in comparisons:
         for s, a in c["against"].items():
-            lines.append(f"| {c['noise']:g} | {s} | {a['wins']}/{c['n_seeds']} | {a['p_sign']:.2g} | {a['median_diff']:+.2f} [{a['interval'][0]:+.2f}, {a['interval'][1]:+.2f}] |")
+            lines.append(f"| {c['noise']:g} | {s} | {a['wins']}/{c['n_seeds']} ({a['ties']}) | {a['p_sign']:.2g} | {a['p_holm']:.2g} | "
+                         f"{a['median_diff']:+.2f} [{a['interval'][0]:+.2f}, {a['interval'][1]:+.2f}] |")  # fmt: skip
     return "\n".join(lines) + "\n"
 
 
@@ -146,7 +190,7 @@ def run(
     *,
     noise_levels: Sequence[float] = NOISE_LEVELS,
     seeds: Sequence[int] = tuple(range(20, 120)),
-    designs_path: str | Path = "docs/study/designs.json",
+    designs_path: str | Path = DEFAULT_DESIGNS,
     seconds: float = 100.0,
     workers: int = 1,
     backend: str = "local",
@@ -165,7 +209,9 @@ def run(
     seeds : sequence of int
         Held-out seeds.
     designs_path : str or Path
-        The study's ``designs.json``.
+        The study's ``designs.json`` (default: the repository's ``docs/study/designs.json``); its
+        signals are copied into ``out_dir`` at the first run, and a rerun with other signals is
+        refused (its rows would mix them).
     seconds : float
         Flight length.
     workers : int
@@ -198,15 +244,25 @@ def run(
     if not path.exists():
         raise ValueError(f"`designs_path` must be the study's designs.json, got {str(path)!r} (not found)")
     designs = json.loads(path.read_text())
-    missing = [f"{r:g}" for r in noise_levels if any(name not in designs.get(f"{r:g}", {}) for name in DESIGNED)]
+    def searched(record: dict) -> bool:  # a full search of the study's kind, not a --quick one
+        return record.get("quick") is False and record.get("loop") == DESIGN_LOOP
+
+    missing = [f"{r:g}" for r in noise_levels if not all(searched(designs.get(f"{r:g}", {}).get(name, {})) for name in DESIGNED)]
     if missing:
-        raise ValueError(f"`designs_path` has no designed signals at R = {', '.join(missing)}: run `f16-cloe study` there first")
+        raise ValueError(f"`designs_path` has no full searches of the designed signals at R = {', '.join(missing)}: run `f16-cloe study` first")
     runs = plan(noise_levels, seeds)
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
+    used = {f"{r:g}": {name: designs[f"{r:g}"][name] for name in DESIGNED} for r in noise_levels}
+    record = out / "designs.json"
+    flown = json.loads(record.read_text()) if record.exists() else {}
+    changed = [key for key in used if key in flown and flown[key] != used[key]]
+    if changed:
+        raise ValueError(f"`designs_path` holds other signals at R = {', '.join(changed)} than the rows in {str(out)!r} flew: use another `out_dir`")
+    write_text(record, json.dumps({**flown, **used}, indent=1))
     csv_path = out / "rows.csv"
-    rows = [r for r in read_rows(csv_path) if r["seconds"] == seconds]
-    done = {_key(r) for r in rows}
+    rows = read_rows(csv_path)  # every row stays on disk; only this run's kind is counted as done
+    done = {_key(r) for r in rows if r["seconds"] == seconds}
     todo = [r for r in runs if r.key() not in done]
     log(f"{len(runs) - len(todo)} of {len(runs)} flights already in {csv_path}; flying {len(todo)} ({backend}, {workers} worker(s))")
     tasks = [(r, designs, seconds, None) for r in todo]
@@ -215,7 +271,8 @@ def run(
         write_csv(csv_path, rows, FIELDS)  # complete rows only, at every moment
         r = task[0]
         log(f"[{i}/{len(todo)}] {r.excitation} R={r.noise:g} seed {r.seed}: D.1 {row['info_cost']:.2f} lost={row['lost']}")
-    comparisons = [compare(rows, float(r)) for r in noise_levels]
+    this_run = [r for r in rows if r["seconds"] == seconds]
+    comparisons = [compare(this_run, float(r), seeds=seeds) for r in noise_levels]
     write_text(out / "report.md", format_report(comparisons, command))
     return comparisons
 
@@ -235,11 +292,12 @@ def main(argv: Sequence[str] | None = None) -> int:
     """
     import sys
 
+    command = " ".join(["python -m benchmarks.design_heldout", *argv]) if argv is not None else " ".join(sys.argv)
     p = argparse.ArgumentParser(prog="python -m benchmarks.design_heldout", description=__doc__.splitlines()[0])
     p.add_argument("--noise", type=float, nargs="+", default=list(NOISE_LEVELS), help="R = c I (default 0.01 0.1 0.5)")
     p.add_argument("--seeds", type=int, nargs=2, default=[20, 120], metavar=("START", "STOP"), help="held-out seeds START..STOP-1")
     p.add_argument("--seconds", type=float, default=100.0)
-    p.add_argument("--designs", default="docs/study/designs.json", help="the study's designs.json")
+    p.add_argument("--designs", default=str(DEFAULT_DESIGNS), help="the study's designs.json (default: the repository's)")
     p.add_argument("--workers", type=int, default=1)
     p.add_argument("--backend", choices=BACKENDS, default="local")
     p.add_argument("--address", default=None)
@@ -249,10 +307,10 @@ def main(argv: Sequence[str] | None = None) -> int:
         p.error(f"--seeds: STOP must be above START, got {args.seeds}")
     try:
         comparisons = run(args.out, noise_levels=args.noise, seeds=range(*args.seeds), designs_path=args.designs, seconds=args.seconds,
-                          workers=args.workers, backend=args.backend, address=args.address, command=" ".join(sys.argv))  # fmt: skip
+                          workers=args.workers, backend=args.backend, address=args.address, command=command)  # fmt: skip
     except ValueError as err:
         p.error(str(err))
-    print(format_report(comparisons, " ".join(sys.argv)))
+    print(format_report(comparisons, command))
     return 0
 
 

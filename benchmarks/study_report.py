@@ -20,7 +20,7 @@ import numpy as np
 from benchmarks.csv_rows import write_text
 from benchmarks.machine import machine_line
 
-__all__ = ["select", "median_of", "write_report", "format_report"]
+__all__ = ["select", "median_of", "design_cost", "write_report", "format_report"]
 
 _METRICS = (
     ("attenuation", "attenuation", ".3f"),
@@ -64,6 +64,23 @@ def median_of(rows: Sequence[dict[str, Any]], key: str) -> float:
     return float(np.nanmedian(values)) if np.any(np.isfinite(values)) else float("nan")
 
 
+def design_cost(row: dict[str, Any]) -> float:
+    """The criterion D.1 as the design comparison scores a flight: its ``info_cost``, and +inf (the
+    worst) where the flight was lost or has no estimate, as :func:`estimators.input_design.design`
+    scores a candidate (the CRB of a lost flight's data up to the loss is not information gained).
+
+    Parameters
+    ----------
+    row : dict
+        A study row (``info_cost``, ``lost``).
+
+    Returns
+    -------
+    float
+    """
+    cost = float(row["info_cost"])
+    return float("inf") if bool(row["lost"]) or not np.isfinite(cost) else cost
+
 def _f(value: float, spec: str) -> str:
     return "–" if not np.isfinite(value) else format(value, spec)
 
@@ -80,11 +97,11 @@ def _table(rows: list[dict[str, Any]], groups: Sequence[str], metrics: Sequence[
     return lines
 
 
-def _paired(rows: list[dict[str, Any]], a: dict[str, Any], b: dict[str, Any], key: str, pair_on: Sequence[str]) -> tuple[int, int]:
-    """How many pairs (same ``pair_on`` values) have ``a``'s ``key`` below ``b``'s, of how many."""
-    left = {tuple(r[p] for p in pair_on): r[key] for r in select(rows, **a)}
-    right = {tuple(r[p] for p in pair_on): r[key] for r in select(rows, **b)}
-    common = [k for k in left if k in right and np.isfinite(left[k]) and np.isfinite(right[k])]
+def _paired(rows: list[dict[str, Any]], a: dict[str, Any], b: dict[str, Any], pair_on: Sequence[str]) -> tuple[int, int]:
+    """How many pairs (same ``pair_on`` values) have ``a``'s :func:`design_cost` below ``b``'s, of how many."""
+    left = {tuple(r[p] for p in pair_on): design_cost(r) for r in select(rows, **a)}
+    right = {tuple(r[p] for p in pair_on): design_cost(r) for r in select(rows, **b)}
+    common = [k for k in left if k in right]
     return sum(left[k] < right[k] for k in common), len(common)
 
 
@@ -165,14 +182,16 @@ def _design(rows: list[dict[str, Any]], designs: dict[str, dict]) -> list[str]:
         budget = next(iter(next(iter(designs.values())).values()))["budget_rms_deg"]
         out += ["", f"Budget: {budget:.3f} deg pooled RMS (the default 3 deg multi-sine's).", ""]
     out += ["Flown on the env on seeds the design never saw, the seed's LQR on CLOE's `x_hat`:", ""]
-    metrics = (*_METRICS, ("crb_median_det_pct", "CRB median (det.) %", ".1f"), ("tau_rms_deg", "tau RMS (deg)", ".2f"))
-    out += _table(sorted(sel, key=lambda r: (r["noise"], names.index(r["excitation"]))), ("noise", "excitation"), metrics)
-    out += ["", "Paired by seed (same noise draw): runs where the designed tau has the lower D.1:", "",
+    metrics = (*_METRICS, ("design_cost", "D.1 %, a lost flight the worst", ".2f"), ("crb_median_det_pct", "CRB median (det.) %", ".1f"),
+               ("tau_rms_deg", "tau RMS (deg)", ".2f"))  # fmt: skip
+    scored = [{**r, "design_cost": design_cost(r)} for r in sel]
+    out += _table(sorted(scored, key=lambda r: (r["noise"], names.index(r["excitation"]))), ("noise", "excitation"), metrics)
+    out += ["", "Paired by seed (same noise draw): runs where the designed tau has the lower D.1 (a lost flight the worst):", "",
             "| noise | vs tuned_prbs | vs tuned_multisine | vs multisine (default) | vs off |", "|---|---|---|---|---|"]
     for noise in sorted({r["noise"] for r in sel}):
         cells = []
         for other in names[1:]:
-            wins, n = _paired(sel, {"excitation": "designed", "noise": noise}, {"excitation": other, "noise": noise}, "info_cost", ("seed",))
+            wins, n = _paired(sel, {"excitation": "designed", "noise": noise}, {"excitation": other, "noise": noise}, ("seed",))
             cells.append(f"{wins}/{n}")
         out.append(f"| {noise:g} | " + " | ".join(cells) + " |")
     return out

@@ -329,6 +329,14 @@ class KernelChooser:
     burst : int
         Calls per try.
 
+    Attributes
+    ----------
+    seconds : dict
+        ``{False: serial, True: parallel}`` time per call, as measured so far.
+    picks : dict
+        ``{False: ..., True: ...}``: how many calls each kernel was chosen for (every call of
+        :meth:`choose`, a batch under :data:`PARALLEL_MIN_ROWS` counting as serial).
+
     Examples
     --------
     >>> chooser = KernelChooser(probe_every=100, burst=2)
@@ -365,6 +373,7 @@ class KernelChooser:
             True for the parallel kernel.
         """
         if n_rows < PARALLEL_MIN_ROWS:
+            self.picks[False] += 1
             return False
         phase = self.calls % self.probe_every
         self.calls += 1

@@ -125,6 +125,12 @@ class F16LateralVectorEnv(VectorEnv):
         self._kernel = KernelChooser()  # serial or parallel step, whichever is faster here
 
     @property
+    def kernel_chooser(self) -> KernelChooser:
+        """The :class:`~f16_env.simulation.KernelChooser` of this env's step (its ``picks`` count
+        the steps each kernel ran: whether the parallel one pays on this machine)."""
+        return self._kernel
+
+    @property
     def dt(self) -> float:
         """Control step, s."""
         return self.config.dt

@@ -43,3 +43,10 @@ def test_the_benchmark_runs_and_the_compiled_generator_loop_draws_numpys_numbers
     assert bench.main(["--sizes", "16", "--repeats", "1", "--calls", "5", "--out", str(tmp_path / "noise")]) == 0
     assert "draws NumPy's numbers: True" in capsys.readouterr().out
     assert (tmp_path / "noise.json").exists()
+
+
+@pytest.mark.parametrize("argv", [["--sizes", "0"], ["--repeats", "0"], ["--calls", "0"]])
+def test_bad_arguments_are_named(argv, capsys):
+    with pytest.raises(SystemExit):
+        bench.main(argv)
+    assert "--sizes, --repeats and --calls" in capsys.readouterr().err

@@ -296,7 +296,7 @@ def test_kernel_chooser_takes_the_faster_kernel_and_probes_the_other():
         picks.append(parallel)
         chooser.record(parallel, 1e-4 if parallel else 2e-4)  # the cores are free again
     assert picks[-7:] == [True] * 7  # the next burst found parallel faster and kept it
-    assert chooser.picks == {False: 60 - parallel_calls - sum(picks), True: parallel_calls + sum(picks)}  # every call counted
+    assert chooser.picks == {False: 61 - parallel_calls - sum(picks), True: parallel_calls + sum(picks)}  # every call, the small one too
 
 
 def test_vector_env_uses_the_serial_kernel_when_it_is_faster():
