@@ -231,21 +231,22 @@ def format_table(rows: list[dict[str, Any]]) -> str:
 
 
 def main(argv: Sequence[str] | None = None) -> int:
-    """Run the benchmark, print the table and write ``--out`` ``.json``.
+    """``f16-cloe bench noise-draws``: time every scheme at each ``--sizes``, print the table of
+    medians, and write every repeat with the machine to ``--out`` ``.json``.
 
     Parameters
     ----------
     argv : sequence of str, optional
-        Command-line arguments (see the module docstring).
+        ``--sizes``, ``--repeats``, ``--seed``, ``--calls``, ``--out`` (the module docstring).
 
     Returns
     -------
     int
-        0.
+        0 (bad arguments exit through argparse, naming them).
     """
     parser = argparse.ArgumentParser(prog="python -m benchmarks.bench_noise_draws", description=__doc__.splitlines()[0])
-    parser.add_argument("--sizes", type=int, nargs="+", default=[1024, 8192])
     parser.add_argument("--repeats", type=int, default=5)
+    parser.add_argument("--sizes", type=int, nargs="+", default=[1024, 8192])
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--calls", type=int, default=None, help="timed calls per scheme and round (default 20-2000 by N)")
     parser.add_argument("--out", default="results/bench_noise_draws", help="path stem of the .json result")
