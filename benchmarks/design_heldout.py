@@ -25,6 +25,8 @@ from __future__ import annotations
 
 import argparse
 import functools
+import json
+import sys
 from pathlib import Path
 from typing import Any, Callable, Sequence
 
@@ -33,7 +35,8 @@ from scipy import stats
 
 from benchmarks.csv_rows import write_csv, write_text
 from benchmarks.study import (
-    DEFAULT_AMPLITUDE_DEG, DESIGN_LOOP, DESIGN_SLICE_SEEDS, DESIGNED, FIELDS, NOISE_LEVELS, SEARCH_SEEDS, _key, _runs, _task, read_rows,
+    DEFAULT_AMPLITUDE_DEG, DESIGN_SLICE_SEEDS, DESIGNED, FIELDS, NOISE_LEVELS, SEARCH_SEEDS, _key, _noise_key, _runs, _task, read_rows,
+    searched_as_here,
 )  # fmt: skip
 from benchmarks.study_report import design_cost
 from benchmarks.task_pool import BACKENDS, check_pool_arguments, run_tasks
@@ -139,8 +142,9 @@ def compare(rows: list[dict[str, Any]], noise: float, seeds: Sequence[int] | Non
         out["signals"][s] = {"median": float(np.median(values)), "interval": _median_interval(values, rng), "lost": lost}
     designed = table["designed"]
     for s in SIGNALS[1:]:
-        both_worst = np.isinf(table[s]) & np.isinf(designed)
-        diff = np.where(both_worst, 0.0, table[s] - np.where(both_worst, 0.0, designed))  # > 0: the designed signal informs more
+        with np.errstate(invalid="ignore"):  # inf - inf where both were lost: a tie, set below
+            diff = table[s] - designed  # > 0: the designed signal informs more
+        diff[np.isinf(table[s]) & np.isinf(designed)] = 0.0
         wins, ties = int(np.sum(diff > 0)), int(np.sum(diff == 0))
         trials = len(diff) - ties
         p = float(stats.binomtest(wins, trials, 0.5, alternative="greater").pvalue) if trials else 1.0
@@ -235,8 +239,6 @@ def run(
     ValueError
         On an invalid argument (the message names it).
     """
-    import json
-
     check_pool_arguments(workers, backend)
     if seconds <= 0:
         raise ValueError(f"`seconds` must be positive, got {seconds!r}")
@@ -244,16 +246,13 @@ def run(
     if not path.exists():
         raise ValueError(f"`designs_path` must be the study's designs.json, got {str(path)!r} (not found)")
     designs = json.loads(path.read_text())
-    def searched(record: dict) -> bool:  # a full search of the study's kind, not a --quick one
-        return record.get("quick") is False and record.get("loop") == DESIGN_LOOP
-
-    missing = [f"{r:g}" for r in noise_levels if not all(searched(designs.get(f"{r:g}", {}).get(name, {})) for name in DESIGNED)]
+    missing = [_noise_key(r) for r in noise_levels if not all(searched_as_here(designs.get(_noise_key(r), {}).get(name, {})) for name in DESIGNED)]
     if missing:
         raise ValueError(f"`designs_path` has no full searches of the designed signals at R = {', '.join(missing)}: run `f16-cloe study` first")
     runs = plan(noise_levels, seeds)
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
-    used = {f"{r:g}": {name: designs[f"{r:g}"][name] for name in DESIGNED} for r in noise_levels}
+    used = {_noise_key(r): {name: designs[_noise_key(r)][name] for name in DESIGNED} for r in noise_levels}
     record = out / "designs.json"
     flown = json.loads(record.read_text()) if record.exists() else {}
     changed = [key for key in used if key in flown and flown[key] != used[key]]
@@ -290,8 +289,6 @@ def main(argv: Sequence[str] | None = None) -> int:
     int
         0.
     """
-    import sys
-
     command = " ".join(["python -m benchmarks.design_heldout", *argv]) if argv is not None else " ".join(sys.argv)
     p = argparse.ArgumentParser(prog="python -m benchmarks.design_heldout", description=__doc__.splitlines()[0])
     p.add_argument("--noise", type=float, nargs="+", default=list(NOISE_LEVELS), help="R = c I (default 0.01 0.1 0.5)")

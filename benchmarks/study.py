@@ -72,6 +72,7 @@ __all__ = [
     "make_excitation",
     "budget_rms_deg",
     "plan",
+    "searched_as_here",
     "make_designs",
     "fly_study_run",
     "read_rows",
@@ -286,6 +287,24 @@ def _noise_key(noise: float) -> str:
     return f"{float(noise):g}"
 
 
+def searched_as_here(record: dict, *, quick: bool = False) -> bool:
+    """Whether a record of ``designs.json`` was searched the way this code searches (the same
+    loop, and a full search unless ``quick``): a record that is not must be searched again.
+
+    Parameters
+    ----------
+    record : dict
+        One signal's record (``{}`` where there is none).
+    quick : bool
+        Whether the smoke plan's few-candidate search is what is wanted.
+
+    Returns
+    -------
+    bool
+    """
+    return record.get("quick") == quick and record.get("loop") == DESIGN_LOOP
+
+
 def _search(args: tuple[str, float, bool]) -> dict[str, Any]:
     """One search of :func:`make_designs` (a task: the nine searches run in parallel)."""
     name, noise, quick = args
@@ -347,10 +366,8 @@ def make_designs(
     """
     path = Path(out_dir) / "designs.json"
     designs: dict[str, dict[str, dict]] = json.loads(path.read_text()) if path.exists() else {}
-    def current(record: dict) -> bool:  # searched the way this code searches
-        return record.get("quick") == quick and record.get("loop") == DESIGN_LOOP
-
-    todo = [(name, float(r), quick) for r in noise_levels for name in DESIGNED if not current(designs.get(_noise_key(r), {}).get(name, {}))]
+    todo = [(name, float(r), quick) for r in noise_levels for name in DESIGNED
+            if not searched_as_here(designs.get(_noise_key(r), {}).get(name, {}), quick=quick)]  # fmt: skip
     path.parent.mkdir(parents=True, exist_ok=True)
     for (name, noise, _), record in run_tasks(_search, todo, workers=min(workers, max(len(todo), 1)), backend=backend, address=address):
         designs.setdefault(_noise_key(noise), {})[name] = record
