@@ -33,13 +33,12 @@ from typing import Any, Callable, Sequence
 import numpy as np
 from scipy import stats
 
-from benchmarks.csv_rows import write_csv, write_text
+from benchmarks.csv_rows import write_text
 from benchmarks.study import (
-    DEFAULT_AMPLITUDE_DEG, DESIGN_SLICE_SEEDS, DESIGNED, FIELDS, NOISE_LEVELS, SEARCH_SEEDS, _key, _noise_key, _runs, _task, read_rows,
-    searched_as_here,
+    DEFAULT_AMPLITUDE_DEG, DESIGN_SLICE_SEEDS, DESIGNED, NOISE_LEVELS, SEARCH_SEEDS, fly_missing, grid, noise_key, searched_as_here,
 )  # fmt: skip
 from benchmarks.study_report import design_cost
-from benchmarks.task_pool import BACKENDS, check_pool_arguments, run_tasks
+from benchmarks.task_pool import BACKENDS, check_pool_arguments
 
 __all__ = ["SIGNALS", "DEFAULT_DESIGNS", "plan", "holm", "compare", "format_report", "run", "main"]
 
@@ -68,7 +67,7 @@ def plan(noise_levels: Sequence[float], seeds: Sequence[int]) -> list:
     if clash:
         raise ValueError(f"`seeds` must be held out: not the searches' noise draws {SEARCH_SEEDS[0]}-{SEARCH_SEEDS[-1]} "
                          f"nor the study's seeds {DESIGN_SLICE_SEEDS[0]}-{DESIGN_SLICE_SEEDS[-1]}, got {clash}")  # fmt: skip
-    return _runs(("lqr",), ("x_hat",), ("cloe",), ("E",), SIGNALS, (DEFAULT_AMPLITUDE_DEG,), noise_levels, seeds)
+    return grid(("lqr",), ("x_hat",), ("cloe",), ("E",), SIGNALS, (DEFAULT_AMPLITUDE_DEG,), noise_levels, seeds)
 
 
 def _median_interval(values: np.ndarray, rng: np.random.Generator) -> tuple[float, float]:
@@ -246,13 +245,13 @@ def run(
     if not path.exists():
         raise ValueError(f"`designs_path` must be the study's designs.json, got {str(path)!r} (not found)")
     designs = json.loads(path.read_text())
-    missing = [_noise_key(r) for r in noise_levels if not all(searched_as_here(designs.get(_noise_key(r), {}).get(name, {})) for name in DESIGNED)]
+    missing = [noise_key(r) for r in noise_levels if not all(searched_as_here(designs.get(noise_key(r), {}).get(name, {})) for name in DESIGNED)]
     if missing:
         raise ValueError(f"`designs_path` has no full searches of the designed signals at R = {', '.join(missing)}: run `f16-cloe study` first")
     runs = plan(noise_levels, seeds)
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
-    used = {_noise_key(r): {name: designs[_noise_key(r)][name] for name in DESIGNED} for r in noise_levels}
+    used = {noise_key(r): {name: designs[noise_key(r)][name] for name in DESIGNED} for r in noise_levels}
     record = out / "designs.json"
     flown = json.loads(record.read_text()) if record.exists() else {}
     changed = [key for key in used if key in flown and flown[key] != used[key]]
@@ -260,17 +259,16 @@ def run(
         raise ValueError(f"`designs_path` holds other signals at R = {', '.join(changed)} than the rows in {str(out)!r} flew: use another `out_dir`")
     write_text(record, json.dumps({**flown, **used}, indent=1))
     csv_path = out / "rows.csv"
-    rows = read_rows(csv_path)  # every row stays on disk; only this run's kind is counted as done
-    done = {_key(r) for r in rows if r["seconds"] == seconds}
-    todo = [r for r in runs if r.key() not in done]
-    log(f"{len(runs) - len(todo)} of {len(runs)} flights already in {csv_path}; flying {len(todo)} ({backend}, {workers} worker(s))")
-    tasks = [(r, designs, seconds, None) for r in todo]
-    for i, (task, row) in enumerate(run_tasks(_task, tasks, workers=workers, backend=backend, address=address), 1):
-        rows.append(row)
-        write_csv(csv_path, rows, FIELDS)  # complete rows only, at every moment
-        r = task[0]
-        log(f"[{i}/{len(todo)}] {r.excitation} R={r.noise:g} seed {r.seed}: D.1 {row['info_cost']:.2f} lost={row['lost']}")
-    this_run = [r for r in rows if r["seconds"] == seconds]
+
+    def on_start(n_done: int, n_todo: int) -> None:
+        log(f"{n_done} of {len(runs)} flights already in {csv_path}; flying {n_todo} ({backend}, {workers} worker(s))")
+
+    def on_row(i: int, n_todo: int, r: Any, row: dict[str, Any]) -> None:
+        log(f"[{i}/{n_todo}] {r.excitation} R={r.noise:g} seed {r.seed}: D.1 {row['info_cost']:.2f} lost={row['lost']}")
+
+    # every row stays on disk; only this flight length's count as done and are compared
+    this_run = fly_missing(csv_path, runs, designs=designs, seconds=seconds, workers=workers, backend=backend, address=address,
+                           on_start=on_start, on_row=on_row)  # fmt: skip
     comparisons = [compare(this_run, float(r), seeds=seeds) for r in noise_levels]
     write_text(out / "report.md", format_report(comparisons, command))
     return comparisons

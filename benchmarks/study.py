@@ -72,10 +72,13 @@ __all__ = [
     "make_excitation",
     "budget_rms_deg",
     "plan",
+    "grid",
+    "noise_key",
     "searched_as_here",
     "make_designs",
     "fly_study_run",
     "read_rows",
+    "fly_missing",
     "run_study",
     "main",
 ]
@@ -235,15 +238,35 @@ def make_excitation(name: str, amplitude_deg: float, site: str, designs: dict[st
     if name in DESIGNED:
         if site != "input":
             raise ValueError(f"`site` must be 'input' for the designed signal {name!r}, got {site!r}")
-        found = (designs or {}).get(_noise_key(noise), {}).get(name)
+        found = (designs or {}).get(noise_key(noise), {}).get(name)
         if found is None:
             raise ValueError(f"the designed signal {name!r} for R = {noise:g} is not in `designs` (see make_designs)")
         return at_rms(DesignResult.build(found["parameters"]), budget_rms_deg(amplitude_deg), seconds=SECONDS)
     raise ValueError(f"`name` must be one of {list(EXCITATIONS)}, got {name!r}")
 
 
-def _runs(controllers, acts_on, estimators, cases, excitations, amplitudes, noise, seeds) -> list[StudyRun]:
-    """Every combination of the axes (tau off has amplitude 0; cases A-D have tau on the measurement)."""
+def grid(
+    controllers: Sequence[str],
+    acts_on: Sequence[str],
+    estimators: Sequence[str],
+    cases: Sequence[str],
+    excitations: Sequence[str],
+    amplitudes: Sequence[float],
+    noise: Sequence[float],
+    seeds: Sequence[int],
+) -> list[StudyRun]:
+    """Every combination of the axes, as runs (tau off has amplitude 0; cases A-D have tau on the measurement).
+
+    Parameters
+    ----------
+    controllers, acts_on, estimators, cases, excitations, amplitudes, noise, seeds : sequence
+        The values of each of :class:`StudyRun`'s fields but ``site`` (which follows the case).
+
+    Returns
+    -------
+    list of StudyRun
+        In the order of :func:`itertools.product` over the axes as given.
+    """
     out = []
     for c, a, e, case, x, amp, r, s in itertools.product(controllers, acts_on, estimators, cases, excitations, amplitudes, noise, seeds):
         site = "input" if case == "E" else "measurement"
@@ -269,21 +292,32 @@ def plan(*, quick: bool = False, policy: bool = False) -> list[StudyRun]:
     amplitudes = (DEFAULT_AMPLITUDE_DEG,) if quick else AMPLITUDES_DEG
     both, d = ("z", "x_hat"), DEFAULT_AMPLITUDE_DEG
     lqrs = ("lqr", "lqr_slow") if quick else ("lqr", "lqr_care", "lqr_fast", "lqr_slow")
-    runs = _runs(lqrs, both, ("cloe",), ("E",), ("multisine",), (d,), noise, seeds)
-    runs += _runs(("lqr_loose",), both, ("cloe",), ("E",), ("multisine",), (LOOSE_AMPLITUDE_DEG,), noise, seeds)
-    runs += _runs(("lqr",), both, ("cloe_global",), ("E",), ("multisine",), (d,), noise, seeds)
+    runs = grid(lqrs, both, ("cloe",), ("E",), ("multisine",), (d,), noise, seeds)
+    runs += grid(("lqr_loose",), both, ("cloe",), ("E",), ("multisine",), (LOOSE_AMPLITUDE_DEG,), noise, seeds)
+    runs += grid(("lqr",), both, ("cloe_global",), ("E",), ("multisine",), (d,), noise, seeds)
     if policy:
-        runs += _runs(("sb3",), both, ("cloe",), ("E",), ("multisine",), (d,), noise, seeds)
-    runs += _runs(("lqr",), both, ("cloe",), ("E",), ("off",), (0.0,), noise, seeds)
-    runs += _runs(("lqr",), both, ("cloe",), ("E",), ("multisine", "prbs", "exp_sine"), amplitudes, noise, seeds)
-    runs += _runs(("lqr",), ("x_hat",), ("cloe",), ("A", "B", "C", "D"), ("multisine",), (MEASUREMENT_AMPLITUDE_DEG,), noise, seeds)
-    runs += _runs(("lqr",), ("x_hat",), ("cloe",), ("E",), ("off", "multisine") + DESIGNED, (d,), noise, design_seeds)
+        runs += grid(("sb3",), both, ("cloe",), ("E",), ("multisine",), (d,), noise, seeds)
+    runs += grid(("lqr",), both, ("cloe",), ("E",), ("off",), (0.0,), noise, seeds)
+    runs += grid(("lqr",), both, ("cloe",), ("E",), ("multisine", "prbs", "exp_sine"), amplitudes, noise, seeds)
+    runs += grid(("lqr",), ("x_hat",), ("cloe",), ("A", "B", "C", "D"), ("multisine",), (MEASUREMENT_AMPLITUDE_DEG,), noise, seeds)
+    runs += grid(("lqr",), ("x_hat",), ("cloe",), ("E",), ("off", "multisine") + DESIGNED, (d,), noise, design_seeds)
     unique = list(dict.fromkeys(runs))
     return sorted(unique, key=lambda r: r.seed)  # every cell gets its first seed before any its second
 
 
 # ---- the designed signals ----------------------------------------------------------------------------
-def _noise_key(noise: float) -> str:
+def noise_key(noise: float) -> str:
+    """The key of a noise level in ``designs.json`` (``0.1`` -> ``"0.1"``).
+
+    Parameters
+    ----------
+    noise : float
+        R = ``noise`` I.
+
+    Returns
+    -------
+    str
+    """
     return f"{float(noise):g}"
 
 
@@ -363,14 +397,25 @@ def make_designs(
     dict
         Noise level (``f"{R:g}"``) -> name -> ``{"parameters", "cost", "n_determined",
         "crb_median_pct", "roll_rmse_settled", "baseline_cost", "n_evaluations", "quick", ...}``.
+
+    Raises
+    ------
+    ValueError
+        If ``designs.json`` holds searches of the other kind (quick against full).
     """
     path = Path(out_dir) / "designs.json"
     designs: dict[str, dict[str, dict]] = json.loads(path.read_text()) if path.exists() else {}
+    # A folder holds one kind of search: a quick one must not replace a full one's minutes of work (nor the reverse).
+    other = [f"{name} at R = {key}" for key, named in designs.items() for name, record in named.items() if record.get("quick", False) != quick]
+    if other:
+        kind = "full" if quick else "quick"
+        raise ValueError(f"`out_dir` {str(out_dir)!r} holds {kind} searches in designs.json ({', '.join(other)}) that a "
+                         f"{'quick' if quick else 'full'} study would replace: use another `out_dir`")  # fmt: skip
     todo = [(name, float(r), quick) for r in noise_levels for name in DESIGNED
-            if not searched_as_here(designs.get(_noise_key(r), {}).get(name, {}), quick=quick)]  # fmt: skip
+            if not searched_as_here(designs.get(noise_key(r), {}).get(name, {}), quick=quick)]  # fmt: skip
     path.parent.mkdir(parents=True, exist_ok=True)
     for (name, noise, _), record in run_tasks(_search, todo, workers=min(workers, max(len(todo), 1)), backend=backend, address=address):
-        designs.setdefault(_noise_key(noise), {})[name] = record
+        designs.setdefault(noise_key(noise), {})[name] = record
         write_text(path, json.dumps(designs, indent=1))
         log(f"{name} at R={noise:g}: criterion {record['cost']:.3f} % (tau off {record['baseline_cost']:.3f}), "
             f"{record['n_evaluations']} candidates, {record['wall_s']:.0f} s")  # fmt: skip
@@ -497,6 +542,72 @@ def _key(row: dict[str, Any]) -> tuple:
     return tuple(row[f] for f in _KEY_FIELDS)
 
 
+def fly_missing(
+    csv_path: str | Path,
+    runs: Sequence[StudyRun],
+    *,
+    designs: dict[str, dict] | None = None,
+    seconds: float = SECONDS,
+    policy: str | None = None,
+    workers: int = 1,
+    backend: str = "local",
+    address: str | None = None,
+    on_start: Callable[[int, int], None] | None = None,
+    on_row: Callable[[int, int, StudyRun, dict[str, Any]], None] | None = None,
+) -> list[dict[str, Any]]:
+    """Fly the runs not yet in ``csv_path`` at this flight length, adding each row as it arrives.
+
+    Every row already in the file stays, those of other flight lengths and other plans included:
+    a rerun with another ``seconds`` adds to the file instead of erasing it. The file holds
+    complete rows at every moment, so an interrupted call resumes where it stopped.
+
+    Parameters
+    ----------
+    csv_path : str or Path
+        The rows' CSV (the columns of :data:`FIELDS`; created).
+    runs : sequence of StudyRun
+        The runs wanted.
+    designs : dict, optional
+        :func:`make_designs`'s signals (for designed excitations).
+    seconds : float
+        Flight length, s: a row counts as done only at this length.
+    policy : str, optional
+        The ``f16-cloe train`` folder of the ``sb3`` controller.
+    workers, backend, address
+        Where the runs go (:func:`benchmarks.task_pool.run_tasks`).
+    on_start : callable, optional
+        Called once as ``on_start(n_done, n_todo)`` before the first flight.
+    on_row : callable, optional
+        Called as ``on_row(i, n_todo, run, row)`` after each flight's row is on disk.
+
+    Returns
+    -------
+    list of dict
+        The file's rows of this flight length, flown before and now, in the file's order.
+    """
+    seconds = float(seconds)
+    rows = read_rows(csv_path)
+    done = {_key(r) for r in rows if r["seconds"] == seconds}
+    todo = [r for r in runs if r.key() not in done]
+    if on_start is not None:
+        on_start(len(runs) - len(todo), len(todo))
+    tasks = [(run, designs, seconds, policy) for run in todo]
+    for i, (task, row) in enumerate(run_tasks(_task, tasks, workers=workers, backend=backend, address=address), 1):
+        rows.append(row)
+        write_csv(csv_path, rows, FIELDS)  # complete rows only, at every moment
+        if on_row is not None:
+            on_row(i, len(todo), task[0], row)
+    return [r for r in rows if r["seconds"] == seconds]
+
+
+def _flight_seconds(seconds: float | None, quick: bool) -> float:
+    """The flight length asked for (default 100 s; 12 s with ``quick``), checked."""
+    seconds = float(seconds if seconds is not None else (12.0 if quick else SECONDS))
+    if not seconds > 0:
+        raise ValueError(f"`seconds` must be positive, got {seconds!r}")
+    return seconds
+
+
 def _progress(total: int, initial: int) -> Any:
     try:
         from tqdm.auto import tqdm
@@ -543,7 +654,7 @@ def run_study(
     Returns
     -------
     list of dict
-        Every row of the CSV.
+        The CSV's rows of this flight length (the report's); rows of other lengths stay in the file.
 
     Raises
     ------
@@ -555,30 +666,31 @@ def run_study(
     check_pool_arguments(workers, backend)  # before the searches, which may take minutes
     if policy is not None and not (_run_folder(policy) / "run.json").exists():
         raise ValueError(f"`policy` must be a run folder of `f16-cloe train` (with run.json) or its model.zip, got {policy!r}")
-    seconds = float(seconds if seconds is not None else (12.0 if quick else SECONDS))
+    seconds = _flight_seconds(seconds, quick)
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
     csv_path = out / "study.csv"
     designs = make_designs(out, noise_levels=(0.1,) if quick else NOISE_LEVELS, quick=quick, workers=workers, backend=backend, address=address, log=log)
-    rows = [r for r in read_rows(csv_path) if r["seconds"] == seconds]
-    done = {_key(r) for r in rows}
     runs = plan(quick=quick, policy=policy is not None)
-    todo = [r for r in runs if r.key() not in done]
-    log(f"{len(runs) - len(todo)} of {len(runs)} runs already in {csv_path}; flying {len(todo)} ({backend}, {workers} worker(s))")
     config = {"quick": quick, "seconds": seconds, "workers": workers, "backend": backend, "policy": policy, "n_planned": len(runs),
               "started": _dt.datetime.now(_dt.timezone.utc).strftime("%Y-%m-%d %H:%M UTC"), "command": " ".join(sys.argv)}  # fmt: skip
-    bar = _progress(len(runs), len(runs) - len(todo)) if progress else None
-    tasks = [(run, designs, seconds, policy) for run in todo]
+    bar: Any = None
+
+    def on_start(n_done: int, n_todo: int) -> None:
+        nonlocal bar
+        log(f"{n_done} of {len(runs)} runs already in {csv_path}; flying {n_todo} ({backend}, {workers} worker(s))")
+        bar = _progress(len(runs), n_done) if progress else None
+
+    def on_row(i: int, n_todo: int, r: StudyRun, row: dict[str, Any]) -> None:
+        if bar is not None:
+            bar.update(1)
+        else:
+            log(f"[{i}/{n_todo}] {r.controller} on {r.acts_on} {r.estimator} case {r.case} {r.excitation} {r.amplitude_deg:g} deg "
+                f"R={r.noise:g} seed {r.seed}: attenuation {row['attenuation']:.3f} in3CRB {row['within_3crb']:.2f} lost={row['lost']}")  # fmt: skip
+
     try:
-        for i, (task, row) in enumerate(run_tasks(_task, tasks, workers=workers, backend=backend, address=address), 1):
-            rows.append(row)
-            write_csv(csv_path, rows, FIELDS)  # complete rows only, at every moment
-            if bar is not None:
-                bar.update(1)
-            else:
-                r = task[0]
-                log(f"[{i}/{len(todo)}] {r.controller} on {r.acts_on} {r.estimator} case {r.case} {r.excitation} {r.amplitude_deg:g} deg "
-                    f"R={r.noise:g} seed {r.seed}: attenuation {row['attenuation']:.3f} in3CRB {row['within_3crb']:.2f} lost={row['lost']}")  # fmt: skip
+        rows = fly_missing(csv_path, runs, designs=designs, seconds=seconds, policy=policy, workers=workers, backend=backend,
+                           address=address, on_start=on_start, on_row=on_row)  # fmt: skip
     finally:
         if bar is not None:
             bar.close()
@@ -606,7 +718,8 @@ def main(argv: Sequence[str] | None = None) -> int:
     p.add_argument("--backend", choices=BACKENDS, default="local", help="local processes or a Ray cluster")
     p.add_argument("--address", default=None, help="Ray cluster address (default: start a local Ray instance)")
     p.add_argument("--policy", default=None, help="a `f16-cloe train` folder or its model.zip: fly its agent as one more controller")
-    p.add_argument("--report-only", action="store_true", help="rewrite report.md and the figures from study.csv")
+    p.add_argument("--seconds", type=float, default=None, help="flight length, s (default 100; 12 with --quick); rows of other lengths stay in study.csv")
+    p.add_argument("--report-only", action="store_true", help="rewrite report.md and the figures from study.csv (its rows of this flight length)")
     p.add_argument("--no-progress", action="store_true", help="a line per run instead of a progress bar")
     args = p.parse_args(argv)
     out = Path(args.out or ("results/study_quick" if args.quick else "results/study"))
@@ -616,10 +729,12 @@ def main(argv: Sequence[str] | None = None) -> int:
 
             designs_path = out / "designs.json"
             designs = json.loads(designs_path.read_text()) if designs_path.exists() else {}
-            write_report(read_rows(out / "study.csv"), out, config={"quick": args.quick, "report_only": True}, designs=designs)
+            seconds = _flight_seconds(args.seconds, args.quick)
+            rows = [r for r in read_rows(out / "study.csv") if r["seconds"] == seconds]
+            write_report(rows, out, config={"quick": args.quick, "seconds": seconds, "report_only": True}, designs=designs)
         else:
             run_study(out, quick=args.quick, workers=args.workers, backend=args.backend, address=args.address, policy=args.policy,
-                      progress=not args.no_progress)  # fmt: skip
+                      seconds=args.seconds, progress=not args.no_progress)  # fmt: skip
     except (ValueError, ImportError) as err:
         print(f"f16-cloe study: {err}", file=sys.stderr)
         return 2

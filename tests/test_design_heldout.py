@@ -7,7 +7,7 @@ import numpy as np
 import pytest
 
 from benchmarks import design_heldout as bench
-from benchmarks.study import DESIGN_SLICE_SEEDS, SEARCH_SEEDS
+from benchmarks.study import DESIGN_SLICE_SEEDS, SEARCH_SEEDS, read_rows
 
 
 def _row(signal, seed, cost, lost=False, noise=0.5):
@@ -47,7 +47,7 @@ def test_holm_adjusts_step_down():
 def test_a_short_run_flies_every_signal_resumes_and_keeps_other_rows(tmp_path):
     lines = []
     (c,) = bench.run(tmp_path, noise_levels=(0.1,), seeds=(20, 21), seconds=12.0, log=lines.append)
-    rows = bench.read_rows(tmp_path / "rows.csv")
+    rows = read_rows(tmp_path / "rows.csv")
     assert sorted({(r["excitation"], r["seed"]) for r in rows}) == sorted((s, k) for s in bench.SIGNALS for k in (20, 21))
     assert c["n_seeds"] == 2 and set(c["signals"]) == set(bench.SIGNALS)
     assert all(math.isfinite(c["signals"][s]["median"]) or c["signals"][s]["lost"] for s in bench.SIGNALS)
@@ -58,7 +58,7 @@ def test_a_short_run_flies_every_signal_resumes_and_keeps_other_rows(tmp_path):
     bench.run(tmp_path, noise_levels=(0.1,), seeds=(20, 21), seconds=12.0, log=lines.append)
     assert lines == [f"10 of 10 flights already in {tmp_path / 'rows.csv'}; flying 0 (local, 1 worker(s))"]
     bench.run(tmp_path, noise_levels=(0.1,), seeds=(22,), seconds=6.0, log=lines.append)  # another length: flown beside
-    rows = bench.read_rows(tmp_path / "rows.csv")
+    rows = read_rows(tmp_path / "rows.csv")
     assert len(rows) == 15 and sum(r["seconds"] == 12.0 for r in rows) == 10  # the 12 s rows kept
 
 

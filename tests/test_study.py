@@ -108,6 +108,29 @@ def test_the_study_writes_rows_as_they_arrive_and_resumes(tmp_path, monkeypatch)
     assert "runs" in (tmp_path / "report.md").read_text()
 
 
+def test_a_rerun_at_another_flight_length_keeps_the_rows_of_the_first(tmp_path, monkeypatch):
+    """study.csv loses nothing: the 2 s rows stay when a 1 s study flies into the same folder."""
+    monkeypatch.setattr(study, "plan", _tiny_plan)
+    run_study(tmp_path, quick=True, seconds=2.0, progress=False, log=lambda line: None)
+    short = run_study(tmp_path, quick=True, seconds=1.0, progress=False, log=lambda line: None)
+    assert len(short) == 3 and {r["seconds"] for r in short} == {1.0}  # the report's rows: this length only
+    on_disk = read_rows(tmp_path / "study.csv")
+    assert sorted(r["seconds"] for r in on_disk) == [1.0] * 3 + [2.0] * 3
+    flown = []
+    again = run_study(tmp_path, quick=True, seconds=2.0, progress=False, log=flown.append)
+    assert len(again) == 3 and "3 of 3 runs already" in flown[0]  # the 2 s rows still count as done
+    assert study.main(["--quick", "--out", str(tmp_path), "--report-only", "--seconds", "1"]) == 0
+    assert "3 runs, 0 lost" in (tmp_path / "report.md").read_text()  # the 1 s rows alone, not all 6
+
+
+def test_a_quick_study_does_not_replace_a_full_studys_searches(tmp_path):
+    full = {"0.1": {"designed": {"parameters": {}, "quick": False, "loop": study.DESIGN_LOOP}}}
+    (tmp_path / "designs.json").write_text(json.dumps(full))
+    with pytest.raises(ValueError, match="out_dir.*full searches"):
+        study.make_designs(tmp_path, noise_levels=(0.1,), quick=True, log=lambda line: None)
+    assert json.loads((tmp_path / "designs.json").read_text()) == full  # untouched
+
+
 def test_the_process_pool_gives_the_rows_of_this_process(tmp_path):
     runs = [(_run(seed=s), None, 2.0, None) for s in (0, 1)]
     here = {t[0].seed: r for t, r in run_tasks(study._task, runs)}
