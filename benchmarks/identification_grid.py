@@ -47,7 +47,7 @@ import time
 from concurrent.futures import ProcessPoolExecutor, as_completed
 from multiprocessing import get_context
 from pathlib import Path
-from typing import Any, Final, Iterable, Sequence
+from typing import Any, Callable, Final, Iterable, Sequence
 
 import gymnasium as gym
 import numpy as np
@@ -106,7 +106,7 @@ FIELDS: Final = {
     "n_within_3std": int, "std_over_crb": float, "n_directions": int, "n_dir_within_3": int, "frac_dir_3": float,
     "t_conv_tight_s": float, "t_conv_3crb_s": float, "median_err_det_pct": float, "crb_median_pct": float,
     "n_guard": int, "step_median_us": float, "step_p999_us": float, "step_max_us": float, "step_cpu_p999_us": float,
-    "step_cpu_max_us": float, "flight_wall_s": float, "identify": str, "work_per_step": int, "load_min_determined": int, "guard_threshold": float, "guard_rollbacks": int, "refine_cycles": int, "refine_replaced": int,
+    "step_cpu_max_us": float, "timing_repeats": int, "step_cost_p999_us": float, "step_cost_max_us": float, "flight_wall_s": float, "identify": str, "work_per_step": int, "load_min_determined": int, "guard_threshold": float, "guard_rollbacks": int, "refine_cycles": int, "refine_replaced": int,
     "crb_wall_s": float, "code": str, "theta_hat": "array", "theta_std": "array", "crb_std": "array",
 }  # fmt: skip
 
@@ -275,6 +275,7 @@ def fly_run(
     work_per_step: int | None = None,
     load_min_determined: int = 0,
     guard_threshold: float | None = None,
+    timing_repeats: int = 1,
 ) -> list[dict[str, Any]]:
     """Fly one run of the grid and score it at each of ``score_times``.
 
@@ -301,6 +302,12 @@ def fly_run(
     guard_threshold : float, optional
         With ``identify="global"``: the threshold of the guard that rolls a loaded fit back
         (:class:`estimators.fit_guard.FitGuard`; default the package's, ``math.inf`` off).
+    timing_repeats : int
+        Fly the run this many times in all and keep, per step, the least CPU time of the
+        flights (``step_cost_*`` columns): a seeded flight does the same work every time (the
+        repeats must give the same ``theta_hat``, or this raises), so the least time is the step's
+        own cost and the rest is the machine's (host interruptions of a shared VM count as the
+        thread's CPU time). 1: the single flight's CPU time.
 
     Returns
     -------
@@ -311,8 +318,12 @@ def fly_run(
     Raises
     ------
     ValueError
-        If a scoring time is outside ``(0, seconds]``.
+        If a scoring time is outside ``(0, seconds]``, or ``timing_repeats`` is below 1.
+    RuntimeError
+        If a repeat of the flight ends with another ``theta_hat`` (the flight is not deterministic).
     """
+    if timing_repeats < 1:
+        raise ValueError(f"`timing_repeats` must be >= 1, got {timing_repeats!r}")
     steps = [int(round(t / DT)) for t in score_times]
     n_total = int(round(seconds / DT))
     if any(not 1 <= k <= n_total for k in steps):
@@ -336,6 +347,12 @@ def fly_run(
     timer = holder["timer"]
     durations_us = np.asarray(timer.durations_ns, dtype=np.float64) / 1e3
     cpu_us = np.asarray(timer.cpu_ns, dtype=np.float64) / 1e3
+    cost_us = cpu_us.copy()
+    for _ in range(timing_repeats - 1):
+        again = run_episode(make, env_kwargs=env_kwargs, seed=seed, seconds=seconds)
+        if again.n_steps != ep.n_steps or not np.array_equal(again.theta_hat, ep.theta_hat, equal_nan=True):
+            raise RuntimeError(f"a repeat of the flight ({reference}, R={noise_cov:g}, seed {seed}) gave another theta_hat: not deterministic")
+        cost_us = np.minimum(cost_us, np.asarray(holder["timer"].cpu_ns, dtype=np.float64) / 1e3)
     final_guard = int(timer.cloe.estimator.n_guard[0])
     rows = []
     for t_s, k in zip(score_times, steps):
@@ -357,6 +374,8 @@ def fly_run(
         row.update(step_median_us=float(np.median(used)), step_p999_us=float(np.percentile(used, 99.9)), step_max_us=float(used.max()))
         used = cpu_us[: min(k, cpu_us.size)]
         row.update(step_cpu_p999_us=float(np.percentile(used, 99.9)), step_cpu_max_us=float(used.max()))
+        used = cost_us[: min(k, cost_us.size)]
+        row.update(timing_repeats=int(timing_repeats), step_cost_p999_us=float(np.percentile(used, 99.9)), step_cost_max_us=float(used.max()))
         t0 = time.perf_counter()
         if row["scored"]:
             row.update(score_at(ep, k, crb_up_to(ep, k, noise_cov=noise_cov)))
@@ -435,9 +454,9 @@ def _warm_up(identify: str = "recursive") -> None:
 
 
 def _job(args: tuple) -> list[dict[str, Any]]:
-    reference, noise_cov, seed, seconds, score_times, identify, work_per_step, load_min_determined, guard_threshold = args
+    reference, noise_cov, seed, seconds, score_times, identify, work_per_step, load_min_determined, guard_threshold, timing_repeats = args
     return fly_run(reference, noise_cov, seed, seconds=seconds, score_times=score_times, identify=identify, work_per_step=work_per_step,
-                   load_min_determined=load_min_determined, guard_threshold=guard_threshold)  # fmt: skip
+                   load_min_determined=load_min_determined, guard_threshold=guard_threshold, timing_repeats=timing_repeats)  # fmt: skip
 
 
 def run_grid(
@@ -453,6 +472,7 @@ def run_grid(
     work_per_step: int | None = None,
     load_min_determined: int = 0,
     guard_threshold: float | None = None,
+    timing_repeats: int = 1,
     command: str = "",
     log: Any = print,
 ) -> list[dict[str, Any]]:
@@ -486,6 +506,9 @@ def run_grid(
         With ``identify="global"``, the fit's loading gate (:func:`fly_run`).
     guard_threshold : float, optional
         With ``identify="global"``, the guard's threshold (:func:`fly_run`).
+    timing_repeats : int
+        Flights per run for the step's own cost (:func:`fly_run`); not part of a run's identity
+        (the estimates are the same), so rows resumed with another count keep theirs.
     command : str
         The command line, for the report.
     log : callable
@@ -499,10 +522,12 @@ def run_grid(
     Raises
     ------
     ValueError
-        If ``workers`` is below 1.
+        If ``workers`` or ``timing_repeats`` is below 1.
     """
     if workers < 1:
         raise ValueError(f"`workers` must be >= 1, got {workers!r}")
+    if timing_repeats < 1:
+        raise ValueError(f"`timing_repeats` must be >= 1, got {timing_repeats!r}")
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
     csv_path, report_path = out / "grid.csv", out / "report.md"
@@ -510,15 +535,15 @@ def run_grid(
     config = {"references": tuple(references), "noise_levels": tuple(float(r) for r in noise_levels), "seeds": tuple(seeds),
               "seconds": float(seconds), "score_times": tuple(float(t) for t in score_times), "workers": workers,
               "identify": identify, "work_per_step": work, "load_min_determined": int(load_min_determined),
-              "guard_threshold": _effective_guard(identify, guard_threshold), "command": command, "started": _dt.datetime.now(_dt.timezone.utc).strftime("%Y-%m-%d %H:%M UTC")}  # fmt: skip
+              "guard_threshold": _effective_guard(identify, guard_threshold), "timing_repeats": int(timing_repeats), "command": command, "started": _dt.datetime.now(_dt.timezone.utc).strftime("%Y-%m-%d %H:%M UTC")}  # fmt: skip
     code, diff = _code_state()
     if diff:  # the uncommitted changes the runs of this start fly with (the CSV's `code` column names them)
         (out / f"code-{code}.diff").write_bytes(diff)
     rows = read_rows(csv_path)
     done = _finished(rows, score_times)
     rows = [r for r in rows if _run_key(r) in done]  # drop the rows of a run that did not finish
-    jobs = [(ref, float(r), int(s), float(seconds), tuple(score_times), identify, work_per_step, int(load_min_determined), guard_threshold)
-            for s in seeds for ref in references for r in noise_levels]  # fmt: skip
+    jobs = [(ref, float(r), int(s), float(seconds), tuple(score_times), identify, work_per_step, int(load_min_determined), guard_threshold,
+             int(timing_repeats)) for s in seeds for ref in references for r in noise_levels]  # fmt: skip
     guard = _effective_guard(identify, guard_threshold)
     todo = [j for j in jobs if (*j[:4], identify, work, int(load_min_determined), guard) not in done]
     log(f"{len(jobs) - len(todo)} of {len(jobs)} runs already in {csv_path}; flying {len(todo)} with {workers} worker(s)")
@@ -532,7 +557,7 @@ def run_grid(
         last = new[-1]
         log(f"[{i}/{len(todo)}] {last['reference']:7s} R={last['noise_cov']:<5g} seed={last['seed']:<2d} "
             f"det={last['n_determined']:2d} in3CRB={last['frac_3crb']:.2f} cal3={_ratio(last['n_within_3std'], last['n_determined']):.2f} "
-            f"lost={last['lost']} step max={last['step_max_us']:.0f}us wall={last['flight_wall_s']:.1f}s")  # fmt: skip
+            f"lost={last['lost']} step max={last['step_max_us']:.0f}us cost max={last['step_cost_max_us']:.0f}us wall={last['flight_wall_s']:.1f}s")  # fmt: skip
 
     if not todo:
         return rows
@@ -701,12 +726,27 @@ def grid_verdicts(rows: list[dict[str, Any]], *, t_s: float, n_planned: int) -> 
         f"{_med(r['step_median_us'] for r in at):.0f} us); in the thread's CPU time (without the time the process "
         f"was descheduled): {mark(cpu_over == 0)} (max {cpu_max:.0f} us, {cpu_over}/{len(at)} flights with a step over 1 ms, 99.9th percentile median "
         f"{_med(cpu_p999):.0f} us, max {max(cpu_p999):.0f} us)",
+        _step_cost_verdict(at, mark),
         f"- time to converge, per cell in the table: median {_f(s['t_conv_tight'], '.1f')} s for the tight parameters "
         f"(never in {s['never_tight']} of the {s['with_tight']} runs that have one), {_f(s['t_crit'], '.1f')} s to the criterion "
         f"(never in {s['never_crit']} of {len([r for r in at if r['scored']])})",
         "- not measured here: `refine()` rejections and basins (online runs, `refine=\"never\"`), the seed's Table II item",
     ]  # fmt: skip
     return out
+
+
+def _step_cost_verdict(at: list[dict[str, Any]], mark: Callable[[bool], str]) -> str:
+    """The 1 ms line on the step's own cost: per step the least CPU time over the repeats of a flight."""
+    timed = [r for r in at if r.get("timing_repeats", 1) >= 2]
+    if not timed:
+        return "- no env step over 1 ms, the step's own cost (least CPU time over repeats of the same flight): not measured (`--timing-repeats K`)"
+    over = sum(r["step_cost_max_us"] > STEP_LIMIT_US for r in timed)
+    repeats = sorted({r["timing_repeats"] for r in timed})
+    return (f"- no env step over 1 ms, the step's own cost (per step the least CPU time of {'/'.join(map(str, repeats))} flights of the same "
+            f"seed, which do the same work): {mark(over == 0)} ({over}/{len(timed)} flights with a step over 1 ms; slowest step "
+            f"{max(r['step_cost_max_us'] for r in timed):.0f} us, median over flights of the slowest {_med(r['step_cost_max_us'] for r in timed):.0f} us, "
+            f"99.9th percentile median {_med(r['step_cost_p999_us'] for r in timed):.0f} us"
+            + ("" if len(timed) == len(at) else f"; {len(at) - len(timed)} flights timed once, left out") + ")")  # fmt: skip
 
 
 def _code_state() -> tuple[str, bytes]:
@@ -786,7 +826,7 @@ def main(argv: list[str] | None = None) -> None:
     ----------
     argv : list of str, optional
         ``[--grid] [--quick] [--out DIR] [--workers N] [--seeds K] [--seconds S] [--references a,b]
-        [--noise r1,r2] [--report-only]`` (default ``sys.argv[1:]``).
+        [--noise r1,r2] [--timing-repeats K] [--report-only]`` (default ``sys.argv[1:]``).
     """
     ap = argparse.ArgumentParser(prog="bench_identification --grid", description=(__doc__ or "").split("\n")[0])
     ap.add_argument("--grid", action="store_true", help="(accepted: this is the grid benchmark)")
@@ -805,6 +845,8 @@ def main(argv: list[str] | None = None) -> None:
                     help="with --identify global: the threshold of the guard that rolls a loaded fit back (default 50; inf: off)")
     ap.add_argument("--work-per-step", type=int, default=None,
                     help="with --identify global: the online fit's work units per env step (default 600)")
+    ap.add_argument("--timing-repeats", type=int, default=1,
+                    help="fly each run K times and report, per step, the least CPU time (the step's own cost; default 1)")
     ap.add_argument("--report-only", action="store_true", help="rewrite report.md from grid.csv without flying")
     args = ap.parse_args(argv)
     base = dict(QUICK) if args.quick else {"references": REFERENCES, "noise_levels": NOISE_LEVELS, "n_seeds": N_SEEDS,
@@ -819,6 +861,8 @@ def main(argv: list[str] | None = None) -> None:
         base["seconds"] = args.seconds
         base["score_times"] = (args.seconds / 2.0, args.seconds)
     bad = [r for r in base["references"] if r not in REFERENCES]
+    if args.timing_repeats < 1:
+        ap.error(f"--timing-repeats must be >= 1, got {args.timing_repeats}")
     if bad or base["n_seeds"] < 1 or not base["seconds"] > 0 or args.workers < 1 or not all(r > 0 for r in base["noise_levels"]):
         ap.error(f"--references must be in {list(REFERENCES)} (got {bad or 'ok'}), --seeds and --workers >= 1, --seconds and "
                  f"--noise > 0; got seeds={base['n_seeds']}, workers={args.workers}, seconds={base['seconds']}, noise={base['noise_levels']}")  # fmt: skip
@@ -843,7 +887,7 @@ def main(argv: list[str] | None = None) -> None:
         if args.guard_threshold is not None and (args.identify != "global" or not args.guard_threshold > 0):
             ap.error(f"--guard-threshold needs --identify global and a value > 0 (inf: off), got {args.guard_threshold}")
         run_grid(out, workers=args.workers, identify=args.identify, work_per_step=args.work_per_step,
-                 load_min_determined=args.load_min_determined, guard_threshold=args.guard_threshold, command=command.strip(),
+                 load_min_determined=args.load_min_determined, guard_threshold=args.guard_threshold, timing_repeats=args.timing_repeats, command=command.strip(),
                  log=lambda s: print(s, flush=True), **kwargs)  # fmt: skip
     print(f"results: {out / 'grid.csv'}, report: {out / 'report.md'}")
 

@@ -251,12 +251,37 @@ def test_global_identification_runs_with_its_work_budget(tmp_path):
         grid.main(["--quick", "--work-per-step", "300", "--out", str(tmp_path)])
 
 
+def test_timing_repeats_keep_each_steps_least_cpu_time_and_check_the_flight_repeats(monkeypatch):
+    (once,) = grid.fly_run("square", 0.1, 0, seconds=1.0, score_times=(1.0,))
+    assert once["timing_repeats"] == 1 and once["step_cost_max_us"] == once["step_cpu_max_us"]
+    (row,) = grid.fly_run("square", 0.1, 0, seconds=1.0, score_times=(1.0,), timing_repeats=3)
+    assert row["timing_repeats"] == 3 and 0 < row["step_cost_p999_us"] <= row["step_cost_max_us"] <= row["step_cpu_max_us"]
+    np.testing.assert_array_equal(row["theta_hat"], once["theta_hat"])  # the estimates do not depend on the repeats
+    verdict = grid._step_cost_verdict([row], lambda ok: "met" if ok else "not met")
+    assert "least CPU time of 3 flights" in verdict and "0/1 flights" in verdict
+    assert "not measured" in grid._step_cost_verdict([once], lambda ok: "")
+    with pytest.raises(ValueError, match="timing_repeats"):
+        grid.fly_run("square", 0.1, 0, seconds=1.0, score_times=(1.0,), timing_repeats=0)
+    import dataclasses
+
+    real, calls = grid.run_episode, []
+
+    def drifting(make, **kwargs):  # the second flight ends elsewhere: not the same work
+        ep = real(make, **kwargs)
+        calls.append(1)
+        return ep if len(calls) == 1 else dataclasses.replace(ep, theta_hat=ep.theta_hat + 1e-9)
+
+    monkeypatch.setattr(grid, "run_episode", drifting)
+    with pytest.raises(RuntimeError, match="not deterministic"):
+        grid.fly_run("square", 0.1, 0, seconds=1.0, score_times=(1.0,), timing_repeats=2)
+
+
 def test_resuming_a_folder_with_another_configuration_flies_it(tmp_path, monkeypatch):
     # the resume key holds the estimator's configuration: a recursive run does not stand in for a global one
     flown = []
 
     def fake_fly(reference, noise_cov, seed, *, seconds, score_times, identify="recursive", work_per_step=None, load_min_determined=0,
-                 guard_threshold=None):  # fmt: skip
+                 guard_threshold=None, timing_repeats=1):  # fmt: skip
         guard = grid._effective_guard(identify, guard_threshold)
         flown.append((identify, grid._effective_work(identify, work_per_step)) + ((load_min_determined,) if load_min_determined else ())
                      + ((guard,) if guard != grid.GUARD_THRESHOLD and identify == "global" else ()))  # fmt: skip
