@@ -1,7 +1,7 @@
 """``f16-cloe study``: the estimator under varied controllers and excitation (issue #12).
 
 ``f16-cloe study [--quick] [--out DIR] [--workers N] [--backend local|ray] [--address ADDR]
-[--policy RUN_DIR]`` flies the study's runs, each a closed-loop 100 s flight of
+[--policy RUN_DIR] [--seconds S]`` flies the study's runs, each a closed-loop 100 s flight of
 ``CLOEWrapper(gym.make("F16Lateral-v0", noise_cov=R), case=...)`` flown by
 :func:`benchmarks.harness.run_episode`, and scores each one (:func:`fly_study_run`). The plan
 (:func:`plan`) is a union of slices, one per question, not a full factorial:
@@ -29,9 +29,11 @@
 
 Every slice at R = 0.01, 0.1, 0.5 I and 5 seeds (the design slice 20). Runs are independent tasks
 (:func:`benchmarks.task_pool.run_tasks`: here, a process pool, or a Ray cluster), written to
-``study.csv`` as they arrive; a re-run skips the runs already there. ``report.md`` and the figures
-(:mod:`benchmarks.study_report`) are rewritten at the end, and at any time by
-``f16-cloe study --report-only``.
+``study.csv`` as they arrive (:func:`fly_missing`); a re-run skips the runs already there at its
+flight length and keeps every other row. ``report.md`` and the figures
+(:mod:`benchmarks.study_report`, on the rows of that flight length) are rewritten at the end, and
+at any time by ``f16-cloe study --report-only``. A folder holds one kind of search: a ``--quick``
+study refuses a folder whose ``designs.json`` holds full searches, and the reverse.
 """
 
 from __future__ import annotations
