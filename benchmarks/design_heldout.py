@@ -35,7 +35,7 @@ from scipy import stats
 
 from benchmarks.csv_rows import write_text
 from benchmarks.study import (
-    DEFAULT_AMPLITUDE_DEG, DESIGN_SLICE_SEEDS, DESIGNED, NOISE_LEVELS, SEARCH_SEEDS, fly_missing, grid, noise_key, searched_as_here,
+    DEFAULT_AMPLITUDE_DEG, DESIGN_SLICE_SEEDS, DESIGNED, NOISE_LEVELS, SEARCH_SEEDS, fly_missing, noise_key, runs_over, searched_as_here,
 )  # fmt: skip
 from benchmarks.study_report import design_cost
 from benchmarks.task_pool import BACKENDS, check_pool_arguments
@@ -67,7 +67,7 @@ def plan(noise_levels: Sequence[float], seeds: Sequence[int]) -> list:
     if clash:
         raise ValueError(f"`seeds` must be held out: not the searches' noise draws {SEARCH_SEEDS[0]}-{SEARCH_SEEDS[-1]} "
                          f"nor the study's seeds {DESIGN_SLICE_SEEDS[0]}-{DESIGN_SLICE_SEEDS[-1]}, got {clash}")  # fmt: skip
-    return grid(("lqr",), ("x_hat",), ("cloe",), ("E",), SIGNALS, (DEFAULT_AMPLITUDE_DEG,), noise_levels, seeds)
+    return runs_over(("lqr",), ("x_hat",), ("cloe",), ("E",), SIGNALS, (DEFAULT_AMPLITUDE_DEG,), noise_levels, seeds)
 
 
 def _median_interval(values: np.ndarray, rng: np.random.Generator) -> tuple[float, float]:

@@ -406,7 +406,8 @@ def read_rows(path: str | Path) -> list[dict[str, Any]]:
         Rows with the types of :data:`FIELDS`.
     """
     absent = {f: _BLANK[kind]() for f, kind in FIELDS.items()}
-    absent.update(identify="recursive", guard_threshold=math.inf)  # written before the columns existed: no guard
+    # written before the columns existed: no guard, and each run flown once
+    absent.update(identify="recursive", guard_threshold=math.inf, timing_repeats=1)
     return [row for row in read_csv(path, FIELDS, absent=absent) if row["theta_hat"].shape == THETA_TRUE.shape]
 
 
@@ -746,7 +747,7 @@ def _step_cost_verdict(at: list[dict[str, Any]], mark: Callable[[bool], str]) ->
             f"seed, which do the same work): {mark(over == 0)} ({over}/{len(timed)} flights with a step over 1 ms; slowest step "
             f"{max(r['step_cost_max_us'] for r in timed):.0f} us, median over flights of the slowest {_med(r['step_cost_max_us'] for r in timed):.0f} us, "
             f"99.9th percentile median {_med(r['step_cost_p999_us'] for r in timed):.0f} us"
-            + ("" if len(timed) == len(at) else f"; {len(at) - len(timed)} flights timed once, left out") + ")")  # fmt: skip
+            + ("" if len(timed) == len(at) else f"; left out: {len(at) - len(timed)} of {len(at)} flights, timed once") + ")")  # fmt: skip
 
 
 def _code_state() -> tuple[str, bytes]:

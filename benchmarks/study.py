@@ -74,7 +74,7 @@ __all__ = [
     "make_excitation",
     "budget_rms_deg",
     "plan",
-    "grid",
+    "runs_over",
     "noise_key",
     "searched_as_here",
     "make_designs",
@@ -247,7 +247,7 @@ def make_excitation(name: str, amplitude_deg: float, site: str, designs: dict[st
     raise ValueError(f"`name` must be one of {list(EXCITATIONS)}, got {name!r}")
 
 
-def grid(
+def runs_over(
     controllers: Sequence[str],
     acts_on: Sequence[str],
     estimators: Sequence[str],
@@ -294,15 +294,15 @@ def plan(*, quick: bool = False, policy: bool = False) -> list[StudyRun]:
     amplitudes = (DEFAULT_AMPLITUDE_DEG,) if quick else AMPLITUDES_DEG
     both, d = ("z", "x_hat"), DEFAULT_AMPLITUDE_DEG
     lqrs = ("lqr", "lqr_slow") if quick else ("lqr", "lqr_care", "lqr_fast", "lqr_slow")
-    runs = grid(lqrs, both, ("cloe",), ("E",), ("multisine",), (d,), noise, seeds)
-    runs += grid(("lqr_loose",), both, ("cloe",), ("E",), ("multisine",), (LOOSE_AMPLITUDE_DEG,), noise, seeds)
-    runs += grid(("lqr",), both, ("cloe_global",), ("E",), ("multisine",), (d,), noise, seeds)
+    runs = runs_over(lqrs, both, ("cloe",), ("E",), ("multisine",), (d,), noise, seeds)
+    runs += runs_over(("lqr_loose",), both, ("cloe",), ("E",), ("multisine",), (LOOSE_AMPLITUDE_DEG,), noise, seeds)
+    runs += runs_over(("lqr",), both, ("cloe_global",), ("E",), ("multisine",), (d,), noise, seeds)
     if policy:
-        runs += grid(("sb3",), both, ("cloe",), ("E",), ("multisine",), (d,), noise, seeds)
-    runs += grid(("lqr",), both, ("cloe",), ("E",), ("off",), (0.0,), noise, seeds)
-    runs += grid(("lqr",), both, ("cloe",), ("E",), ("multisine", "prbs", "exp_sine"), amplitudes, noise, seeds)
-    runs += grid(("lqr",), ("x_hat",), ("cloe",), ("A", "B", "C", "D"), ("multisine",), (MEASUREMENT_AMPLITUDE_DEG,), noise, seeds)
-    runs += grid(("lqr",), ("x_hat",), ("cloe",), ("E",), ("off", "multisine") + DESIGNED, (d,), noise, design_seeds)
+        runs += runs_over(("sb3",), both, ("cloe",), ("E",), ("multisine",), (d,), noise, seeds)
+    runs += runs_over(("lqr",), both, ("cloe",), ("E",), ("off",), (0.0,), noise, seeds)
+    runs += runs_over(("lqr",), both, ("cloe",), ("E",), ("multisine", "prbs", "exp_sine"), amplitudes, noise, seeds)
+    runs += runs_over(("lqr",), ("x_hat",), ("cloe",), ("A", "B", "C", "D"), ("multisine",), (MEASUREMENT_AMPLITUDE_DEG,), noise, seeds)
+    runs += runs_over(("lqr",), ("x_hat",), ("cloe",), ("E",), ("off", "multisine") + DESIGNED, (d,), noise, design_seeds)
     unique = list(dict.fromkeys(runs))
     return sorted(unique, key=lambda r: r.seed)  # every cell gets its first seed before any its second
 
@@ -403,16 +403,17 @@ def make_designs(
     Raises
     ------
     ValueError
-        If ``designs.json`` holds searches of the other kind (quick against full).
+        If ``designs.json`` holds current searches of the other kind (quick against full).
     """
     path = Path(out_dir) / "designs.json"
     designs: dict[str, dict[str, dict]] = json.loads(path.read_text()) if path.exists() else {}
-    # A folder holds one kind of search: a quick one must not replace a full one's minutes of work (nor the reverse).
-    other = [f"{name} at R = {key}" for key, named in designs.items() for name, record in named.items() if record.get("quick", False) != quick]
+    # A folder holds one kind of search: a quick study must not mix with (or replace) a full one's minutes of
+    # searches, nor the reverse. Records of an older loop are stale either way and are searched again.
+    other = [f"{name} at R = {key}" for key, named in designs.items() for name, record in named.items()
+             if searched_as_here(record, quick=not quick)]  # fmt: skip
     if other:
-        kind = "full" if quick else "quick"
-        raise ValueError(f"`out_dir` {str(out_dir)!r} holds {kind} searches in designs.json ({', '.join(other)}) that a "
-                         f"{'quick' if quick else 'full'} study would replace: use another `out_dir`")  # fmt: skip
+        raise ValueError(f"`out_dir` {str(out_dir)!r} holds {'full' if quick else 'quick'} searches in designs.json ({', '.join(other)}); "
+                         f"a folder holds one kind: use another `out_dir` for a {'quick' if quick else 'full'} study")  # fmt: skip
     todo = [(name, float(r), quick) for r in noise_levels for name in DESIGNED
             if not searched_as_here(designs.get(noise_key(r), {}).get(name, {}), quick=quick)]  # fmt: skip
     path.parent.mkdir(parents=True, exist_ok=True)
@@ -536,6 +537,11 @@ def read_rows(path: str | Path) -> list[dict[str, Any]]:
     ----------
     path : str or Path
         The CSV (missing: no rows).
+
+    Returns
+    -------
+    list of dict
+        One per complete row, in the file's order.
     """
     return read_csv(path, FIELDS)
 
@@ -568,7 +574,7 @@ def fly_missing(
     csv_path : str or Path
         The rows' CSV (the columns of :data:`FIELDS`; created).
     runs : sequence of StudyRun
-        The runs wanted.
+        The runs wanted (one flight each, however often a run is listed).
     designs : dict, optional
         :func:`make_designs`'s signals (for designed excitations).
     seconds : float
@@ -585,9 +591,18 @@ def fly_missing(
     Returns
     -------
     list of dict
-        The file's rows of this flight length, flown before and now, in the file's order.
+        The file's rows of this flight length, flown before and now, in the file's order (rows
+        of runs not in ``runs`` included: the report shows what the folder holds).
+
+    Raises
+    ------
+    ValueError
+        If ``seconds`` is not positive.
     """
     seconds = float(seconds)
+    if not seconds > 0:
+        raise ValueError(f"`seconds` must be positive, got {seconds!r}")
+    runs = list(dict.fromkeys(runs))  # a run asked for twice is flown once
     rows = read_rows(csv_path)
     done = {_key(r) for r in rows if r["seconds"] == seconds}
     todo = [r for r in runs if r.key() not in done]
@@ -721,7 +736,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     p.add_argument("--address", default=None, help="Ray cluster address (default: start a local Ray instance)")
     p.add_argument("--policy", default=None, help="a `f16-cloe train` folder or its model.zip: fly its agent as one more controller")
     p.add_argument("--seconds", type=float, default=None, help="flight length, s (default 100; 12 with --quick); rows of other lengths stay in study.csv")
-    p.add_argument("--report-only", action="store_true", help="rewrite report.md and the figures from study.csv (its rows of this flight length)")
+    p.add_argument("--report-only", action="store_true", help="rewrite report.md and the figures from study.csv (its rows of --seconds; of its one length if it has one)")
     p.add_argument("--no-progress", action="store_true", help="a line per run instead of a progress bar")
     args = p.parse_args(argv)
     out = Path(args.out or ("results/study_quick" if args.quick else "results/study"))
@@ -731,8 +746,14 @@ def main(argv: Sequence[str] | None = None) -> int:
 
             designs_path = out / "designs.json"
             designs = json.loads(designs_path.read_text()) if designs_path.exists() else {}
-            seconds = _flight_seconds(args.seconds, args.quick)
-            rows = [r for r in read_rows(out / "study.csv") if r["seconds"] == seconds]
+            every = read_rows(out / "study.csv")
+            lengths = sorted({r["seconds"] for r in every})
+            # without --seconds, a folder of one flight length is reported at that length
+            seconds = lengths[0] if args.seconds is None and len(lengths) == 1 else _flight_seconds(args.seconds, args.quick)
+            rows = [r for r in every if r["seconds"] == seconds]
+            if every and not rows:
+                raise ValueError(f"`--seconds`: {out / 'study.csv'} has no rows of {seconds:g} s flights, only of "
+                                 f"{', '.join(f'{x:g}' for x in lengths)} s")  # fmt: skip
             write_report(rows, out, config={"quick": args.quick, "seconds": seconds, "report_only": True}, designs=designs)
         else:
             run_study(out, quick=args.quick, workers=args.workers, backend=args.backend, address=args.address, policy=args.policy,

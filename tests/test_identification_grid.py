@@ -252,28 +252,66 @@ def test_global_identification_runs_with_its_work_budget(tmp_path):
 
 
 def test_timing_repeats_keep_each_steps_least_cpu_time_and_check_the_flight_repeats(monkeypatch):
+    n_steps = 100  # 1 s flights
+    cpu_us = np.round(np.random.default_rng(0).uniform(100.0, 900.0, (3, n_steps)), 3)  # a known CPU time per flight and step, whole ns
+    cpu_us[1, 7] = 5000.0  # a host interruption in the second flight only
+    calls = []
+
+    def fake_thread_time_ns():  # the timer reads it twice a step: before and after
+        pair, end = divmod(len(calls), 2)
+        calls.append(1)
+        flight, step = divmod(pair, n_steps)
+        return int(1e9 * pair + (round(cpu_us[flight, step] * 1e3) if end else 0))
+
+    monkeypatch.setattr(grid.time, "thread_time_ns", fake_thread_time_ns)
+    (row,) = grid.fly_run("square", 0.1, 0, seconds=1.0, score_times=(1.0,), timing_repeats=3)
+    assert len(calls) == 2 * 3 * n_steps
+    least = cpu_us.min(axis=0)
+    assert row["timing_repeats"] == 3 and row["step_cost_max_us"] == pytest.approx(least.max())
+    assert row["step_cost_p999_us"] == pytest.approx(np.percentile(least, 99.9))
+    assert row["step_cpu_max_us"] == pytest.approx(cpu_us[0].max())  # one flight's figures: the first's
+    monkeypatch.undo()
     (once,) = grid.fly_run("square", 0.1, 0, seconds=1.0, score_times=(1.0,))
     assert once["timing_repeats"] == 1 and once["step_cost_max_us"] == once["step_cpu_max_us"]
-    (row,) = grid.fly_run("square", 0.1, 0, seconds=1.0, score_times=(1.0,), timing_repeats=3)
-    assert row["timing_repeats"] == 3 and 0 < row["step_cost_p999_us"] <= row["step_cost_max_us"] <= row["step_cpu_max_us"]
     np.testing.assert_array_equal(row["theta_hat"], once["theta_hat"])  # the estimates do not depend on the repeats
-    verdict = grid._step_cost_verdict([row], lambda ok: "met" if ok else "not met")
-    assert "least CPU time of 3 flights" in verdict and "0/1 flights" in verdict
-    assert "not measured" in grid._step_cost_verdict([once], lambda ok: "")
     with pytest.raises(ValueError, match="timing_repeats"):
         grid.fly_run("square", 0.1, 0, seconds=1.0, score_times=(1.0,), timing_repeats=0)
+    with pytest.raises(SystemExit):
+        grid.main(["--quick", "--timing-repeats", "0"])
     import dataclasses
 
-    real, calls = grid.run_episode, []
+    real, flights = grid.run_episode, []
 
     def drifting(make, **kwargs):  # the second flight ends elsewhere: not the same work
         ep = real(make, **kwargs)
-        calls.append(1)
-        return ep if len(calls) == 1 else dataclasses.replace(ep, theta_hat=ep.theta_hat + 1e-9)
+        flights.append(1)
+        return ep if len(flights) == 1 else dataclasses.replace(ep, theta_hat=ep.theta_hat + 1e-9)
 
     monkeypatch.setattr(grid, "run_episode", drifting)
     with pytest.raises(RuntimeError, match="not deterministic"):
         grid.fly_run("square", 0.1, 0, seconds=1.0, score_times=(1.0,), timing_repeats=2)
+
+
+def test_the_step_cost_verdict_counts_the_timed_flights_only():
+    mark = lambda ok: "met" if ok else "not met"  # noqa: E731
+    timed = [{"timing_repeats": 3, "step_cost_max_us": v, "step_cost_p999_us": v / 2} for v in (400.0, 1200.0)]
+    verdict = grid._step_cost_verdict(timed + [{"timing_repeats": 1, "step_cost_max_us": 5000.0, "step_cost_p999_us": 1.0}], mark)
+    assert ": not met (1/2 flights with a step over 1 ms; slowest step 1200 us" in verdict
+    assert "least CPU time of 3 flights" in verdict and "left out: 1 of 3 flights, timed once" in verdict
+    assert ": met (0/1" in grid._step_cost_verdict(timed[:1], mark)
+    assert "not measured" in grid._step_cost_verdict([{"timing_repeats": 1}], mark)
+
+
+def test_a_grid_csv_from_before_the_timing_columns_reads_as_flown_once(tmp_path):
+    (row,) = grid.fly_run("square", 0.1, 0, seconds=1.0, score_times=(1.0,))
+    new = ("timing_repeats", "step_cost_p999_us", "step_cost_max_us")
+    old_fields = {k: v for k, v in grid.FIELDS.items() if k not in new}
+    from benchmarks.csv_rows import write_csv
+
+    row["code"] = "abc"  # run_grid adds it
+    write_csv(tmp_path / "grid.csv", [{k: row[k] for k in old_fields}], old_fields)
+    (back,) = grid.read_rows(tmp_path / "grid.csv")
+    assert back["timing_repeats"] == 1 and math.isnan(back["step_cost_max_us"]) and back["step_cpu_max_us"] == pytest.approx(row["step_cpu_max_us"])
 
 
 def test_resuming_a_folder_with_another_configuration_flies_it(tmp_path, monkeypatch):

@@ -121,14 +121,41 @@ def test_a_rerun_at_another_flight_length_keeps_the_rows_of_the_first(tmp_path, 
     assert len(again) == 3 and "3 of 3 runs already" in flown[0]  # the 2 s rows still count as done
     assert study.main(["--quick", "--out", str(tmp_path), "--report-only", "--seconds", "1"]) == 0
     assert "3 runs, 0 lost" in (tmp_path / "report.md").read_text()  # the 1 s rows alone, not all 6
+    report = (tmp_path / "report.md").read_text()
+    assert study.main(["--quick", "--out", str(tmp_path), "--report-only"]) == 2  # 12 s: no such rows; refused, not emptied
+    assert (tmp_path / "report.md").read_text() == report
 
 
-def test_a_quick_study_does_not_replace_a_full_studys_searches(tmp_path):
+def test_report_only_reports_a_folder_of_one_flight_length_at_that_length(tmp_path, monkeypatch):
+    monkeypatch.setattr(study, "plan", _tiny_plan)
+    run_study(tmp_path, quick=True, seconds=1.0, progress=False, log=lambda line: None)
+    (tmp_path / "report.md").unlink()
+    assert study.main(["--out", str(tmp_path), "--report-only"]) == 0  # neither --quick nor --seconds: its one length
+    assert "3 runs, 0 lost" in (tmp_path / "report.md").read_text()
+
+
+def test_a_folder_holds_one_kind_of_search(tmp_path):
     full = {"0.1": {"designed": {"parameters": {}, "quick": False, "loop": study.DESIGN_LOOP}}}
     (tmp_path / "designs.json").write_text(json.dumps(full))
     with pytest.raises(ValueError, match="out_dir.*full searches"):
         study.make_designs(tmp_path, noise_levels=(0.1,), quick=True, log=lambda line: None)
     assert json.loads((tmp_path / "designs.json").read_text()) == full  # untouched
+    quick = {"0.1": {"designed": {"parameters": {}, "quick": True, "loop": study.DESIGN_LOOP}}}
+    (tmp_path / "designs.json").write_text(json.dumps(quick))
+    with pytest.raises(ValueError, match="out_dir.*quick searches"):
+        study.make_designs(tmp_path, noise_levels=(0.1,), quick=False, log=lambda line: None)
+    # a record of an older loop is stale, whatever its kind: searched again, not refused
+    stale = {"0.1": {name: {"parameters": {}, "quick": False, "loop": "model"} for name in study.DESIGNED}}
+    (tmp_path / "designs.json").write_text(json.dumps(stale))
+    designs = study.make_designs(tmp_path, noise_levels=(0.1,), quick=True, log=lambda line: None)
+    assert all(designs["0.1"][name]["quick"] and designs["0.1"][name]["loop"] == study.DESIGN_LOOP for name in study.DESIGNED)
+
+
+def test_fly_missing_flies_a_run_once_and_rejects_a_bad_length(tmp_path):
+    rows = study.fly_missing(tmp_path / "rows.csv", [_run(seed=0), _run(seed=0)], seconds=1.0)
+    assert len(rows) == 1 and len(read_rows(tmp_path / "rows.csv")) == 1
+    with pytest.raises(ValueError, match="seconds"):
+        study.fly_missing(tmp_path / "rows.csv", [_run(seed=0)], seconds=0.0)
 
 
 def test_the_process_pool_gives_the_rows_of_this_process(tmp_path):
