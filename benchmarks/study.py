@@ -599,9 +599,7 @@ def fly_missing(
     ValueError
         If ``seconds`` is not positive.
     """
-    seconds = float(seconds)
-    if not seconds > 0:
-        raise ValueError(f"`seconds` must be positive, got {seconds!r}")
+    seconds = _positive_seconds(seconds)
     runs = list(dict.fromkeys(runs))  # a run asked for twice is flown once
     rows = read_rows(csv_path)
     done = {_key(r) for r in rows if r["seconds"] == seconds}
@@ -617,12 +615,17 @@ def fly_missing(
     return [r for r in rows if r["seconds"] == seconds]
 
 
-def _flight_seconds(seconds: float | None, quick: bool) -> float:
-    """The flight length asked for (default 100 s; 12 s with ``quick``), checked."""
-    seconds = float(seconds if seconds is not None else (12.0 if quick else SECONDS))
+def _positive_seconds(seconds: float) -> float:
+    """A flight length as a float, or ``ValueError`` naming ``seconds``."""
+    seconds = float(seconds)
     if not seconds > 0:
         raise ValueError(f"`seconds` must be positive, got {seconds!r}")
     return seconds
+
+
+def _flight_seconds(seconds: float | None, quick: bool) -> float:
+    """The flight length asked for (default 100 s; 12 s with ``quick``), checked."""
+    return _positive_seconds(seconds if seconds is not None else (12.0 if quick else SECONDS))
 
 
 def _progress(total: int, initial: int) -> Any:

@@ -81,6 +81,7 @@ def design_cost(row: dict[str, Any]) -> float:
     cost = float(row["info_cost"])
     return float("inf") if bool(row["lost"]) or not np.isfinite(cost) else cost
 
+
 def _f(value: float, spec: str) -> str:
     return "–" if not np.isfinite(value) else format(value, spec)
 
