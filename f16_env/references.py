@@ -548,6 +548,7 @@ class ReferenceBatch:
         else:
             self._table = np.zeros((0, 4))
         self._rows = np.arange(n)
+        self._shared_rows = np.zeros(n, dtype=np.int64)  # every row reads table 0 from step 0
 
     def reset_rows(self, rows: np.ndarray, rng: np.random.Generator) -> None:
         """Draw the references of ``rows`` anew from ``rng``, in row order (nothing to draw for a
@@ -570,6 +571,38 @@ class ReferenceBatch:
         _check_envelope(values, k, self.dt, self.envelope)
         return values
 
+    def tables(self, steps: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """Make sure every row's table covers its clock, and return where each row reads it.
+
+        Row ``i``'s reference at step ``steps[i]`` is ``table[row[i], steps[i] - start[i]]``;
+        the vector env's compiled step reads it there (:func:`f16_env.simulation.finish_step`).
+
+        Parameters
+        ----------
+        steps : int array (n,)
+            Each row's step index (its clock).
+
+        Returns
+        -------
+        table : array (m, length, 4)
+            The tables: one shared by every row (m = 1), or one per row.
+        row, start : int arrays (n,)
+            The table each row reads, and the step of its first entry.
+        """
+        if not self.per_row:
+            while steps.max() >= self._table.shape[0]:
+                more = self._tabulate(self.references[0], self._table.shape[0], self.chunk)
+                self._table = np.concatenate([self._table, more])
+            return self._table[None], self._shared_rows, self._shared_rows
+        offset = steps - self._start
+        stale = self._stale | (offset < 0) | (offset >= self.chunk_rows)
+        if stale.any():
+            for i in np.flatnonzero(stale):
+                self._table[i] = self._tabulate(self.references[i], int(steps[i]), self.chunk_rows)
+                self._start[i] = steps[i]
+            self._stale[:] = False
+        return self._table, self._rows, self._start
+
     def at(self, steps: np.ndarray, out: np.ndarray) -> np.ndarray:
         """Write row ``i``'s reference at step ``steps[i]`` into ``out[i]``, for every row.
 
@@ -585,18 +618,6 @@ class ReferenceBatch:
         array (n, 4)
             ``out``.
         """
-        if not self.per_row:
-            while steps.max() >= len(self._table):
-                more = self._tabulate(self.references[0], len(self._table), self.chunk)
-                self._table = np.concatenate([self._table, more])
-            return np.take(self._table, steps, axis=0, out=out)
-        offset = steps - self._start
-        stale = self._stale | (offset < 0) | (offset >= self.chunk_rows)
-        if stale.any():
-            for i in np.flatnonzero(stale):
-                self._table[i] = self._tabulate(self.references[i], int(steps[i]), self.chunk_rows)
-                self._start[i] = steps[i]
-            self._stale[:] = False
-            offset = steps - self._start
-        out[:] = self._table[self._rows, offset]
+        table, row, start = self.tables(steps)
+        out[:] = table[row, steps - start]
         return out

@@ -24,6 +24,8 @@ __all__ = [
     "PARALLEL_MIN_ROWS",
     "batch_step",
     "check_actions",
+    "finish_step",
+    "observe_rows",
     "KernelChooser",
     "observe",
     "start_rows",
@@ -161,21 +163,127 @@ def observe(z: np.ndarray, x_ref: np.ndarray) -> np.ndarray:
     return _observe(z, x_ref)
 
 
+@numba.njit(cache=True, inline="always")
+def _start_row(i, x0, std_normal, chol, x, z, u):
+    """Row ``i`` starts an episode at state ``x0`` (4,): its first measurement ``z = x0 + L w``
+    (``w = std_normal``, as in the step) and a zero previous input."""
+    for j in range(N_STATE):
+        x[i, j] = x0[j]
+    for j in range(N_STATE):
+        acc = x0[j]
+        for m in range(j + 1):
+            acc += chol[j, m] * std_normal[m]
+        z[i, j] = acc
+    for j in range(N_INPUT):
+        u[i, j] = 0.0
+
+
+@numba.njit(cache=True, inline="always")
+def _observe_row(i, step, table, table_row, table_start, z, x_ref, obs):
+    """Row ``i``'s reference at its clock ``step``, read from its table, and its observation
+    ``[z, x_ref]`` (float32)."""
+    k = step - table_start[i]
+    for j in range(N_STATE):
+        x_ref[i, j] = table[table_row[i], k, j]
+        obs[i, j] = z[i, j]
+        obs[i, N_STATE + j] = x_ref[i, j]
+
+
 @numba.njit(cache=True)
 def _start_rows(rows, x0, chol, std_normal, x, z, u, steps):
     for k in range(rows.shape[0]):
+        _start_row(rows[k], x0[k], std_normal[k], chol, x, z, u)
+        steps[rows[k]] = 0
+
+
+@numba.njit(cache=True)
+def finish_step(
+    restart, x0, std_normal, chol, steps, max_steps, status, reward, terminated, truncated, ended,
+    table, table_row, table_start, x, z, u, x_ref, obs,
+):  # fmt: skip
+    """The vector env's step after the physics, one compiled pass over the rows.
+
+    Each row either restarts (an episode that ended on the previous step, in ``NEXT_STEP``
+    autoreset: its simulated step is discarded, its reward is 0 and its flags False) or
+    advances its clock and flags its end (``terminated``: it left the envelope or diverged;
+    ``truncated``: its clock reached ``max_steps``). Then every row reads its reference at its
+    clock and forms its observation.
+
+    Parameters
+    ----------
+    restart : bool array (n,)
+        The rows that start a new episode in this step.
+    x0, std_normal : arrays (k, 4)
+        Initial states and first measurement noise of the ``k`` restarting rows, in row order.
+    chol : array (4, 4)
+        Lower Cholesky factor of the noise covariance R.
+    steps : int array (n,)
+        Every row's clock after this step (0 for the restarting rows).
+    max_steps : int
+        Truncation length.
+    status : int array (n,)
+        The physics' ``STATUS_*`` of every row; set to ``STATUS_OK`` for the restarting rows.
+    reward : array (n,)
+        The physics' rewards; zeroed for the restarting rows.
+    terminated, truncated, ended : bool arrays (n,)
+        Outputs: the episode ends (``ended`` is either).
+    table, table_row, table_start
+        The references' tables and where each row reads (:meth:`f16_env.references.ReferenceBatch.tables`).
+    x, z, u : arrays (n, 4), (n, 4), (n, 2)
+        State, measurement and applied input after the physics; restarting rows are overwritten.
+    x_ref : array (n, 4)
+        Output: every row's reference at its clock.
+    obs : float32 array (n, 8)
+        Output: the observations ``[z, x_ref]``.
+
+    Returns
+    -------
+    n_terminated, n_ended : int
+        How many rows terminated, and how many ended either way.
+    """
+    n_terminated = 0
+    n_ended = 0
+    k = 0  # the restarting rows' draws, in row order
+    for i in range(steps.shape[0]):
+        if restart[i]:
+            _start_row(i, x0[k], std_normal[k], chol, x, z, u)
+            k += 1
+            status[i] = STATUS_OK
+            reward[i] = 0.0
+            terminated[i] = False
+            truncated[i] = False
+        else:
+            terminated[i] = status[i] != STATUS_OK
+            truncated[i] = steps[i] >= max_steps and not terminated[i]
+        ended[i] = terminated[i] or truncated[i]
+        n_terminated += terminated[i]
+        n_ended += ended[i]
+        _observe_row(i, steps[i], table, table_row, table_start, z, x_ref, obs)
+    return n_terminated, n_ended
+
+
+@numba.njit(cache=True)
+def observe_rows(rows, steps, table, table_row, table_start, z, x_ref, obs):
+    """Rows ``rows`` of a batch read their reference at their clock and form their observation.
+
+    Parameters
+    ----------
+    rows : int array (k,)
+        The rows (the others are left as they are).
+    steps : int array (n,)
+        Every row's clock.
+    table, table_row, table_start
+        The references' tables and where each row reads (:meth:`f16_env.references.ReferenceBatch.tables`).
+    z : array (n, 4)
+        Measurements.
+    x_ref : array (n, 4)
+        Output: the rows' references.
+    obs : float32 array (n, 8)
+        Output: the rows' observations ``[z, x_ref]``.
+    """
+    for k in range(rows.shape[0]):
         i = rows[k]
-        for j in range(N_STATE):
-            x[i, j] = x0[k, j]
-        # First measurement z = x + L w, as in the step.
-        for j in range(N_STATE):
-            acc = x[i, j]
-            for m in range(j + 1):
-                acc += chol[j, m] * std_normal[k, m]
-            z[i, j] = acc
-        for j in range(N_INPUT):
-            u[i, j] = 0.0
-        steps[i] = 0
+        _observe_row(i, steps[i], table, table_row, table_start, z, x_ref, obs)
 
 
 def start_rows(

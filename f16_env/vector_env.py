@@ -2,13 +2,15 @@
 
 ``gym.make_vec("F16Lateral-v0", num_envs=N, vectorization_mode="vector_entry_point")`` builds it.
 The physics is the single env's (:func:`f16_env.simulation.batch_step`); the state is batch-first
-``(num_envs, 4)`` and never transposed. A step is one compiled call over every row (on all of
-numba's threads from :data:`f16_env.simulation.PARALLEL_MIN_ROWS` rows on, unless the serial
-step is measured faster, as on cores busy with other processes: see
-:class:`f16_env.simulation.KernelChooser`; set ``NUMBA_NUM_THREADS=1`` where several processes
-share the cores anyway), one draw of the noise, and one index into the tabulated references
-(:class:`f16_env.references.ReferenceBatch`). No step loops over the rows in Python; only rows
-that end do (their reset, their termination reason).
+``(num_envs, 4)`` and never transposed. A step is one draw of the noise and two compiled passes
+over the rows: the physics (on all of numba's threads from
+:data:`f16_env.simulation.PARALLEL_MIN_ROWS` rows on, unless the serial step is measured faster,
+as on cores busy with other processes: see :class:`f16_env.simulation.KernelChooser`; set
+``NUMBA_NUM_THREADS=1`` where several processes share the cores anyway), then the bookkeeping
+(:func:`f16_env.simulation.finish_step`: clocks, episode ends, autoresets, each row's reference
+read from the tabulated references of :class:`f16_env.references.ReferenceBatch`, the
+observations). No step loops over the rows in Python; only rows that end do (their draws, their
+termination reason).
 """
 
 from __future__ import annotations
@@ -27,7 +29,7 @@ from f16_env.config import draw_theta, make_config
 from f16_env.env import MAX_EPISODE_STEPS, _RESET_OPTIONS, observation_bounds
 from f16_env.model import N_INPUT, N_STATE, N_THETA, STATE_NAMES
 from f16_env.references import ReferenceBatch
-from f16_env.simulation import STATUS_OK, KernelChooser, batch_step, check_actions, observe, start_rows, termination_reasons
+from f16_env.simulation import KernelChooser, batch_step, check_actions, finish_step, observe_rows, start_rows, termination_reasons
 
 __all__ = ["F16LateralVectorEnv"]
 
@@ -122,6 +124,10 @@ class F16LateralVectorEnv(VectorEnv):
         self._std_normal = np.zeros((n, N_STATE))  # the step's noise draws, drawn in place (the same numbers)
         self._steps = np.zeros(n, dtype=np.int64)
         self._autoreset = np.zeros(n, dtype=bool)
+        self._no_rows = np.zeros(n, dtype=bool)  # SAME_STEP: no row starts over before its step
+        self._no_starts = np.zeros((0, N_STATE))
+        self._draws_theta = bool(self.config.theta_spread.any())
+        self._start_low, self._start_width = -self.config.initial_state_range, 2.0 * self.config.initial_state_range
         self._kernel = KernelChooser()  # serial or parallel step, whichever is faster here
 
     @property
@@ -135,19 +141,27 @@ class F16LateralVectorEnv(VectorEnv):
         """Control step, s."""
         return self.config.dt
 
-    def _reset_rows(self, rows: np.ndarray, x0: np.ndarray | None) -> None:
-        """Start new episodes on ``rows`` (sorted indices); ``x0`` (num_envs, 4) or None to draw."""
+    def _draw_starts(self, rows: np.ndarray, x0: np.ndarray | None) -> tuple[np.ndarray, np.ndarray]:
+        """What ``rows`` (sorted indices) need to start new episodes, drawn in row order: their
+        initial states (``x0[rows]`` if given), their first measurement noise, then their
+        references' and aircraft's draws (which these objects keep)."""
         if x0 is None:
-            low, high = -self.config.initial_state_range, self.config.initial_state_range
-            # uniform(low, high, (k, 4)), the same numbers without its broadcasting overhead
-            start = low + (high - low) * self.np_random.random((len(rows), N_STATE))
+            # uniform(-range, range, (k, 4)), the same numbers without its broadcasting overhead
+            start = self._start_low + self._start_width * self.np_random.random((len(rows), N_STATE))
         else:
-            start = x0[rows]
+            start = np.ascontiguousarray(x0[rows], dtype=np.float64)
         std_normal = self.np_random.standard_normal((len(rows), N_STATE))
-        start_rows(rows, start, chol=self.config.noise_chol, std_normal=std_normal, x=self._x, z=self._z, u=self._u, steps=self._steps)
         self._references.reset_rows(rows, self.np_random)
-        if self.config.theta_spread.any():
+        if self._draws_theta:
             self.theta_rows[rows] = draw_theta(self.config.theta, self.config.theta_spread, self.np_random, len(rows))
+        return start, std_normal
+
+    def _start_rows(self, rows: np.ndarray, x0: np.ndarray | None, obs: np.ndarray) -> None:
+        """Start new episodes on ``rows``, in place: state, measurement, input, clock, reference
+        (``self._x_ref``) and observation (``obs``)."""
+        start, std_normal = self._draw_starts(rows, x0)
+        start_rows(rows, start, chol=self.config.noise_chol, std_normal=std_normal, x=self._x, z=self._z, u=self._u, steps=self._steps)
+        observe_rows(rows, self._steps, *self._references.tables(self._steps), self._z, self._x_ref, obs)
 
     def reset(self, *, seed: int | list[int] | None = None, options: dict | None = None) -> tuple[np.ndarray, dict]:
         """Reset every aircraft; ``options={"x0": (4,) or (num_envs, 4)}`` sets initial states.
@@ -178,10 +192,11 @@ class F16LateralVectorEnv(VectorEnv):
             if x0.shape != (self.num_envs, N_STATE) or not np.all(np.isfinite(x0)):
                 raise ValueError(f"`options['x0']` must be finite with shape (4,) or ({self.num_envs}, 4), got {np.shape(options['x0'])}")
         self._fresh_arrays()  # the last step's info keeps its arrays
-        self._reset_rows(np.arange(self.num_envs), x0)
+        obs = np.empty((self.num_envs, 2 * N_STATE), dtype=np.float32)
+        self._x_ref = np.empty((self.num_envs, N_STATE))
+        self._start_rows(np.arange(self.num_envs), x0, obs)
         self._autoreset[:] = False
-        self._x_ref = self._reference_now()
-        return self._observation(), self._info()
+        return obs, self._info()
 
     def step(self, actions: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, dict]:
         """Step every aircraft; see the class docstring for what happens to ended rows.
@@ -203,6 +218,11 @@ class F16LateralVectorEnv(VectorEnv):
         parallel = self._kernel.choose(self.num_envs)
         cfg = self.config
         std_normal = self.np_random.standard_normal(out=self._std_normal)
+        # NEXT_STEP: the rows that ended on the last step start over in this one (their simulated
+        # step is discarded); they draw after the step's noise, as a reset would.
+        restart = self._autoreset if self.autoreset_mode == AutoresetMode.NEXT_STEP else self._no_rows
+        restart_rows = np.flatnonzero(restart)
+        x0, start_noise = self._draw_starts(restart_rows, None) if restart_rows.size else (self._no_starts, self._no_starts)
         # The step writes into fresh arrays: the info hands them out as they are (no copies),
         # and nothing writes into them once they are handed out.
         n = self.num_envs
@@ -214,27 +234,22 @@ class F16LateralVectorEnv(VectorEnv):
             reward_out=reward, status_out=self._status, parallel=parallel,
         )  # fmt: skip
         self._x, self._u, self._z = x, u, z
-        self._steps += 1
-        terminated = self._status != STATUS_OK
-        truncated = (self._steps >= self.max_episode_steps) & ~terminated
-        was_done = self._autoreset
-        if self.autoreset_mode == AutoresetMode.NEXT_STEP and was_done.any():
-            # These rows ended on the last step: they start over, their simulated step is discarded.
-            self._reset_rows(np.flatnonzero(was_done), None)
-            reward[was_done] = 0.0
-            terminated[was_done] = False
-            truncated[was_done] = False
-        ended = terminated | truncated
-        self._x_ref = self._reference_now()
-        reasons = self._termination_reasons(terminated)
-        if self.autoreset_mode == AutoresetMode.SAME_STEP and ended.any():
+        self._steps = np.where(restart, 0, self._steps + 1)
+        terminated, truncated, ended = np.empty(n, dtype=bool), np.empty(n, dtype=bool), np.empty(n, dtype=bool)
+        self._x_ref, obs = np.empty((n, N_STATE)), np.empty((n, 2 * N_STATE), dtype=np.float32)
+        n_terminated, n_ended = finish_step(
+            restart, x0, start_noise, cfg.noise_chol, self._steps, self.max_episode_steps, self._status, reward,
+            terminated, truncated, ended, *self._references.tables(self._steps), x, z, u, self._x_ref, obs,
+        )  # fmt: skip
+        reasons = self._termination_reasons(terminated) if n_terminated else None
+        if self.autoreset_mode == AutoresetMode.SAME_STEP and n_ended:
             # The episodes of these rows end here: their last observation and info go into
             # info["final_obs"] / info["final_info"], and they start over within this step.
-            final_obs, final_info = self._observation(), self._info(reasons)
+            final_obs, final_info = obs, self._info(reasons)
             rows = np.flatnonzero(ended)
             self._fresh_arrays()  # final_info keeps the arrays of the episodes' last step
-            self._reset_rows(rows, None)
-            self._x_ref = self._reference_now()
+            self._x_ref, obs = self._x_ref.copy(), obs.copy()
+            self._start_rows(rows, None, obs)
             info = self._info()
             info["final_obs"] = np.full(self.num_envs, None, dtype=object)
             for i in rows:
@@ -247,14 +262,9 @@ class F16LateralVectorEnv(VectorEnv):
         else:
             self._autoreset = ended
             info = self._info(reasons)
-        obs = self._observation()
         # The whole step is timed: threads spinning after the kernel slow the rest of it too.
         self._kernel.record(parallel, time.perf_counter() - start)
         return obs, reward, terminated, truncated, info
-
-    def _reference_now(self) -> np.ndarray:
-        """Every row's reference at its clock, in a new array (the info hands it out)."""
-        return self._references.at(self._steps, out=np.empty((self.num_envs, N_STATE)))
 
     def _fresh_arrays(self) -> None:
         """Give the state, measurement and input new arrays, before rows are written in place
@@ -264,12 +274,7 @@ class F16LateralVectorEnv(VectorEnv):
     def _termination_reasons(self, terminated: np.ndarray) -> tuple[np.ndarray, list[str]]:
         """The rows that terminated and, for each, :func:`~f16_env.simulation.termination_reason`."""
         rows = np.flatnonzero(terminated)
-        if rows.size == 0:  # most steps: no reason to format
-            return rows, []
         return rows, termination_reasons(self._status[rows], self._x[rows], self.config.envelope, STATE_NAMES)
-
-    def _observation(self) -> np.ndarray:
-        return observe(self._z, self._x_ref)
 
     def _info(self, reasons: tuple[np.ndarray, list[str]] | None = None) -> dict[str, Any]:
         # Not copies: each step (and reset) gives these attributes new arrays.
@@ -280,9 +285,13 @@ class F16LateralVectorEnv(VectorEnv):
             "applied_action": self._u,
             "time": self._steps * self.config.dt,
         }
+        # Every row has these keys: one mask for all of them, read-only so that no key's mask
+        # can be changed through another's.
+        every_row = np.ones(self.num_envs, dtype=bool)
+        every_row.flags.writeable = False
         for key in list(info):
-            info["_" + key] = np.ones(self.num_envs, dtype=bool)
-        if reasons is not None and len(reasons[0]):
+            info["_" + key] = every_row
+        if reasons is not None:
             rows, texts = reasons
             info["termination_reason"] = np.empty(self.num_envs, dtype=object)
             info["termination_reason"][:] = ""

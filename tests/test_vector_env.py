@@ -327,3 +327,24 @@ def test_theta_spread_draws_each_row_its_aircraft_at_each_of_its_resets():
     assert not np.any(vec.theta_rows == first)
     with pytest.raises(ValueError, match="`theta_spread`"):
         F16LateralVectorEnv(2, theta_spread=0.1, theta=np.tile(f16_env.THETA_TRUE, (2, 1)))
+
+
+def test_info_masks_are_read_only_and_gymnasium_wrappers_run():
+    # The always-present keys share one mask per step; it is read-only, so writing it through
+    # one key raises instead of changing every key's.
+    from gymnasium.wrappers.vector import ClipAction, DictInfoToList, RecordEpisodeStatistics
+
+    vec = F16LateralVectorEnv(3)
+    _, info = vec.reset(seed=0)
+    assert info["_state"].all() and info["_state"] is info["_time"]
+    with pytest.raises(ValueError, match="read-only"):
+        info["_state"][0] = False
+    for mode in ("NextStep", "SameStep"):
+        envs = gym.make_vec("F16Lateral-v0", num_envs=4, vectorization_mode="vector_entry_point", autoreset_mode=mode, max_episode_steps=20)
+        envs = DictInfoToList(RecordEpisodeStatistics(ClipAction(envs)))
+        envs.reset(seed=0)
+        episodes = 0
+        for _ in range(45):
+            infos = envs.step(np.zeros((4, 2)))[4]
+            episodes += sum("episode" in row for row in infos)
+        assert episodes == 8, mode  # every row ends two 20-step episodes
