@@ -183,10 +183,12 @@ def _observe_row(i, step, table, table_row, table_start, z, x_ref, obs):
     """Row ``i``'s reference at its clock ``step``, read from its table, and its observation
     ``[z, x_ref]`` (float32)."""
     k = step - table_start[i]
+    row = table_row[i]
     for j in range(N_STATE):
-        x_ref[i, j] = table[table_row[i], k, j]
+        value = table[row, k, j]
+        x_ref[i, j] = value
         obs[i, j] = z[i, j]
-        obs[i, N_STATE + j] = x_ref[i, j]
+        obs[i, N_STATE + j] = value
 
 
 @numba.njit(cache=True)
@@ -201,13 +203,13 @@ def finish_step(
     restart, x0, std_normal, chol, steps, max_steps, status, reward, terminated, truncated, ended,
     table, table_row, table_start, x, z, u, x_ref, obs,
 ):  # fmt: skip
-    """The vector env's step after the physics, one compiled pass over the rows.
+    """The vector env's step after the physics and the clocks, compiled.
 
     Each row either restarts (an episode that ended on the previous step, in ``NEXT_STEP``
-    autoreset: its simulated step is discarded, its reward is 0 and its flags False) or
-    advances its clock and flags its end (``terminated``: it left the envelope or diverged;
-    ``truncated``: its clock reached ``max_steps``). Then every row reads its reference at its
-    clock and forms its observation.
+    autoreset: its simulated step is discarded, its reward is 0 and its flags False) or flags
+    the end of its episode (``terminated``: it left the envelope or diverged; ``truncated``: its
+    clock reached ``max_steps``). Then every row reads its reference at its clock and forms its
+    observation.
 
     Parameters
     ----------
@@ -258,6 +260,8 @@ def finish_step(
         ended[i] = terminated[i] or truncated[i]
         n_terminated += terminated[i]
         n_ended += ended[i]
+    # A loop of its own: one pass doing both took 87 us for 8192 rows against 64 for the two.
+    for i in range(steps.shape[0]):
         _observe_row(i, steps[i], table, table_row, table_start, z, x_ref, obs)
     return n_terminated, n_ended
 

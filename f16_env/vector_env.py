@@ -7,7 +7,7 @@ over the rows: the physics (on all of numba's threads from
 :data:`f16_env.simulation.PARALLEL_MIN_ROWS` rows on, unless the serial step is measured faster,
 as on cores busy with other processes: see :class:`f16_env.simulation.KernelChooser`; set
 ``NUMBA_NUM_THREADS=1`` where several processes share the cores anyway), then the bookkeeping
-(:func:`f16_env.simulation.finish_step`: clocks, episode ends, autoresets, each row's reference
+(:func:`f16_env.simulation.finish_step`: episode ends, autoresets, each row's reference
 read from the tabulated references of :class:`f16_env.references.ReferenceBatch`, the
 observations). No step loops over the rows in Python; only rows that end do (their draws, their
 termination reason).
@@ -234,7 +234,8 @@ class F16LateralVectorEnv(VectorEnv):
             reward_out=reward, status_out=self._status, parallel=parallel,
         )  # fmt: skip
         self._x, self._u, self._z = x, u, z
-        self._steps = np.where(restart, 0, self._steps + 1)
+        self._steps += 1
+        self._steps[restart_rows] = 0
         terminated, truncated, ended = np.empty(n, dtype=bool), np.empty(n, dtype=bool), np.empty(n, dtype=bool)
         self._x_ref, obs = np.empty((n, N_STATE)), np.empty((n, 2 * N_STATE), dtype=np.float32)
         n_terminated, n_ended = finish_step(
