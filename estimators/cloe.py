@@ -656,7 +656,6 @@ class CLOEEstimator:
         if continuation and (continuation[-1] != 0.0 or any(not 0.0 <= g < 1.0 for g in continuation)):
             raise ValueError(f"`continuation` gains must be in [0, 1) and end with 0, got {continuation!r}")
         costs = np.empty(self.n_batch)
-        off = self._q - self.n_params
         for i in range(self.n_batch):
             z = self._rec_z[:n_z, i]
             u = self._rec_u[: n_z - 1, i]

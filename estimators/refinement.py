@@ -142,7 +142,6 @@ def _normal_equations_chunk(z, u, theta, dt, g_sign, root, gain, x, S, fisher, g
 def _cost_chunk(z, u, theta, dt, g_sign, root, gain, x):
     """``sum_k |W (z_k - x_k)|^2`` over a chunk, ``x`` advanced as in :func:`_normal_equations_chunk`; inf if it diverges."""
     x_next, r = np.empty(N_STATE), np.empty(N_STATE)
-    k1, k2, k3, k4, tmp = np.empty(N_STATE), np.empty(N_STATE), np.empty(N_STATE), np.empty(N_STATE), np.empty(N_STATE)
     cost = 0.0
     for k in range(z.shape[0]):
         cost += _whitened_residual(root, z[k], x, r)
@@ -150,7 +149,7 @@ def _cost_chunk(z, u, theta, dt, g_sign, root, gain, x):
             if gain != 0.0:
                 for j in range(N_STATE):
                     x[j] += gain * (z[k, j] - x[j])
-            _rk4_row(x, u[k], dt, theta, g_sign, x_next, k1, k2, k3, k4, tmp)  # the env's own step
+            _rk4_row(x, u[k], dt, theta, g_sign, x_next)  # the env's own step
             for j in range(N_STATE):
                 if not abs(x_next[j]) <= STATE_LIMIT:  # diverged (and sin/cos of huge states are slow)
                     return np.inf

@@ -8,7 +8,6 @@ from typing import Any, Final
 
 import numba
 import numpy as np
-import numpy.typing as npt
 from gymnasium.vector import VectorEnv
 
 from estimators.cases import DEFAULT_LAW, get_case, make_estimator

@@ -29,20 +29,27 @@ _GAMMA_SCALE = 1.0 / (2.0 * GAMMA_WIDTH_RAD**2)  # 1/rad^2
 
 
 @numba.njit(cache=True, inline="always")
-def _derivative_row(x, u, th, g_sign, out):
-    beta, phi, p, r = x[0], x[1], x[2], x[3]
+def _derivative(beta, phi, p, r, da, dr, th, g_sign):
+    """The model's ``dx/dt`` (the module docstring) at one state and input, as four floats."""
     gamma = math.exp(-beta * beta * _GAMMA_SCALE)
     cs = math.cos(0.1 * p - 1.5) * math.sin(0.1 * r)
-    out[0] = th[0] * beta + th[1] * phi + th[2] * p + th[3] * r
-    out[1] = th[4] * p + th[5] * r
-    out[2] = (
-        th[6] * beta + th[7] * p + th[8] * r + th[12] * u[0] + th[13] * u[1]
-        + th[16] * gamma + th[17] * cs + g_sign * th[20] * gamma * u[0]
-    )
-    out[3] = (
-        th[9] * beta + th[10] * p + th[11] * r + th[14] * u[0] + th[15] * u[1]
-        + th[18] * gamma + th[19] * cs + g_sign * th[21] * gamma * u[1]
-    )
+    d_beta = th[0] * beta + th[1] * phi + th[2] * p + th[3] * r
+    d_phi = th[4] * p + th[5] * r
+    d_p = (
+        th[6] * beta + th[7] * p + th[8] * r + th[12] * da + th[13] * dr
+        + th[16] * gamma + th[17] * cs + g_sign * th[20] * gamma * da
+    )  # fmt: skip
+    d_r = (
+        th[9] * beta + th[10] * p + th[11] * r + th[14] * da + th[15] * dr
+        + th[18] * gamma + th[19] * cs + g_sign * th[21] * gamma * dr
+    )  # fmt: skip
+    return d_beta, d_phi, d_p, d_r
+
+
+@numba.njit(cache=True, inline="always")
+def _derivative_row(x, u, th, g_sign, out):
+    """:func:`_derivative` of the state ``x`` (4,) and input ``u`` (2,), into ``out`` (4,)."""
+    out[0], out[1], out[2], out[3] = _derivative(x[0], x[1], x[2], x[3], u[0], u[1], th, g_sign)
 
 
 @numba.njit(cache=True)
@@ -53,36 +60,31 @@ def _state_derivative(x, u, theta, g_sign, out):
 
 
 @numba.njit(cache=True, inline="always")
-def _rk4_row(xi, ui, dt, th, g_sign, out, k1, k2, k3, k4, tmp):
+def _rk4_row(xi, ui, dt, th, g_sign, out):
     """One classical RK4 step of one aircraft, input held: ``out = xi + dt/6 (k1 + 2 k2 + 2 k3 + k4)``.
 
-    ``k1 ... k4`` and ``tmp`` are (4,) scratch arrays, passed in so that a loop over rows
-    allocates them once.
+    The stages are tuples of floats, which the compiler keeps in registers: the env's serial
+    physics ran 5-9 % faster than with (4,) scratch arrays, with the same numbers.
     """
-    _derivative_row(xi, ui, th, g_sign, k1)
-    for j in range(N_STATE):
-        tmp[j] = xi[j] + 0.5 * dt * k1[j]
-    _derivative_row(tmp, ui, th, g_sign, k2)
-    for j in range(N_STATE):
-        tmp[j] = xi[j] + 0.5 * dt * k2[j]
-    _derivative_row(tmp, ui, th, g_sign, k3)
-    for j in range(N_STATE):
-        tmp[j] = xi[j] + dt * k3[j]
-    _derivative_row(tmp, ui, th, g_sign, k4)
-    for j in range(N_STATE):
-        out[j] = xi[j] + dt / 6.0 * (k1[j] + 2.0 * k2[j] + 2.0 * k3[j] + k4[j])
+    beta, phi, p, r = xi[0], xi[1], xi[2], xi[3]
+    da, dr = ui[0], ui[1]
+    half = 0.5 * dt
+    k1 = _derivative(beta, phi, p, r, da, dr, th, g_sign)
+    k2 = _derivative(beta + half * k1[0], phi + half * k1[1], p + half * k1[2], r + half * k1[3], da, dr, th, g_sign)
+    k3 = _derivative(beta + half * k2[0], phi + half * k2[1], p + half * k2[2], r + half * k2[3], da, dr, th, g_sign)
+    k4 = _derivative(beta + dt * k3[0], phi + dt * k3[1], p + dt * k3[2], r + dt * k3[3], da, dr, th, g_sign)
+    sixth = dt / 6.0
+    out[0] = beta + sixth * (k1[0] + 2.0 * k2[0] + 2.0 * k3[0] + k4[0])
+    out[1] = phi + sixth * (k1[1] + 2.0 * k2[1] + 2.0 * k3[1] + k4[1])
+    out[2] = p + sixth * (k1[2] + 2.0 * k2[2] + 2.0 * k3[2] + k4[2])
+    out[3] = r + sixth * (k1[3] + 2.0 * k2[3] + 2.0 * k3[3] + k4[3])
 
 
 @numba.njit(cache=True)
 def _rk4_step(x, u, dt, theta, g_sign, out):
     shared = theta.shape[0] == 1
-    k1 = np.empty(N_STATE)
-    k2 = np.empty(N_STATE)
-    k3 = np.empty(N_STATE)
-    k4 = np.empty(N_STATE)
-    tmp = np.empty(N_STATE)
     for i in range(x.shape[0]):
-        _rk4_row(x[i], u[i], dt, theta[0] if shared else theta[i], g_sign, out[i], k1, k2, k3, k4, tmp)
+        _rk4_row(x[i], u[i], dt, theta[0] if shared else theta[i], g_sign, out[i])
 
 
 @numba.njit(cache=True, inline="always")

@@ -619,5 +619,7 @@ class ReferenceBatch:
             ``out``.
         """
         table, row, start = self.tables(steps)
+        if not self.per_row:
+            return np.take(table[0], steps, axis=0, out=out)
         out[:] = table[row, steps - start]
         return out

@@ -63,11 +63,6 @@ def _step_rows(
     may be the same array as its input (the step in place).
     """
     shared = theta.shape[0] == 1
-    k1 = np.empty(N_STATE)
-    k2 = np.empty(N_STATE)
-    k3 = np.empty(N_STATE)
-    k4 = np.empty(N_STATE)
-    tmp = np.empty(N_STATE)
     x_next = np.empty(N_STATE)
     for i in range(lo, hi):
         # Reward exp(-cost) from the pre-step state, the clipped action and its change since
@@ -84,7 +79,7 @@ def _step_rows(
         # Bounded in (0, 1]: every step inside the envelope earns a positive reward, so leaving
         # the envelope (which ends the episode) never pays; lower cost still means more reward.
         reward_out[i] = np.exp(-cost)
-        _rk4_row(x[i], u_out[i], dt, theta[0] if shared else theta[i], g_sign, x_next, k1, k2, k3, k4, tmp)
+        _rk4_row(x[i], u_out[i], dt, theta[0] if shared else theta[i], g_sign, x_next)
         status = STATUS_OK
         for j in range(N_STATE):
             if not np.isfinite(x_next[j]):
