@@ -41,6 +41,7 @@ __all__ = [
     "THETA_NAMES",
     "THETA_DESCRIPTIONS",
     "STATE_NAMES",
+    "STATE_UNITS",
     "INPUT_NAMES",
     "N_STATE",
     "N_INPUT",
@@ -59,7 +60,8 @@ N_STATE: Final = 4
 N_INPUT: Final = 2
 N_THETA: Final = 22
 
-STATE_NAMES: Final = ("beta", "phi", "p_s", "r_s")  # rad, rad, rad/s, rad/s
+STATE_NAMES: Final = ("beta", "phi", "p_s", "r_s")
+STATE_UNITS: Final = ("rad", "rad", "rad/s", "rad/s")
 INPUT_NAMES: Final = ("delta_a", "delta_r")  # deg, deg
 
 AIRSPEED_FTPS: Final = 502.0  # true airspeed of the trim point, ft/s (sea level)

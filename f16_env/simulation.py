@@ -15,7 +15,7 @@ import numba
 import numpy as np
 
 from f16_env.dynamics import _rk4_row
-from f16_env.model import N_INPUT, N_STATE
+from f16_env.model import N_INPUT, N_STATE, STATE_NAMES, STATE_UNITS
 
 __all__ = [
     "STATUS_OK",
@@ -31,11 +31,16 @@ __all__ = [
     "start_rows",
     "termination_reason",
     "termination_reasons",
+    "termination_codes",
+    "termination_texts",
+    "CODE_DIVERGED",
 ]
 
 STATUS_OK: Final = 0
 STATUS_ENVELOPE: Final = 1
 STATUS_DIVERGED: Final = 2
+# A termination's code (see termination_codes): 0 for none, bit j for |x_j| over its bound, or this.
+CODE_DIVERGED: Final = 1 << N_STATE
 # Batches of at least this many aircraft may be stepped on all of numba's threads (below it, the
 # threads' start-up costs more than they save; measured on 2 cores); the vector env lets a
 # KernelChooser decide by measured time. Set NUMBA_NUM_THREADS=1 (or numba.set_num_threads(1))
@@ -193,10 +198,75 @@ def _start_rows(rows, x0, chol, std_normal, x, z, u, steps):
         steps[rows[k]] = 0
 
 
+@numba.njit(cache=True, inline="always")
+def _termination_code(status, x, envelope):
+    """The code of one aircraft's termination (see :func:`termination_codes`); ``x`` (4,)."""
+    if status == STATUS_DIVERGED:
+        return CODE_DIVERGED
+    code = 0
+    if status == STATUS_ENVELOPE:
+        for j in range(N_STATE):
+            if abs(x[j]) > envelope[j]:
+                code |= 1 << j
+    return code
+
+
+@numba.njit(cache=True)
+def termination_codes(status, x, envelope, out):
+    """Each aircraft's termination as a code: 0 (flying on), the sum of ``2**j`` over the states
+    ``j`` outside the envelope, or :data:`CODE_DIVERGED`; :func:`termination_texts` names them.
+
+    Parameters
+    ----------
+    status : int array (n,)
+        ``STATUS_*`` of each aircraft.
+    x : array (n, 4)
+        Their states.
+    envelope : array (4,)
+        The safe envelope.
+    out : int array (n,)
+        Receives the codes.
+    """
+    for i in range(status.shape[0]):
+        out[i] = _termination_code(status[i], x[i], envelope)
+
+
+def termination_texts(envelope: np.ndarray, names: tuple[str, ...] = STATE_NAMES, units: tuple[str, ...] = STATE_UNITS) -> np.ndarray:
+    """The reason of every termination code, an object array indexed by the code.
+
+    Parameters
+    ----------
+    envelope : array (4,)
+        The safe envelope.
+    names, units : tuples of str
+        State names and units.
+
+    Returns
+    -------
+    object array (``CODE_DIVERGED + 1``,)
+        ``""`` for code 0, ``"left the safe envelope: |beta| > 1 rad"`` (every state outside,
+        with its bound) for the envelope's codes, and the divergence's reason.
+
+    Examples
+    --------
+    >>> texts = termination_texts(np.array([1.0, 3.0, 10.0, 10.0]))
+    >>> str(texts[0b0101])
+    'left the safe envelope: |beta| > 1 rad, |p_s| > 10 rad/s'
+    """
+    bound = np.asarray(envelope, dtype=float).tolist()
+    texts = np.empty(CODE_DIVERGED + 1, dtype=object)
+    texts[0] = ""
+    for code in range(1, CODE_DIVERGED):
+        over = [f"|{names[j]}| > {bound[j]:.3g} {units[j]}" for j in range(N_STATE) if code >> j & 1]
+        texts[code] = "left the safe envelope: " + ", ".join(over)
+    texts[CODE_DIVERGED] = "diverged: the integration produced a non-finite state"
+    return texts
+
+
 @numba.njit(cache=True)
 def finish_step(
-    restart, x0, std_normal, chol, steps, max_steps, status, reward, terminated, truncated, ended,
-    table, table_row, table_start, x, z, u, x_ref, obs,
+    restart, x0, std_normal, chol, steps, max_steps, envelope, status, reward, terminated, truncated, ended,
+    code, table, table_row, table_start, x, z, u, x_ref, obs,
 ):  # fmt: skip
     """The vector env's step after the physics and the clocks, compiled.
 
@@ -218,12 +288,17 @@ def finish_step(
         Every row's clock after this step (0 for the restarting rows).
     max_steps : int
         Truncation length.
+    envelope : array (4,)
+        The safe envelope.
     status : int array (n,)
         The physics' ``STATUS_*`` of every row; set to ``STATUS_OK`` for the restarting rows.
     reward : array (n,)
         The physics' rewards; zeroed for the restarting rows.
     terminated, truncated, ended : bool arrays (n,)
         Outputs: the episode ends (``ended`` is either).
+    code : int array (n,)
+        Output: each row's termination code (:func:`termination_codes`; 0 where it did not
+        terminate).
     table, table_row, table_start
         The references' tables and where each row reads (:meth:`f16_env.references.ReferenceBatch.tables`).
     x, z, u : arrays (n, 4), (n, 4), (n, 2)
@@ -252,6 +327,7 @@ def finish_step(
         else:
             terminated[i] = status[i] != STATUS_OK
             truncated[i] = steps[i] >= max_steps and not terminated[i]
+        code[i] = _termination_code(status[i], x[i], envelope)
         ended[i] = terminated[i] or truncated[i]
         n_terminated += terminated[i]
         n_ended += ended[i]
@@ -508,7 +584,7 @@ class KernelChooser:
         self.seconds[parallel] = seconds if self._probing or old == 0.0 else 0.7 * old + 0.3 * seconds
 
 
-def termination_reason(status: int, x: np.ndarray, envelope: np.ndarray, names: tuple[str, ...]) -> str:
+def termination_reason(status: int, x: np.ndarray, envelope: np.ndarray, names: tuple[str, ...] = STATE_NAMES) -> str:
     """Human-readable reason for a non-OK ``status`` of one aircraft.
 
     Parameters
@@ -525,8 +601,8 @@ def termination_reason(status: int, x: np.ndarray, envelope: np.ndarray, names: 
     return termination_reasons(np.array([status]), np.reshape(x, (1, -1)), envelope, names)[0]
 
 
-def termination_reasons(status: np.ndarray, x: np.ndarray, envelope: np.ndarray, names: tuple[str, ...]) -> list[str]:
-    """:func:`termination_reason` of several aircraft (the rows of a vector env that ended).
+def termination_reasons(status: np.ndarray, x: np.ndarray, envelope: np.ndarray, names: tuple[str, ...] = STATE_NAMES) -> list[str]:
+    """:func:`termination_reason` of several aircraft, through their :func:`termination_codes`.
 
     Parameters
     ----------
@@ -544,13 +620,8 @@ def termination_reasons(status: np.ndarray, x: np.ndarray, envelope: np.ndarray,
     list of str
         One reason per aircraft.
     """
-    bound = np.asarray(envelope, dtype=float).tolist()
-    reasons = []
-    # Python floats: a row costs a few string formats, not a few dozen numpy scalar operations.
-    for code, size in zip(np.asarray(status).tolist(), np.abs(x).tolist()):
-        if code == STATUS_DIVERGED:
-            reasons.append("diverged: the integration produced a non-finite state")
-            continue
-        over = [f"|{names[j]}| = {size[j]:.3g} > {bound[j]:.3g}" for j in range(len(size)) if size[j] > bound[j]]
-        reasons.append("left the safe envelope: " + ", ".join(over))
-    return reasons
+    status = np.ascontiguousarray(status, dtype=np.int64)
+    codes = np.empty(status.shape[0], dtype=np.int64)
+    envelope = np.ascontiguousarray(envelope, dtype=np.float64)
+    termination_codes(status, np.ascontiguousarray(x, dtype=np.float64), envelope, codes)
+    return termination_texts(envelope, names)[codes].tolist()

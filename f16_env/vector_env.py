@@ -26,9 +26,9 @@ from gymnasium.vector.utils import batch_space
 
 from f16_env.config import draw_theta, make_config
 from f16_env.env import MAX_EPISODE_STEPS, _RESET_OPTIONS, observation_bounds
-from f16_env.model import N_INPUT, N_STATE, N_THETA, STATE_NAMES
+from f16_env.model import N_INPUT, N_STATE, N_THETA
 from f16_env.references import ReferenceBatch
-from f16_env.simulation import KernelChooser, batch_step, check_actions, finish_step, observe_rows, start_rows, termination_reasons
+from f16_env.simulation import KernelChooser, batch_step, check_actions, finish_step, observe_rows, start_rows, termination_texts
 
 __all__ = ["F16LateralVectorEnv"]
 
@@ -126,6 +126,7 @@ class F16LateralVectorEnv(VectorEnv):
         self._no_rows = np.zeros(n, dtype=bool)  # SAME_STEP: no row starts over before its step
         self._no_starts = np.zeros((0, N_STATE))
         self._draws_theta = bool(self.config.theta_spread.any())
+        self._reason_texts = termination_texts(self.config.envelope)  # indexed by termination code
         self._start_low, self._start_width = -self.config.initial_state_range, 2.0 * self.config.initial_state_range
         self._kernel = KernelChooser()  # serial or parallel step, whichever is faster here
 
@@ -236,16 +237,17 @@ class F16LateralVectorEnv(VectorEnv):
         self._steps += 1
         self._steps[restart_rows] = 0
         terminated, truncated, ended = np.empty(n, dtype=bool), np.empty(n, dtype=bool), np.empty(n, dtype=bool)
+        codes = np.empty(n, dtype=np.int64)
         self._x_ref, obs = np.empty((n, N_STATE)), np.empty((n, 2 * N_STATE), dtype=np.float32)
         n_terminated, n_ended = finish_step(
-            restart, x0, start_noise, cfg.noise_chol, self._steps, self.max_episode_steps, self._status, reward,
-            terminated, truncated, ended, *self._references.tables(self._steps), x, z, u, self._x_ref, obs,
+            restart, x0, start_noise, cfg.noise_chol, self._steps, self.max_episode_steps, cfg.envelope, self._status,
+            reward, terminated, truncated, ended, codes, *self._references.tables(self._steps), x, z, u, self._x_ref, obs,
         )  # fmt: skip
-        reasons = self._termination_reasons(terminated) if n_terminated else None
+        codes = codes if n_terminated else None  # the info names a reason only where a row terminated
         if self.autoreset_mode == AutoresetMode.SAME_STEP and n_ended:
             # The episodes of these rows end here: their last observation and info go into
             # info["final_obs"] / info["final_info"], and they start over within this step.
-            final_obs, final_info = obs, self._info(reasons)
+            final_obs, final_info = obs, self._info(codes)
             rows = np.flatnonzero(ended)
             self._fresh_arrays()  # final_info keeps the arrays of the episodes' last step
             self._x_ref, obs = self._x_ref.copy(), obs.copy()
@@ -261,7 +263,7 @@ class F16LateralVectorEnv(VectorEnv):
             info["_final_info"] = ended.copy()
         else:
             self._autoreset = ended
-            info = self._info(reasons)
+            info = self._info(codes)
         # The whole step is timed: threads spinning after the kernel slow the rest of it too.
         self._kernel.record(parallel, time.perf_counter() - start)
         return obs, reward, terminated, truncated, info
@@ -271,12 +273,9 @@ class F16LateralVectorEnv(VectorEnv):
         (a reset), so that an info already handed out keeps its values."""
         self._x, self._z, self._u = self._x.copy(), self._z.copy(), self._u.copy()
 
-    def _termination_reasons(self, terminated: np.ndarray) -> tuple[np.ndarray, list[str]]:
-        """The rows that terminated and, for each, :func:`~f16_env.simulation.termination_reason`."""
-        rows = np.flatnonzero(terminated)
-        return rows, termination_reasons(self._status[rows], self._x[rows], self.config.envelope, STATE_NAMES)
-
-    def _info(self, reasons: tuple[np.ndarray, list[str]] | None = None) -> dict[str, Any]:
+    def _info(self, codes: np.ndarray | None = None) -> dict[str, Any]:
+        """The info of the rows as they are; ``codes``: the step's termination codes, where a row
+        terminated (:func:`~f16_env.simulation.termination_codes`)."""
         # Not copies: each step (and reset) gives these attributes new arrays.
         info: dict[str, Any] = {
             "state": self._x,
@@ -291,13 +290,9 @@ class F16LateralVectorEnv(VectorEnv):
         every_row.flags.writeable = False
         for key in list(info):
             info["_" + key] = every_row
-        if reasons is not None:
-            rows, texts = reasons
-            info["termination_reason"] = np.empty(self.num_envs, dtype=object)
-            info["termination_reason"][:] = ""
-            info["termination_reason"][rows] = texts
-            info["_termination_reason"] = np.zeros(self.num_envs, dtype=bool)
-            info["_termination_reason"][rows] = True
+        if codes is not None:
+            info["termination_reason"] = self._reason_texts[codes]  # "" where a row did not terminate
+            info["_termination_reason"] = codes != 0
         return info
 
 

@@ -348,3 +348,36 @@ def test_info_masks_are_read_only_and_gymnasium_wrappers_run():
             infos = envs.step(np.zeros((4, 2)))[4]
             episodes += sum("episode" in row for row in infos)
         assert episodes == 8, mode  # every row ends two 20-step episodes
+
+
+def test_termination_codes_name_every_state_outside_the_envelope():
+    from f16_env.simulation import CODE_DIVERGED, STATUS_DIVERGED, STATUS_ENVELOPE, STATUS_OK, termination_codes, termination_texts
+
+    envelope = np.array([1.0, 3.0, 10.0, 10.0])
+    x = np.array([[1.5, 0, 0, 0], [0, -4.0, 11.0, 0], [np.inf, 0, 0, 0], [2.0, 0, 0, 0]])
+    status = np.array([STATUS_ENVELOPE, STATUS_ENVELOPE, STATUS_DIVERGED, STATUS_OK])
+    codes = np.empty(4, dtype=np.int64)
+    termination_codes(status, x, envelope, codes)
+    assert codes.tolist() == [0b0001, 0b0110, CODE_DIVERGED, 0]  # a row flying on has no reason, wherever it is
+    texts = termination_texts(envelope)[codes].tolist()
+    assert texts == [
+        "left the safe envelope: |beta| > 1 rad",
+        "left the safe envelope: |phi| > 3 rad, |p_s| > 10 rad/s",
+        "diverged: the integration produced a non-finite state",
+        "",
+    ]
+
+
+def test_vector_and_single_env_give_the_same_termination_reason():
+    single = gym.make("F16Lateral-v0", noise_cov=0.0, max_episode_steps=None).unwrapped
+    vec = F16LateralVectorEnv(2, noise_cov=0.0)
+    single.reset(seed=0, options={"x0": [0.9, 0, 0, 0]})
+    vec.reset(seed=0, options={"x0": [0.9, 0, 0, 0]})
+    for _ in range(500):
+        _, _, done, _, info = single.step(np.array([1.0, 1.0]))
+        _, _, terminated, _, vinfo = vec.step(np.ones((2, 2)))
+        assert done == terminated[0]
+        if done:
+            break
+    assert done and vinfo["termination_reason"].tolist() == [info["termination_reason"]] * 2
+    assert info["termination_reason"].startswith("left the safe envelope: |")

@@ -6,7 +6,7 @@ compiled physics): noisy, with random actions that send rows out of the envelope
 that truncate, a shared and a per-row reference, a drawn aircraft per episode, in both autoreset
 modes. The step that does its bookkeeping in one compiled pass
 (:func:`f16_env.simulation.finish_step`) must give the same observations, rewards, flags, clocks,
-final observations and termination reasons. Floats are compared to 1e-9 relative, not bit for bit:
+final observations and the states each termination reason names. Floats are compared to 1e-9 relative, not bit for bit:
 the env's ``exp``/``sin``/``cos`` come from the machine's libm, which may differ by an ulp on
 another CPU. Re-record (``python tests/test_vector_env_reference.py --record``) only when the env's
 numbers are meant to change, and say why in the commit.
@@ -14,6 +14,7 @@ numbers are meant to change, and say why in the commit.
 
 from __future__ import annotations
 
+import re
 import sys
 from pathlib import Path
 
@@ -61,6 +62,11 @@ def fly(kwargs: dict, seed: int) -> dict[str, np.ndarray]:
     }  # fmt: skip
 
 
+def named_states(reasons: np.ndarray) -> np.ndarray:
+    """The states a termination reason names (``"|beta|, |p_s|"``), ``"diverged"``, or ``""``."""
+    return np.vectorize(lambda text: "diverged" if text.startswith("diverged") else ", ".join(re.findall(r"\|\w+\|", text)))(reasons)
+
+
 def test_vector_env_matches_its_recorded_flights():
     recorded = np.load(DATA)
     for seed, (name, kwargs) in enumerate(RUNS.items()):
@@ -70,8 +76,8 @@ def test_vector_env_matches_its_recorded_flights():
             expected = recorded[f"{name}/{key}"]
             if value.dtype.kind == "f":
                 np.testing.assert_allclose(value, expected, rtol=1e-9, atol=1e-12, equal_nan=True, err_msg=f"{name} {key}")
-            elif key == "reasons":  # formatted to 3 digits: an ulp cannot move them but at a rounding edge
-                np.testing.assert_array_equal(np.char.partition(value, " =")[..., 0], np.char.partition(expected, " =")[..., 0], err_msg=name)
+            elif key == "reasons":  # the states named (the recording's texts gave each state's value too)
+                np.testing.assert_array_equal(named_states(value), named_states(expected), err_msg=name)
             else:
                 np.testing.assert_array_equal(value, expected, err_msg=f"{name} {key}")
 
