@@ -200,7 +200,7 @@ def _start_rows(rows, x0, chol, std_normal, x, z, u, steps):
 
 @numba.njit(cache=True, inline="always")
 def _termination_code(status, x, envelope):
-    """The code of one aircraft's termination (see :func:`termination_codes`); ``x`` (4,)."""
+    """:func:`termination_codes` of one aircraft, compiled for :func:`finish_step`; ``x`` (4,)."""
     if status == STATUS_DIVERGED:
         return CODE_DIVERGED
     code = 0
@@ -211,10 +211,11 @@ def _termination_code(status, x, envelope):
     return code
 
 
-@numba.njit(cache=True)
-def termination_codes(status, x, envelope, out):
+def termination_codes(status: np.ndarray, x: np.ndarray, envelope: np.ndarray) -> np.ndarray:
     """Each aircraft's termination as a code: 0 (flying on), the sum of ``2**j`` over the states
     ``j`` outside the envelope, or :data:`CODE_DIVERGED`; :func:`termination_texts` names them.
+
+    The vector env's compiled step computes the same codes row by row (``_termination_code``).
 
     Parameters
     ----------
@@ -224,11 +225,16 @@ def termination_codes(status, x, envelope, out):
         Their states.
     envelope : array (4,)
         The safe envelope.
-    out : int array (n,)
-        Receives the codes.
+
+    Returns
+    -------
+    int array (n,)
+        The codes.
     """
-    for i in range(status.shape[0]):
-        out[i] = _termination_code(status[i], x[i], envelope)
+    status = np.asarray(status)
+    outside = np.abs(np.asarray(x, dtype=float)) > np.asarray(envelope, dtype=float)
+    codes = (outside * (1 << np.arange(N_STATE))).sum(axis=1)
+    return np.where(status == STATUS_DIVERGED, CODE_DIVERGED, np.where(status == STATUS_ENVELOPE, codes, 0))
 
 
 def termination_texts(envelope: np.ndarray, names: tuple[str, ...] = STATE_NAMES, units: tuple[str, ...] = STATE_UNITS) -> np.ndarray:
@@ -620,8 +626,4 @@ def termination_reasons(status: np.ndarray, x: np.ndarray, envelope: np.ndarray,
     list of str
         One reason per aircraft.
     """
-    status = np.ascontiguousarray(status, dtype=np.int64)
-    codes = np.empty(status.shape[0], dtype=np.int64)
-    envelope = np.ascontiguousarray(envelope, dtype=np.float64)
-    termination_codes(status, np.ascontiguousarray(x, dtype=np.float64), envelope, codes)
-    return termination_texts(envelope, names)[codes].tolist()
+    return termination_texts(envelope, names)[termination_codes(status, x, envelope)].tolist()

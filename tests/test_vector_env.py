@@ -356,9 +356,11 @@ def test_termination_codes_name_every_state_outside_the_envelope():
     envelope = np.array([1.0, 3.0, 10.0, 10.0])
     x = np.array([[1.5, 0, 0, 0], [0, -4.0, 11.0, 0], [np.inf, 0, 0, 0], [2.0, 0, 0, 0]])
     status = np.array([STATUS_ENVELOPE, STATUS_ENVELOPE, STATUS_DIVERGED, STATUS_OK])
-    codes = np.empty(4, dtype=np.int64)
-    termination_codes(status, x, envelope, codes)
+    codes = termination_codes(status, x, envelope)
     assert codes.tolist() == [0b0001, 0b0110, CODE_DIVERGED, 0]  # a row flying on has no reason, wherever it is
+    from f16_env.simulation import _termination_code
+
+    assert [_termination_code(status[i], x[i], envelope) for i in range(4)] == codes.tolist()  # the compiled twin
     texts = termination_texts(envelope)[codes].tolist()
     assert texts == [
         "left the safe envelope: |beta| > 1 rad",
