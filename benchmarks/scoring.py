@@ -161,7 +161,7 @@ def _cell(value: Any) -> str:
         return "yes" if value else ""
     if isinstance(value, (float, np.floating)):
         return "-" if not math.isfinite(value) else f"{value:.3g}"
-    return str(value).replace("|", "\\|")  # a termination reason reads "|beta| = 1.02 > 1"
+    return str(value).replace("|", "\\|")  # a termination reason reads "|beta| > 1 rad"
 
 
 @dataclass

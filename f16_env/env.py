@@ -126,6 +126,9 @@ class F16LateralEnv(gym.Env[np.ndarray, np.ndarray]):
       negative reward, agents learned to leave the envelope at once, since termination ends the
       penalties. Added ``action_rate_cost`` (default 0: the same rewards). Added
       ``theta_spread`` (default 0: the same aircraft and numbers).
+      ``info["termination_reason"]`` names the states outside the envelope and their bounds
+      ("left the safe envelope: |beta| > 1 rad"), no longer their values ("|beta| = 1.02 > 1");
+      the numbers are the same.
 
     Parameters
     ----------

@@ -496,9 +496,10 @@ class ReferenceBatch:
     grows a ``chunk`` of steps at a time as the oldest row's clock gets there. A reference that
     draws at reset gets one table per row: each row's next ``chunk_rows`` steps, stacked in one
     ``(n, chunk_rows, 4)`` array; a row is re-tabulated when it resets or its chunk runs out.
-    Either way :meth:`at` is one fancy index, and the values are bit-identical to a
-    :class:`ReferenceTable` of the same reference (the tabulated signal does not depend on
-    where a chunk starts).
+    Either way row ``i`` reads ``table[row[i], step - start[i]]`` (:meth:`tables`, which the
+    vector env's compiled step indexes; :meth:`at` does it in NumPy), and the values are
+    bit-identical to a :class:`ReferenceTable` of the same reference (the tabulated signal does
+    not depend on where a chunk starts).
 
     Parameters
     ----------

@@ -4,7 +4,11 @@ One fused, batch-first numba kernel clips and scales the action, computes the re
 ``exp(-cost)`` from the pre-step state, integrates the aircraft over the step (RK4, input
 held), adds the sensor noise and checks the safe envelope. The single env is a batch of one over it;
 a vector env of :data:`PARALLEL_MIN_ROWS` aircraft or more is split into one block of rows per
-numba thread (the rows are independent, so the numbers are the same either way).
+numba thread (the rows are independent, so the numbers are the same either way). The vector env
+then does its bookkeeping in a second compiled call (:func:`finish_step`: autoresets, episode
+ends with their termination codes, references, observations). A termination is a code
+(:func:`termination_codes`: the states outside the envelope, or a divergence) that
+:func:`termination_texts` names.
 """
 
 from __future__ import annotations
@@ -27,7 +31,6 @@ __all__ = [
     "finish_step",
     "observe_rows",
     "KernelChooser",
-    "observe",
     "start_rows",
     "termination_reason",
     "termination_reasons",
@@ -132,35 +135,6 @@ def _batch_step_parallel(
             b * n // n_blocks, (b + 1) * n // n_blocks, x, u, z, actions, limits, dt, theta, g_sign, chol,
             std_normal, x_ref, q_cost, r_cost, rate_cost, envelope, x_out, u_out, z_out, reward_out, status_out,
         )  # fmt: skip
-
-
-@numba.njit(cache=True)
-def _observe(z, x_ref):
-    n = z.shape[0]
-    obs = np.empty((n, 2 * N_STATE), dtype=np.float32)
-    for i in range(n):
-        for j in range(N_STATE):
-            obs[i, j] = z[i, j]
-            obs[i, N_STATE + j] = x_ref[i, j]
-    return obs
-
-
-def observe(z: np.ndarray, x_ref: np.ndarray) -> np.ndarray:
-    """The observations ``[z, x_ref]`` of a batch, a new float32 array (n, 8).
-
-    Parameters
-    ----------
-    z : array (n, 4)
-        Measurements.
-    x_ref : array (n, 4)
-        References at the same time.
-
-    Returns
-    -------
-    float32 array (n, 8)
-        (numpy's strided float64 -> float32 casts cost several times this loop.)
-    """
-    return _observe(z, x_ref)
 
 
 @numba.njit(cache=True, inline="always")

@@ -9,8 +9,8 @@ as on cores busy with other processes: see :class:`f16_env.simulation.KernelChoo
 ``NUMBA_NUM_THREADS=1`` where several processes share the cores anyway), then the bookkeeping
 (:func:`f16_env.simulation.finish_step`: episode ends, autoresets, each row's reference
 read from the tabulated references of :class:`f16_env.references.ReferenceBatch`, the
-observations). No step loops over the rows in Python; only rows that end do (their draws, their
-termination reason).
+observations). No step loops over the rows in Python; only rows that end do (their references'
+draws and tables, the SAME_STEP restarts' final observations).
 """
 
 from __future__ import annotations
@@ -284,12 +284,12 @@ class F16LateralVectorEnv(VectorEnv):
             "applied_action": self._u,
             "time": self._steps * self.config.dt,
         }
-        # Every row has these keys: one mask for all of them, read-only so that no key's mask
-        # can be changed through another's.
-        every_row = np.ones(self.num_envs, dtype=bool)
-        every_row.flags.writeable = False
-        for key in list(info):
-            info["_" + key] = every_row
+        # Every row has these keys: their masks are the rows of one array (one allocation), each
+        # its own writable memory, as Gymnasium's `_add_info` expects to find them.
+        keys = list(info)
+        masks = np.ones((len(keys), self.num_envs), dtype=bool)
+        for key, mask in zip(keys, masks):
+            info["_" + key] = mask
         if codes is not None:
             info["termination_reason"] = self._reason_texts[codes]  # "" where a row did not terminate
             info["_termination_reason"] = codes != 0

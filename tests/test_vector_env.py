@@ -329,16 +329,18 @@ def test_theta_spread_draws_each_row_its_aircraft_at_each_of_its_resets():
         F16LateralVectorEnv(2, theta_spread=0.1, theta=np.tile(f16_env.THETA_TRUE, (2, 1)))
 
 
-def test_info_masks_are_read_only_and_gymnasium_wrappers_run():
-    # The always-present keys share one mask per step; it is read-only, so writing it through
-    # one key raises instead of changing every key's.
+def test_info_masks_are_separate_and_gymnasium_wrappers_run():
+    # Each key's mask is its own writable array (rows of one allocation): Gymnasium's
+    # VectorEnv._add_info writes into the mask of a key that is already there.
     from gymnasium.wrappers.vector import ClipAction, DictInfoToList, RecordEpisodeStatistics
 
     vec = F16LateralVectorEnv(3)
     _, info = vec.reset(seed=0)
-    assert info["_state"].all() and info["_state"] is info["_time"]
-    with pytest.raises(ValueError, match="read-only"):
-        info["_state"][0] = False
+    assert info["_state"].all() and not np.shares_memory(info["_state"], info["_time"])
+    info["_state"][0] = False
+    assert info["_time"].all()
+    merged = vec._add_info(vec.step(np.zeros((3, 2)))[4], {"time": 0.5}, 1)
+    assert merged["time"][1] == 0.5 and merged["_time"].all()
     for mode in ("NextStep", "SameStep"):
         envs = gym.make_vec("F16Lateral-v0", num_envs=4, vectorization_mode="vector_entry_point", autoreset_mode=mode, max_episode_steps=20)
         envs = DictInfoToList(RecordEpisodeStatistics(ClipAction(envs)))
