@@ -14,7 +14,6 @@ from benchmarks.harness import (
     time_to_converge,
 )
 from estimators import CLOEWrapper, EKFWrapper, LowPassWrapper
-from f16_env.model import THETA_TRUE
 
 
 def synthetic_episode(T=9, seed=0, x_cov=None):

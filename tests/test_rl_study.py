@@ -1,5 +1,4 @@
 """The RL study: its plan, its statistics, and a smoke run that resumes without re-running."""
-import csv
 import json
 
 import numpy as np

@@ -9,7 +9,7 @@ pytest.importorskip("sb3_contrib")
 
 from agents.evaluation import evaluate_policy, fly  # noqa: E402
 from agents.lqr import LQRPolicy  # noqa: E402
-from agents.sources import SOURCES, env_id  # noqa: E402
+from agents.sources import SOURCES  # noqa: E402
 from agents.training import ALGOS, _split_hyperparams, load_hyperparams, read_monitor, train_agent  # noqa: E402
 
 TINY = {

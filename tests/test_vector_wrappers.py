@@ -22,7 +22,6 @@ from estimators import (
     LowPassVectorWrapper,
     LowPassWrapper,
     RawMeasurementVectorWrapper,
-    RawMeasurementWrapper,
     TrueStateVectorWrapper,
 )
 
