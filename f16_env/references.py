@@ -620,7 +620,5 @@ class ReferenceBatch:
             ``out``.
         """
         table, row, start = self.tables(steps)
-        if not self.per_row:
-            return np.take(table[0], steps, axis=0, out=out)
         out[:] = table[row, steps - start]
         return out
