@@ -1,4 +1,4 @@
-"""``f16-cloe bench {accuracy,speed,crb,kalman,cloe,episodes,identification,vector-env,vector-estimators,noise-draws,design-heldout,score} [args]``: dispatch to the benchmark scripts.
+"""``f16-cloe bench {accuracy,speed,crb,kalman,cloe,episodes,identification,vector-env,vector-estimators,noise-draws,design-heldout,host-noise,score} [args]``: dispatch to the benchmark scripts.
 
 Each subcommand is the ``main`` of one module; the arguments after the subcommand are passed on
 unchanged (``f16-cloe bench accuracy --help`` shows the benchmark's own options):
@@ -19,6 +19,8 @@ unchanged (``f16-cloe bench accuracy --help`` shows the benchmark's own options)
   per-aircraft counter-based generators (issue #10's allowance);
 - ``design-heldout``: :mod:`benchmarks.design_heldout`, the study's designed excitation against
   the tuned and default signals on more held-out seeds (issue #12);
+- ``host-noise``: :mod:`benchmarks.host_noise`, constant-work flights: the machine's share of a
+  step's clock, the floor under issue #11's 1 ms;
 - ``score``: :mod:`benchmarks.scoring`, any estimator wrapper (``--wrapper module:attr``) on the
   fixed, versioned scenario set (docs/scoring.md).
 """
@@ -45,6 +47,7 @@ COMMANDS: Final = {
     "vector-estimators": ("benchmarks.bench_vector_estimators", "vector CLOE/EKF wrappers: overhead, SyncVectorEnv ratio, scaling"),
     "noise-draws": ("benchmarks.bench_noise_draws", "the vector env's noise draw vs per-aircraft Philox generators, ns per aircraft"),
     "design-heldout": ("benchmarks.design_heldout", "the study's designed tau vs tuned/default signals on more held-out seeds"),
+    "host-noise": ("benchmarks.host_noise", "constant-work flights: how often this machine's clock puts a fixed-work step over 1 ms"),
     "score": ("benchmarks.scoring", "score any estimator wrapper (--wrapper module:attr) on the versioned scenario set"),
 }
 

@@ -9,10 +9,12 @@ the study used, so that the paired comparison has the power to tell a small gain
 Usage::
 
     python -m benchmarks.design_heldout [--noise 0.01 0.1 0.5] [--seeds 20 120] [--workers 2]
-        [--designs docs/study/designs.json] [--out results/design_heldout]
+        [--designs docs/study/designs.json] [--amplitude 3 [--search]] [--out results/design_heldout]
 
 (or ``f16-cloe bench design-heldout ...``). Each flight is the study's design slice: the seed's LQR on
-CLOE's ``x_hat``, case E, 100 s, the signal at the default multi-sine's RMS budget. Rows go to
+CLOE's ``x_hat``, case E, 100 s, the signal at the default multi-sine's RMS budget (``--amplitude``
+its peak, 3 deg; for another budget, ``--search`` first searches the designed and tuned signals
+at it, as the study does at 3 deg, into ``OUT/search/designs.json``). Rows go to
 ``rows.csv`` as they arrive (the study's columns), and a rerun flies only the missing ones;
 ``report.md`` gives, per noise level, each signal's median criterion D.1 with a bootstrap interval,
 and for the designed signal against each other one: the seeds it wins, a one-sided sign test (raw,
@@ -26,6 +28,7 @@ from __future__ import annotations
 import argparse
 import functools
 import json
+import math
 import sys
 from pathlib import Path
 from typing import Any, Callable, Sequence
@@ -35,7 +38,8 @@ from scipy import stats
 
 from benchmarks.csv_rows import write_text
 from benchmarks.study import (
-    DEFAULT_AMPLITUDE_DEG, DESIGN_SLICE_SEEDS, DESIGNED, NOISE_LEVELS, SEARCH_SEEDS, fly_missing, noise_key, runs_over, searched_as_here,
+    DEFAULT_AMPLITUDE_DEG, DESIGN_SLICE_SEEDS, DESIGNED, NOISE_LEVELS, SEARCH_SEEDS, budget_rms_deg, fly_missing, make_designs, noise_key,
+    runs_over, searched_as_here,
 )  # fmt: skip
 from benchmarks.study_report import design_cost
 from benchmarks.task_pool import BACKENDS, check_pool_arguments
@@ -47,7 +51,7 @@ _BOOTSTRAP = 2000
 DEFAULT_DESIGNS = Path(__file__).resolve().parents[1] / "docs" / "study" / "designs.json"  # the study's, in the repository
 
 
-def plan(noise_levels: Sequence[float], seeds: Sequence[int]) -> list:
+def plan(noise_levels: Sequence[float], seeds: Sequence[int], amplitude_deg: float = DEFAULT_AMPLITUDE_DEG) -> list:
     """The flights: every signal at every noise level and seed (the study's design slice).
 
     Parameters
@@ -56,6 +60,9 @@ def plan(noise_levels: Sequence[float], seeds: Sequence[int]) -> list:
         R = c I.
     seeds : sequence of int
         Held-out seeds (none of them a search seed).
+    amplitude_deg : float
+        The budget: every signal at the pooled RMS of the default multi-sine at this peak (the
+        study's 3 deg).
 
     Returns
     -------
@@ -67,7 +74,7 @@ def plan(noise_levels: Sequence[float], seeds: Sequence[int]) -> list:
     if clash:
         raise ValueError(f"`seeds` must be held out: not the searches' noise draws {SEARCH_SEEDS[0]}-{SEARCH_SEEDS[-1]} "
                          f"nor the study's seeds {DESIGN_SLICE_SEEDS[0]}-{DESIGN_SLICE_SEEDS[-1]}, got {clash}")  # fmt: skip
-    return runs_over(("lqr",), ("x_hat",), ("cloe",), ("E",), SIGNALS, (DEFAULT_AMPLITUDE_DEG,), noise_levels, seeds)
+    return runs_over(("lqr",), ("x_hat",), ("cloe",), ("E",), SIGNALS, (float(amplitude_deg),), noise_levels, seeds)
 
 
 def _median_interval(values: np.ndarray, rng: np.random.Generator) -> tuple[float, float]:
@@ -100,7 +107,9 @@ def holm(p_values: Sequence[float]) -> list[float]:
     return adjusted.tolist()
 
 
-def compare(rows: list[dict[str, Any]], noise: float, seeds: Sequence[int] | None = None, seed: int = 0) -> dict[str, Any]:
+def compare(
+    rows: list[dict[str, Any]], noise: float, seeds: Sequence[int] | None = None, seed: int = 0, amplitude_deg: float = DEFAULT_AMPLITUDE_DEG
+) -> dict[str, Any]:
     """The designed signal against each other one at one noise level, paired by seed.
 
     Each flight is scored by :func:`benchmarks.study_report.design_cost` (a lost flight the worst);
@@ -116,6 +125,8 @@ def compare(rows: list[dict[str, Any]], noise: float, seeds: Sequence[int] | Non
         The seeds to compare on (default: every seed in ``rows``); each must have flown every signal.
     seed : int
         Seed of the bootstrap.
+    amplitude_deg : float
+        The budget compared at (the signals' ``amplitude_deg``; tau off has none).
 
     Returns
     -------
@@ -129,11 +140,12 @@ def compare(rows: list[dict[str, Any]], noise: float, seeds: Sequence[int] | Non
     wanted = None if seeds is None else set(seeds)
     flights: dict[str, dict[int, dict[str, Any]]] = {s: {} for s in SIGNALS}
     for r in rows:
-        if r["noise"] == noise and r["excitation"] in flights and (wanted is None or r["seed"] in wanted):
+        at_budget = r["excitation"] == "off" or math.isclose(r["amplitude_deg"], amplitude_deg)
+        if r["noise"] == noise and r["excitation"] in flights and at_budget and (wanted is None or r["seed"] in wanted):
             flights[r["excitation"]][r["seed"]] = r
     common = sorted(set.intersection(*(set(f) for f in flights.values())))
     table = {s: np.array([design_cost(flights[s][k]) for k in common]) for s in SIGNALS}
-    out: dict[str, Any] = {"noise": noise, "n_seeds": len(common), "signals": {}, "against": {}}
+    out: dict[str, Any] = {"noise": noise, "amplitude_deg": float(amplitude_deg), "n_seeds": len(common), "signals": {}, "against": {}}
     if not common:
         return out
     for s, values in table.items():
@@ -173,6 +185,9 @@ def format_report(comparisons: list[dict[str, Any]], command: str) -> str:
              "D.1: the study's information criterion (lower = more information; a lost flight the worst, inf). Medians over the "
              "seeds every signal flew, [95 % bootstrap interval]; paired: the designed signal against each other one on the same "
              "seed (same noise draw).", ""]  # fmt: skip
+    amplitudes = sorted({c.get("amplitude_deg", DEFAULT_AMPLITUDE_DEG) for c in comparisons})
+    lines += [f"Budget: every signal at {', '.join(f'{budget_rms_deg(a):.3f}' for a in amplitudes)} deg pooled RMS (the default "
+              f"multi-sine's at {', '.join(f'{a:g}' for a in amplitudes)} deg peak).", ""]  # fmt: skip
     lines += ["| R | seeds | " + " | ".join(SIGNALS) + " |", "|---|---:|" + "---:|" * len(SIGNALS)]
     for c in comparisons:
         if c["n_seeds"]:
@@ -194,6 +209,8 @@ def run(
     noise_levels: Sequence[float] = NOISE_LEVELS,
     seeds: Sequence[int] = tuple(range(20, 120)),
     designs_path: str | Path = DEFAULT_DESIGNS,
+    amplitude_deg: float = DEFAULT_AMPLITUDE_DEG,
+    search: bool = False,
     seconds: float = 100.0,
     workers: int = 1,
     backend: str = "local",
@@ -214,7 +231,14 @@ def run(
     designs_path : str or Path
         The study's ``designs.json`` (default: the repository's ``docs/study/designs.json``); its
         signals are copied into ``out_dir`` at the first run, and a rerun with other signals is
-        refused (its rows would mix them).
+        refused (its rows would mix them). Not read with ``search``.
+    amplitude_deg : float
+        The budget: every signal at the pooled RMS of the default multi-sine at this peak (the
+        study's 3 deg); the designs must have been searched at it.
+    search : bool
+        Search the designed and tuned signals at this budget first, into
+        ``out_dir/search/designs.json`` (:func:`benchmarks.study.make_designs`; an interrupted
+        search resumes there), instead of reading ``designs_path``.
     seconds : float
         Flight length.
     workers : int
@@ -241,15 +265,22 @@ def run(
     check_pool_arguments(workers, backend)
     if seconds <= 0:
         raise ValueError(f"`seconds` must be positive, got {seconds!r}")
-    path = Path(designs_path)
-    if not path.exists():
-        raise ValueError(f"`designs_path` must be the study's designs.json, got {str(path)!r} (not found)")
-    designs = json.loads(path.read_text())
-    missing = [noise_key(r) for r in noise_levels if not all(searched_as_here(designs.get(noise_key(r), {}).get(name, {})) for name in DESIGNED)]
-    if missing:
-        raise ValueError(f"`designs_path` has no full searches of the designed signals at R = {', '.join(missing)}: run `f16-cloe study` first")
-    runs = plan(noise_levels, seeds)
+    runs = plan(noise_levels, seeds, amplitude_deg)
     out = Path(out_dir)
+    if search:
+        out.mkdir(parents=True, exist_ok=True)
+        designs = make_designs(out / "search", noise_levels=noise_levels, amplitude_deg=amplitude_deg, workers=workers, backend=backend,
+                               address=address, log=log)  # fmt: skip
+    else:
+        path = Path(designs_path)
+        if not path.exists():
+            raise ValueError(f"`designs_path` must be the study's designs.json, got {str(path)!r} (not found)")
+        designs = json.loads(path.read_text())
+    missing = [noise_key(r) for r in noise_levels
+               if not all(searched_as_here(designs.get(noise_key(r), {}).get(name, {}), amplitude_deg=amplitude_deg) for name in DESIGNED)]  # fmt: skip
+    if missing:
+        raise ValueError(f"`designs_path` has no full searches of the designed signals at R = {', '.join(missing)} and the budget of "
+                         f"`amplitude_deg` = {amplitude_deg:g}: run `f16-cloe study` first, or search them here (`search`)")  # fmt: skip
     out.mkdir(parents=True, exist_ok=True)
     used = {noise_key(r): {name: designs[noise_key(r)][name] for name in DESIGNED} for r in noise_levels}
     record = out / "designs.json"
@@ -269,7 +300,7 @@ def run(
     # every row stays on disk; only this flight length's count as done and are compared
     this_run = fly_missing(csv_path, runs, designs=designs, seconds=seconds, workers=workers, backend=backend, address=address,
                            on_start=on_start, on_row=on_row)  # fmt: skip
-    comparisons = [compare(this_run, float(r), seeds=seeds) for r in noise_levels]
+    comparisons = [compare(this_run, float(r), seeds=seeds, amplitude_deg=amplitude_deg) for r in noise_levels]
     write_text(out / "report.md", format_report(comparisons, command))
     return comparisons
 
@@ -293,6 +324,9 @@ def main(argv: Sequence[str] | None = None) -> int:
     p.add_argument("--seeds", type=int, nargs=2, default=[20, 120], metavar=("START", "STOP"), help="held-out seeds START..STOP-1")
     p.add_argument("--seconds", type=float, default=100.0)
     p.add_argument("--designs", default=str(DEFAULT_DESIGNS), help="the study's designs.json (default: the repository's)")
+    p.add_argument("--amplitude", type=float, default=DEFAULT_AMPLITUDE_DEG,
+                   help="the budget: the default multi-sine's peak, deg, whose pooled RMS every signal gets (default 3: 1.567 deg RMS)")
+    p.add_argument("--search", action="store_true", help="search the designed and tuned signals at this budget first (into OUT/search)")
     p.add_argument("--workers", type=int, default=1)
     p.add_argument("--backend", choices=BACKENDS, default="local")
     p.add_argument("--address", default=None)
@@ -301,7 +335,8 @@ def main(argv: Sequence[str] | None = None) -> int:
     if args.seeds[1] <= args.seeds[0]:
         p.error(f"--seeds: STOP must be above START, got {args.seeds}")
     try:
-        comparisons = run(args.out, noise_levels=args.noise, seeds=range(*args.seeds), designs_path=args.designs, seconds=args.seconds,
+        comparisons = run(args.out, noise_levels=args.noise, seeds=range(*args.seeds), designs_path=args.designs, amplitude_deg=args.amplitude,
+                          search=args.search, seconds=args.seconds,
                           workers=args.workers, backend=args.backend, address=args.address, command=command)  # fmt: skip
     except ValueError as err:
         p.error(str(err))

@@ -54,6 +54,7 @@ import numpy as np
 
 from benchmarks.csv_rows import read_csv, write_csv, write_text
 from benchmarks.harness import Episode, run_episode, time_to_converge
+from benchmarks.host_noise import calibrate, constant_work_flight
 from benchmarks.machine import machine_line
 from estimators import CLOEWrapper
 from estimators.crb import CRBResult, cramer_rao_bound, identifiable_directions
@@ -106,7 +107,7 @@ FIELDS: Final = {
     "n_within_3std": int, "std_over_crb": float, "n_directions": int, "n_dir_within_3": int, "frac_dir_3": float,
     "t_conv_tight_s": float, "t_conv_3crb_s": float, "median_err_det_pct": float, "crb_median_pct": float,
     "n_guard": int, "step_median_us": float, "step_p999_us": float, "step_max_us": float, "step_cpu_p999_us": float,
-    "step_cpu_max_us": float, "timing_repeats": int, "step_cost_p999_us": float, "step_cost_max_us": float, "flight_wall_s": float, "identify": str, "work_per_step": int, "load_min_determined": int, "guard_threshold": float, "guard_rollbacks": int, "refine_cycles": int, "refine_replaced": int,
+    "step_cpu_max_us": float, "timing_repeats": int, "step_cost_p999_us": float, "step_cost_max_us": float, "probe_work_us": float, "probe_cpu_p999_us": float, "probe_cpu_max_us": float, "flight_wall_s": float, "identify": str, "work_per_step": int, "load_min_determined": int, "guard_threshold": float, "guard_rollbacks": int, "refine_cycles": int, "refine_replaced": int,
     "crb_wall_s": float, "code": str, "theta_hat": "array", "theta_std": "array", "crb_std": "array",
 }  # fmt: skip
 
@@ -276,6 +277,7 @@ def fly_run(
     load_min_determined: int = 0,
     guard_threshold: float | None = None,
     timing_repeats: int = 1,
+    host_probe: bool = False,
 ) -> list[dict[str, Any]]:
     """Fly one run of the grid and score it at each of ``score_times``.
 
@@ -308,6 +310,11 @@ def fly_run(
         repeats must give the same ``theta_hat``, or this raises), so the least time is the step's
         own cost and the rest is the machine's (host interruptions of a shared VM count as the
         thread's CPU time). 1: the single flight's CPU time.
+    host_probe : bool
+        After the flight, fly a constant-work flight in this worker (``probe_*`` columns;
+        :func:`benchmarks.host_noise.constant_work_flight`): as many steps, each a fixed compiled
+        chain of the flight's median step's CPU time, on the same clock. Its steps over their work
+        are the machine's alone: the control for the flight's steps over 1 ms. NaN when off.
 
     Returns
     -------
@@ -354,6 +361,10 @@ def fly_run(
             raise RuntimeError(f"a repeat of the flight ({reference}, R={noise_cov:g}, seed {seed}) gave another theta_hat: not deterministic")
         cost_us = np.minimum(cost_us, np.asarray(holder["timer"].cpu_ns, dtype=np.float64) / 1e3)
     final_guard = int(timer.cloe.estimator.n_guard[0])
+    probe_us = np.full(1, np.nan)
+    if host_probe:
+        probe_work = float(np.median(cpu_us))
+        probe_us = constant_work_flight(calibrate(probe_work), cpu_us.size)
     rows = []
     for t_s, k in zip(score_times, steps):
         row: dict[str, Any] = {
@@ -376,6 +387,8 @@ def fly_run(
         row.update(step_cpu_p999_us=float(np.percentile(used, 99.9)), step_cpu_max_us=float(used.max()))
         used = cost_us[: min(k, cost_us.size)]
         row.update(timing_repeats=int(timing_repeats), step_cost_p999_us=float(np.percentile(used, 99.9)), step_cost_max_us=float(used.max()))
+        used = probe_us[: min(k, probe_us.size)]
+        row.update(probe_work_us=probe_work if host_probe else math.nan, probe_cpu_p999_us=float(np.percentile(used, 99.9)), probe_cpu_max_us=float(used.max()))
         t0 = time.perf_counter()
         if row["scored"]:
             row.update(score_at(ep, k, crb_up_to(ep, k, noise_cov=noise_cov)))
@@ -455,9 +468,10 @@ def _warm_up(identify: str = "recursive") -> None:
 
 
 def _job(args: tuple) -> list[dict[str, Any]]:
-    reference, noise_cov, seed, seconds, score_times, identify, work_per_step, load_min_determined, guard_threshold, timing_repeats = args
+    reference, noise_cov, seed, seconds, score_times, identify, work_per_step, load_min_determined, guard_threshold, timing_repeats, host_probe = args
     return fly_run(reference, noise_cov, seed, seconds=seconds, score_times=score_times, identify=identify, work_per_step=work_per_step,
-                   load_min_determined=load_min_determined, guard_threshold=guard_threshold, timing_repeats=timing_repeats)  # fmt: skip
+                   load_min_determined=load_min_determined, guard_threshold=guard_threshold, timing_repeats=timing_repeats,
+                   host_probe=host_probe)  # fmt: skip
 
 
 def run_grid(
@@ -474,6 +488,7 @@ def run_grid(
     load_min_determined: int = 0,
     guard_threshold: float | None = None,
     timing_repeats: int = 1,
+    host_probe: bool = False,
     command: str = "",
     log: Any = print,
 ) -> list[dict[str, Any]]:
@@ -510,6 +525,9 @@ def run_grid(
     timing_repeats : int
         Flights per run for the step's own cost (:func:`fly_run`); not part of a run's identity
         (the estimates are the same), so rows resumed with another count keep theirs.
+    host_probe : bool
+        After each flight, a constant-work flight at its median step in the same worker
+        (:func:`fly_run`); not part of a run's identity either.
     command : str
         The command line, for the report.
     log : callable
@@ -536,7 +554,7 @@ def run_grid(
     config = {"references": tuple(references), "noise_levels": tuple(float(r) for r in noise_levels), "seeds": tuple(seeds),
               "seconds": float(seconds), "score_times": tuple(float(t) for t in score_times), "workers": workers,
               "identify": identify, "work_per_step": work, "load_min_determined": int(load_min_determined),
-              "guard_threshold": _effective_guard(identify, guard_threshold), "timing_repeats": int(timing_repeats), "command": command, "started": _dt.datetime.now(_dt.timezone.utc).strftime("%Y-%m-%d %H:%M UTC")}  # fmt: skip
+              "guard_threshold": _effective_guard(identify, guard_threshold), "timing_repeats": int(timing_repeats), "host_probe": bool(host_probe), "command": command, "started": _dt.datetime.now(_dt.timezone.utc).strftime("%Y-%m-%d %H:%M UTC")}  # fmt: skip
     code, diff = _code_state()
     if diff:  # the uncommitted changes the runs of this start fly with (the CSV's `code` column names them)
         (out / f"code-{code}.diff").write_bytes(diff)
@@ -544,7 +562,7 @@ def run_grid(
     done = _finished(rows, score_times)
     rows = [r for r in rows if _run_key(r) in done]  # drop the rows of a run that did not finish
     jobs = [(ref, float(r), int(s), float(seconds), tuple(score_times), identify, work_per_step, int(load_min_determined), guard_threshold,
-             int(timing_repeats)) for s in seeds for ref in references for r in noise_levels]  # fmt: skip
+             int(timing_repeats), bool(host_probe)) for s in seeds for ref in references for r in noise_levels]  # fmt: skip
     guard = _effective_guard(identify, guard_threshold)
     todo = [j for j in jobs if (*j[:4], identify, work, int(load_min_determined), guard) not in done]
     log(f"{len(jobs) - len(todo)} of {len(jobs)} runs already in {csv_path}; flying {len(todo)} with {workers} worker(s)")
@@ -728,6 +746,7 @@ def grid_verdicts(rows: list[dict[str, Any]], *, t_s: float, n_planned: int) -> 
         f"was descheduled): {mark(cpu_over == 0)} (max {cpu_max:.0f} us, {cpu_over}/{len(at)} flights with a step over 1 ms, 99.9th percentile median "
         f"{_med(cpu_p999):.0f} us, max {max(cpu_p999):.0f} us)",
         _step_cost_verdict(at, mark),
+        _host_probe_line(at),
         f"- time to converge, per cell in the table: median {_f(s['t_conv_tight'], '.1f')} s for the tight parameters "
         f"(never in {s['never_tight']} of the {s['with_tight']} runs that have one), {_f(s['t_crit'], '.1f')} s to the criterion "
         f"(never in {s['never_crit']} of {len([r for r in at if r['scored']])})",
@@ -748,6 +767,19 @@ def _step_cost_verdict(at: list[dict[str, Any]], mark: Callable[[bool], str]) ->
             f"{max(r['step_cost_max_us'] for r in timed):.0f} us, median over flights of the slowest {_med(r['step_cost_max_us'] for r in timed):.0f} us, "
             f"99.9th percentile median {_med(r['step_cost_p999_us'] for r in timed):.0f} us"
             + ("" if len(timed) == len(at) else f"; left out: {len(at) - len(timed)} of {len(at)} flights, timed once") + ")")  # fmt: skip
+
+
+def _host_probe_line(at: list[dict[str, Any]]) -> str:
+    """The control of the 1 ms line: constant-work flights at each flight's median step (``--host-probe``)."""
+    probed = [r for r in at if np.isfinite(r.get("probe_cpu_max_us", math.nan))]
+    if not probed:
+        return "- the machine's share of the clock (constant-work flights at each flight's median step): not measured (`--host-probe`)"
+    over = sum(r["probe_cpu_max_us"] > STEP_LIMIT_US for r in probed)
+    flights_over = sum(r["step_cpu_max_us"] > STEP_LIMIT_US for r in probed)
+    return (f"- the machine's share of the clock: a constant-work flight after each flight, in the same worker, every step a fixed compiled "
+            f"chain of that flight's median step (median {_med(r['probe_work_us'] for r in probed):.0f} us): {over}/{len(probed)} of them "
+            f"with a step over 1 ms of CPU (slowest {max(r['probe_cpu_max_us'] for r in probed):.0f} us, 99.9th percentile median "
+            f"{_med(r['probe_cpu_p999_us'] for r in probed):.0f} us), against {flights_over}/{len(probed)} of the flights themselves")  # fmt: skip
 
 
 def _code_state() -> tuple[str, bytes]:
@@ -848,6 +880,8 @@ def main(argv: list[str] | None = None) -> None:
                     help="with --identify global: the online fit's work units per env step (default 600)")
     ap.add_argument("--timing-repeats", type=int, default=1,
                     help="fly each run K times and report, per step, the least CPU time (the step's own cost; default 1)")
+    ap.add_argument("--host-probe", action="store_true",
+                    help="after each flight, a constant-work flight at its median step in the same worker: the machine's share of the clock")
     ap.add_argument("--report-only", action="store_true", help="rewrite report.md from grid.csv without flying")
     args = ap.parse_args(argv)
     base = dict(QUICK) if args.quick else {"references": REFERENCES, "noise_levels": NOISE_LEVELS, "n_seeds": N_SEEDS,
@@ -888,7 +922,8 @@ def main(argv: list[str] | None = None) -> None:
         if args.guard_threshold is not None and (args.identify != "global" or not args.guard_threshold > 0):
             ap.error(f"--guard-threshold needs --identify global and a value > 0 (inf: off), got {args.guard_threshold}")
         run_grid(out, workers=args.workers, identify=args.identify, work_per_step=args.work_per_step,
-                 load_min_determined=args.load_min_determined, guard_threshold=args.guard_threshold, timing_repeats=args.timing_repeats, command=command.strip(),
+                 load_min_determined=args.load_min_determined, guard_threshold=args.guard_threshold, timing_repeats=args.timing_repeats,
+                 host_probe=args.host_probe, command=command.strip(),
                  log=lambda s: print(s, flush=True), **kwargs)  # fmt: skip
     print(f"results: {out / 'grid.csv'}, report: {out / 'report.md'}")
 

@@ -185,6 +185,7 @@ def controller_gain(name: str) -> np.ndarray:
     return LQRPolicy.from_model(Q=scale * Q_CARE, R=R_CARE).K
 
 
+@functools.lru_cache(maxsize=32)
 def budget_rms_deg(amplitude_deg: float) -> float:
     """The deflection budget of a designed signal: the pooled RMS (deg) of the default multi-sine at this peak.
 
@@ -323,9 +324,9 @@ def noise_key(noise: float) -> str:
     return f"{float(noise):g}"
 
 
-def searched_as_here(record: dict, *, quick: bool = False) -> bool:
+def searched_as_here(record: dict, *, quick: bool = False, amplitude_deg: float = DEFAULT_AMPLITUDE_DEG) -> bool:
     """Whether a record of ``designs.json`` was searched the way this code searches (the same
-    loop, and a full search unless ``quick``): a record that is not must be searched again.
+    loop and budget, and a full search unless ``quick``): a record that is not must be searched again.
 
     Parameters
     ----------
@@ -333,18 +334,27 @@ def searched_as_here(record: dict, *, quick: bool = False) -> bool:
         One signal's record (``{}`` where there is none).
     quick : bool
         Whether the smoke plan's few-candidate search is what is wanted.
+    amplitude_deg : float
+        The budget: the default multi-sine's peak whose pooled RMS the search was held to
+        (:func:`budget_rms_deg`; the study's 3 deg unless a budget sweep asks for another).
 
     Returns
     -------
     bool
     """
-    return record.get("quick") == quick and record.get("loop") == DESIGN_LOOP
+    return record.get("quick") == quick and record.get("loop") == DESIGN_LOOP and _at_budget(record, amplitude_deg)
 
 
-def _search(args: tuple[str, float, bool]) -> dict[str, Any]:
+def _at_budget(record: dict, amplitude_deg: float) -> bool:
+    """Whether a search record was held to the budget of ``amplitude_deg`` (one without a budget: the study's)."""
+    budget = record.get("budget_rms_deg", budget_rms_deg(DEFAULT_AMPLITUDE_DEG))
+    return abs(budget - budget_rms_deg(amplitude_deg)) <= 1e-9 * budget_rms_deg(amplitude_deg)
+
+
+def _search(args: tuple[str, float, bool, float]) -> dict[str, Any]:
     """One search of :func:`make_designs` (a task: the nine searches run in parallel)."""
-    name, noise, quick = args
-    budget = budget_rms_deg(DEFAULT_AMPLITUDE_DEG)
+    name, noise, quick, amplitude_deg = args
+    budget = budget_rms_deg(amplitude_deg)
     common: dict[str, Any] = {"budget_rms_deg": budget, "noise_cov": noise, "loop": DESIGN_LOOP, "seeds": SEARCH_SEEDS}
     if quick:
         common.update(seconds=12.0, seeds=(1000,))
@@ -367,12 +377,13 @@ def make_designs(
     *,
     noise_levels: Sequence[float] = NOISE_LEVELS,
     quick: bool = False,
+    amplitude_deg: float = DEFAULT_AMPLITUDE_DEG,
     workers: int = 1,
     backend: str = "local",
     address: str | None = None,
     log: Callable[[str], None] = functools.partial(print, flush=True),
 ) -> dict[str, dict[str, dict]]:
-    """The designed and tuned signals at the default multi-sine's budget, one set per noise level.
+    """The designed and tuned signals at a multi-sine's budget, one set per noise level.
 
     Each signal is searched at the noise level it will fly, on the env with CLOE in the loop (the
     seed's LQR on its ``x_hat``, :data:`DESIGN_LOOP`) and noise draws of its own
@@ -389,6 +400,9 @@ def make_designs(
         The noise levels to design for.
     quick : bool
         The smoke searches.
+    amplitude_deg : float
+        The budget: the pooled RMS of the default multi-sine at this peak (:func:`budget_rms_deg`;
+        the study's 3 deg, 1.567 deg RMS). A folder holds searches at one budget.
     workers, backend, address
         Where the searches run (:func:`benchmarks.task_pool.run_tasks`).
     log : callable
@@ -403,21 +417,30 @@ def make_designs(
     Raises
     ------
     ValueError
-        If ``designs.json`` holds current searches of the other kind (quick against full).
+        If ``designs.json`` holds current searches of the other kind (quick against full) or at
+        another budget.
     """
+    if not (np.isfinite(amplitude_deg) and amplitude_deg > 0):
+        raise ValueError(f"`amplitude_deg` must be a finite number > 0, got {amplitude_deg!r}")
     path = Path(out_dir) / "designs.json"
     designs: dict[str, dict[str, dict]] = json.loads(path.read_text()) if path.exists() else {}
     # A folder holds one kind of search: a quick study must not mix with (or replace) a full one's minutes of
     # searches, nor the reverse. Records of an older loop are stale either way and are searched again.
     other = [f"{name} at R = {key}" for key, named in designs.items() for name, record in named.items()
-             if searched_as_here(record, quick=not quick)]  # fmt: skip
+             if searched_as_here(record, quick=not quick, amplitude_deg=amplitude_deg)]  # fmt: skip
     if other:
         raise ValueError(f"`out_dir` {str(out_dir)!r} holds {'full' if quick else 'quick'} searches in designs.json ({', '.join(other)}); "
                          f"a folder holds one kind: use another `out_dir` for a {'quick' if quick else 'full'} study")  # fmt: skip
-    todo = [(name, float(r), quick) for r in noise_levels for name in DESIGNED
-            if not searched_as_here(designs.get(noise_key(r), {}).get(name, {}), quick=quick)]  # fmt: skip
+    budget = budget_rms_deg(amplitude_deg)
+    elsewhere = sorted({f"{record.get('budget_rms_deg', budget_rms_deg(DEFAULT_AMPLITUDE_DEG)):.3f} deg" for named in designs.values() for record in named.values()
+                        if record.get("loop") == DESIGN_LOOP and not _at_budget(record, amplitude_deg)})  # fmt: skip
+    if elsewhere:
+        raise ValueError(f"`out_dir` {str(out_dir)!r} holds searches at another budget ({', '.join(elsewhere)} RMS) than "
+                         f"`amplitude_deg` = {amplitude_deg:g} gives ({budget:.3f} deg RMS): use another `out_dir`")  # fmt: skip
+    todo = [(name, float(r), quick, float(amplitude_deg)) for r in noise_levels for name in DESIGNED
+            if not searched_as_here(designs.get(noise_key(r), {}).get(name, {}), quick=quick, amplitude_deg=amplitude_deg)]  # fmt: skip
     path.parent.mkdir(parents=True, exist_ok=True)
-    for (name, noise, _), record in run_tasks(_search, todo, workers=min(workers, max(len(todo), 1)), backend=backend, address=address):
+    for (name, noise, _, _), record in run_tasks(_search, todo, workers=min(workers, max(len(todo), 1)), backend=backend, address=address):
         designs.setdefault(noise_key(noise), {})[name] = record
         write_text(path, json.dumps(designs, indent=1))
         log(f"{name} at R={noise:g}: criterion {record['cost']:.3f} % (tau off {record['baseline_cost']:.3f}), "

@@ -8,10 +8,11 @@ import pytest
 
 from benchmarks import design_heldout as bench
 from benchmarks.study import DESIGN_SLICE_SEEDS, SEARCH_SEEDS, read_rows
+from estimators.input_design import pooled_rms
 
 
-def _row(signal, seed, cost, lost=False, noise=0.5):
-    return {"excitation": signal, "seed": seed, "noise": noise, "info_cost": cost, "lost": lost}
+def _row(signal, seed, cost, lost=False, noise=0.5, amplitude=3.0):
+    return {"excitation": signal, "seed": seed, "noise": noise, "info_cost": cost, "lost": lost, "amplitude_deg": 0.0 if signal == "off" else amplitude}
 
 
 def test_compare_pairs_by_seed_and_scores_a_lost_flight_the_worst():
@@ -26,6 +27,7 @@ def test_compare_pairs_by_seed_and_scores_a_lost_flight_the_worst():
     rows += [_row(s, 34, 1.0, lost=True) for s in bench.SIGNALS]  # every signal lost: ties
     rows.append(_row("designed", 35, 1.0))  # a seed not every signal flew: left out
     rows.append(_row("designed", 30, 1.0, noise=0.1))  # another noise level: left out
+    rows.append(_row("designed", 31, 1.0, amplitude=6.0))  # another budget: left out
     c = bench.compare(rows, 0.5)
     assert c["n_seeds"] == 5
     assert c["signals"]["designed"]["median"] == 20.0 and c["signals"]["designed"]["lost"] == 1
@@ -86,3 +88,36 @@ def test_bad_arguments_are_named(tmp_path):
     with pytest.raises(SystemExit):
         bench.main(["--seeds", "30", "20", "--out", str(tmp_path)])
     assert np.isfinite(bench.holm([0.2])[0])
+
+
+def test_another_budget_searches_its_signals_and_compares_at_that_budget(tmp_path, monkeypatch):
+    from benchmarks import study
+
+    found = json.loads(bench.DEFAULT_DESIGNS.read_text())["0.1"]
+    searched = []
+
+    def fake_search(args):  # the study's signal shapes, recorded as searched at the asked budget (a real search takes minutes)
+        name, noise, quick, amplitude = args
+        searched.append((name, noise, quick, amplitude))
+        return {**found[name], "budget_rms_deg": study.budget_rms_deg(amplitude), "quick": quick, "loop": study.DESIGN_LOOP}
+
+    monkeypatch.setattr(study, "_search", fake_search)
+    with pytest.raises(ValueError, match="amplitude_deg"):  # the repository's signals were searched at 3 deg
+        bench.run(tmp_path / "no", noise_levels=(0.1,), seeds=(20,), amplitude_deg=6.0, seconds=6.0)
+    (c,) = bench.run(tmp_path, noise_levels=(0.1,), seeds=(20,), amplitude_deg=6.0, search=True, seconds=6.0, log=lambda line: None)
+    assert sorted(searched) == sorted((name, 0.1, False, 6.0) for name in study.DESIGNED)
+    rows = read_rows(tmp_path / "rows.csv")
+    assert sorted((r["excitation"], r["amplitude_deg"]) for r in rows) == sorted((s, 0.0 if s == "off" else 6.0) for s in bench.SIGNALS)
+    designed = next(r for r in rows if r["excitation"] == "designed")
+    assert designed["tau_rms_deg"] > 1.5 * study.budget_rms_deg(3.0)  # flown at the larger budget (6 s of it)
+    designs = json.loads((tmp_path / "search" / "designs.json").read_text())
+    tau = study.make_excitation("designed", 6.0, "input", designs, 0.1)
+    assert pooled_rms(tau, seconds=study.SECONDS) == pytest.approx(study.budget_rms_deg(6.0))
+    assert c["n_seeds"] == 1 and c["amplitude_deg"] == 6.0
+    assert bench.compare(rows, 0.1)["n_seeds"] == 0  # nothing flew at 3 deg
+    assert "3.134 deg pooled RMS" in (tmp_path / "report.md").read_text()
+    searched.clear()
+    bench.run(tmp_path, noise_levels=(0.1,), seeds=(20,), amplitude_deg=6.0, search=True, seconds=6.0, log=lambda line: None)
+    assert searched == []  # resumed: the searches are on disk
+    with pytest.raises(ValueError, match="another budget"):
+        bench.run(tmp_path, noise_levels=(0.1,), seeds=(20,), amplitude_deg=12.0, search=True, seconds=6.0, log=lambda line: None)

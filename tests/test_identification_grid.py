@@ -343,3 +343,16 @@ def test_resuming_a_folder_with_another_configuration_flies_it(tmp_path, monkeyp
     assert flown == [("recursive", 0), ("global", grid.WORK_PER_STEP), ("global", 300), ("global", grid.WORK_PER_STEP, 5),
                      ("global", grid.WORK_PER_STEP, math.inf)]  # fmt: skip
     assert len(grid.read_rows(tmp_path / "grid.csv")) == 5
+
+
+def test_the_host_probe_flies_a_constant_work_flight_at_the_flights_median_step():
+    (row,) = grid.fly_run("square", 0.1, 0, seconds=1.0, score_times=(1.0,), host_probe=True)
+    assert row["probe_work_us"] > 0 and row["probe_cpu_max_us"] >= row["probe_cpu_p999_us"] > 0
+    (plain,) = grid.fly_run("square", 0.1, 0, seconds=1.0, score_times=(1.0,))
+    assert math.isnan(plain["probe_work_us"]) and math.isnan(plain["probe_cpu_max_us"])
+    np.testing.assert_array_equal(row["theta_hat"], plain["theta_hat"])  # the probe flies after the flight: the same estimates
+    rows = [{"probe_work_us": 300.0, "probe_cpu_max_us": v, "probe_cpu_p999_us": 400.0, "step_cpu_max_us": s}
+            for v, s in ((500.0, 1500.0), (1100.0, 1200.0), (600.0, 700.0))]  # fmt: skip
+    line = grid._host_probe_line(rows + [{"probe_cpu_max_us": math.nan, "step_cpu_max_us": 5000.0}])
+    assert "1/3 of them with a step over 1 ms" in line and "against 2/3 of the flights themselves" in line and "slowest 1100 us" in line
+    assert "not measured" in grid._host_probe_line([plain])

@@ -151,6 +151,19 @@ def test_a_folder_holds_one_kind_of_search(tmp_path):
     assert all(designs["0.1"][name]["quick"] and designs["0.1"][name]["loop"] == study.DESIGN_LOOP for name in study.DESIGNED)
 
 
+def test_a_folder_holds_searches_at_one_budget(tmp_path):
+    record = {"parameters": {}, "quick": True, "loop": study.DESIGN_LOOP, "budget_rms_deg": study.budget_rms_deg(6.0)}
+    assert study.searched_as_here(record, quick=True, amplitude_deg=6.0) and not study.searched_as_here(record, quick=True)
+    assert study.searched_as_here({"quick": True, "loop": study.DESIGN_LOOP}, quick=True)  # no budget recorded: the study's
+    (tmp_path / "designs.json").write_text(json.dumps({"0.1": {"designed": record}}))
+    with pytest.raises(ValueError, match="another budget"):
+        study.make_designs(tmp_path, noise_levels=(0.1,), quick=True, log=lambda line: None)
+    assert json.loads((tmp_path / "designs.json").read_text()) == {"0.1": {"designed": record}}  # untouched
+    for bad in (0.0, -3.0, float("inf")):
+        with pytest.raises(ValueError, match="amplitude_deg"):
+            study.make_designs(tmp_path / "x", noise_levels=(0.1,), quick=True, amplitude_deg=bad)
+
+
 def test_fly_missing_flies_a_run_once_and_rejects_a_bad_length(tmp_path):
     rows = study.fly_missing(tmp_path / "rows.csv", [_run(seed=0), _run(seed=0)], seconds=1.0)
     assert len(rows) == 1 and len(read_rows(tmp_path / "rows.csv")) == 1
