@@ -70,6 +70,8 @@ def plan(noise_levels: Sequence[float], seeds: Sequence[int], amplitude_deg: flo
     """
     if not len(seeds) or not len(noise_levels):
         raise ValueError(f"`seeds` and `noise_levels` must not be empty, got {list(seeds)} and {list(noise_levels)}")
+    if not (np.isfinite(amplitude_deg) and amplitude_deg > 0):
+        raise ValueError(f"`amplitude_deg` must be a finite number > 0, got {amplitude_deg!r}")
     clash = sorted(set(seeds) & (set(SEARCH_SEEDS) | set(DESIGN_SLICE_SEEDS)))
     if clash:
         raise ValueError(f"`seeds` must be held out: not the searches' noise draws {SEARCH_SEEDS[0]}-{SEARCH_SEEDS[-1]} "

@@ -121,3 +121,5 @@ def test_another_budget_searches_its_signals_and_compares_at_that_budget(tmp_pat
     assert searched == []  # resumed: the searches are on disk
     with pytest.raises(ValueError, match="another budget"):
         bench.run(tmp_path, noise_levels=(0.1,), seeds=(20,), amplitude_deg=12.0, search=True, seconds=6.0, log=lambda line: None)
+    with pytest.raises(ValueError, match="amplitude_deg"):
+        bench.plan((0.1,), (20,), amplitude_deg=0.0)

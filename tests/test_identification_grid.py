@@ -319,7 +319,7 @@ def test_resuming_a_folder_with_another_configuration_flies_it(tmp_path, monkeyp
     flown = []
 
     def fake_fly(reference, noise_cov, seed, *, seconds, score_times, identify="recursive", work_per_step=None, load_min_determined=0,
-                 guard_threshold=None, timing_repeats=1):  # fmt: skip
+                 guard_threshold=None, timing_repeats=1, host_probe=False):  # fmt: skip
         guard = grid._effective_guard(identify, guard_threshold)
         flown.append((identify, grid._effective_work(identify, work_per_step)) + ((load_min_determined,) if load_min_determined else ())
                      + ((guard,) if guard != grid.GUARD_THRESHOLD and identify == "global" else ()))  # fmt: skip
