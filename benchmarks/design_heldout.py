@@ -42,7 +42,7 @@ from benchmarks.study import (
     runs_over, searched_as_here,
 )  # fmt: skip
 from benchmarks.study_report import design_cost
-from benchmarks.task_pool import BACKENDS, check_pool_arguments
+from benchmarks.task_pool import add_pool_arguments, check_pool_arguments
 
 __all__ = ["SIGNALS", "DEFAULT_DESIGNS", "plan", "holm", "compare", "format_report", "run", "main"]
 
@@ -329,9 +329,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     p.add_argument("--amplitude", type=float, default=DEFAULT_AMPLITUDE_DEG,
                    help="the budget: the default multi-sine's peak, deg, whose pooled RMS every signal gets (default 3: 1.567 deg RMS)")
     p.add_argument("--search", action="store_true", help="search the designed and tuned signals at this budget first (into OUT/search)")
-    p.add_argument("--workers", type=int, default=1)
-    p.add_argument("--backend", choices=BACKENDS, default="local")
-    p.add_argument("--address", default=None)
+    add_pool_arguments(p)
     p.add_argument("--out", default="results/design_heldout")
     args = p.parse_args(argv)
     if args.seeds[1] <= args.seeds[0]:

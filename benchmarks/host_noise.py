@@ -37,7 +37,7 @@ import numba
 import numpy as np
 
 from benchmarks.csv_rows import read_csv, write_csv, write_text
-from benchmarks.task_pool import BACKENDS, check_pool_arguments, run_tasks
+from benchmarks.task_pool import add_pool_arguments, check_pool_arguments, run_tasks
 
 __all__ = ["FIELDS", "calibrate", "constant_work_flight", "flight_summary", "summarise", "format_report", "run", "main"]
 
@@ -244,26 +244,26 @@ def run(
 
 
 def main(argv: Sequence[str] | None = None) -> int:
-    """Run the benchmark from the command line (see the module docstring).
+    """``f16-cloe bench host-noise``: fly the missing constant-work flights, print and write the table.
 
     Parameters
     ----------
     argv : sequence of str, optional
-        Command-line arguments.
+        ``[--work-us W ...] [--flights N] [--steps K] [--workers N] [--backend B] [--address A] [--out DIR]``
+        (default ``sys.argv[1:]``).
 
     Returns
     -------
     int
-        0.
+        0 (a bad argument exits through argparse with its message).
     """
-    command = " ".join(["python -m benchmarks.host_noise", *argv]) if argv is not None else " ".join(sys.argv)
-    p = argparse.ArgumentParser(prog="python -m benchmarks.host_noise", description=__doc__.splitlines()[0])
+    prog = "python -m benchmarks.host_noise"
+    command = prog + " " + " ".join(sys.argv[1:] if argv is None else argv)
+    p = argparse.ArgumentParser(prog=prog, description=__doc__.splitlines()[0])
     p.add_argument("--work-us", type=float, nargs="+", default=[20.0, 150.0, 300.0, 500.0], help="CPU time of a step, us, one level each")
     p.add_argument("--flights", type=int, default=40, help="flights per level")
     p.add_argument("--steps", type=int, default=STEPS, help="steps per flight (10,000: 100 s at 100 Hz)")
-    p.add_argument("--workers", type=int, default=2)
-    p.add_argument("--backend", choices=BACKENDS, default="local")
-    p.add_argument("--address", default=None)
+    add_pool_arguments(p, workers=2)
     p.add_argument("--out", default="results/host_noise")
     args = p.parse_args(argv)
     try:

@@ -56,7 +56,7 @@ import numpy as np
 from benchmarks.csv_rows import read_csv, write_csv, write_text
 from benchmarks.harness import attenuation, run_episode
 from benchmarks.identification_grid import crb_up_to
-from benchmarks.task_pool import BACKENDS, check_pool_arguments, run_tasks
+from benchmarks.task_pool import add_pool_arguments, check_pool_arguments, run_tasks
 from estimators import CLOEWrapper
 from estimators.excitation import PRBS, Excitation, ExpSine, MultiSine, NoExcitation
 from estimators.input_design import DesignResult, at_rms, design, information_cost, pooled_rms, tune_multisine, tune_prbs
@@ -757,9 +757,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     p = argparse.ArgumentParser(prog="f16-cloe study", description="the estimator under varied controllers and excitation")
     p.add_argument("--quick", action="store_true", help="the smoke plan (one seed, one noise level, 12 s flights)")
     p.add_argument("--out", default=None, help="output folder (default results/study, results/study_quick with --quick)")
-    p.add_argument("--workers", type=int, default=1, help="parallel runs (default 1)")
-    p.add_argument("--backend", choices=BACKENDS, default="local", help="local processes or a Ray cluster")
-    p.add_argument("--address", default=None, help="Ray cluster address (default: start a local Ray instance)")
+    add_pool_arguments(p)
     p.add_argument("--policy", default=None, help="a `f16-cloe train` folder or its model.zip: fly its agent as one more controller")
     p.add_argument("--seconds", type=float, default=None, help="flight length, s (default 100; 12 with --quick); rows of other lengths stay in study.csv")
     p.add_argument("--report-only", action="store_true", help="rewrite report.md and the figures from study.csv (its rows of --seconds; of its one length if it has one)")

@@ -21,18 +21,34 @@ Examples
 
 from __future__ import annotations
 
+import argparse
 import contextlib
 import os
 from concurrent.futures import ProcessPoolExecutor, as_completed
 from multiprocessing import get_context
 from typing import Any, Callable, Final, Iterator, Sequence
 
-__all__ = ["BACKENDS", "SINGLE_THREAD_ENV", "check_pool_arguments", "single_threaded_children", "run_tasks"]
+__all__ = ["BACKENDS", "SINGLE_THREAD_ENV", "add_pool_arguments", "check_pool_arguments", "single_threaded_children", "run_tasks"]
 
 BACKENDS: Final = ("local", "ray")
 # One thread per task: the tasks are the parallelism, and oversubscribed BLAS/numba threads on
 # shared cores cost more than they give (BENCHMARKS.md §1).
 SINGLE_THREAD_ENV: Final = {"OMP_NUM_THREADS": "1", "OPENBLAS_NUM_THREADS": "1", "MKL_NUM_THREADS": "1", "NUMBA_NUM_THREADS": "1"}
+
+
+def add_pool_arguments(parser: argparse.ArgumentParser, *, workers: int = 1) -> None:
+    """Add ``--workers``, ``--backend`` and ``--address`` (where :func:`run_tasks` runs) to a command's parser.
+
+    Parameters
+    ----------
+    parser : argparse.ArgumentParser
+        The command's parser.
+    workers : int
+        The default of ``--workers``.
+    """
+    parser.add_argument("--workers", type=int, default=workers, help=f"parallel tasks (default {workers})")
+    parser.add_argument("--backend", choices=BACKENDS, default="local", help="local processes or a Ray cluster")
+    parser.add_argument("--address", default=None, help="Ray cluster address (default: start a local Ray instance)")
 
 
 def check_pool_arguments(workers: int, backend: str) -> None:
