@@ -210,7 +210,7 @@ def run(
     *,
     noise_levels: Sequence[float] = NOISE_LEVELS,
     seeds: Sequence[int] = tuple(range(20, 120)),
-    designs_path: str | Path = DEFAULT_DESIGNS,
+    designs_path: str | Path | None = None,
     amplitude_deg: float = DEFAULT_AMPLITUDE_DEG,
     search: bool = False,
     seconds: float = 100.0,
@@ -230,10 +230,10 @@ def run(
         R = c I; each needs the study's signals in ``designs_path``.
     seeds : sequence of int
         Held-out seeds.
-    designs_path : str or Path
+    designs_path : str or Path, optional
         The study's ``designs.json`` (default: the repository's ``docs/study/designs.json``); its
         signals are copied into ``out_dir`` at the first run, and a rerun with other signals is
-        refused (its rows would mix them). Not read with ``search``.
+        refused (its rows would mix them). Not with ``search``.
     amplitude_deg : float
         The budget: every signal at the pooled RMS of the default multi-sine at this peak (the
         study's 3 deg); the designs must have been searched at it.
@@ -269,27 +269,31 @@ def run(
         raise ValueError(f"`seconds` must be positive, got {seconds!r}")
     runs = plan(noise_levels, seeds, amplitude_deg)
     out = Path(out_dir)
+    if search and designs_path is not None:
+        raise ValueError(f"`designs_path` ({str(designs_path)!r}) and `search` exclude each other: the search writes its own signals")
     if search:
         out.mkdir(parents=True, exist_ok=True)
         designs = make_designs(out / "search", noise_levels=noise_levels, amplitude_deg=amplitude_deg, workers=workers, backend=backend,
                                address=address, log=log)  # fmt: skip
     else:
-        path = Path(designs_path)
+        path = Path(DEFAULT_DESIGNS if designs_path is None else designs_path)
         if not path.exists():
             raise ValueError(f"`designs_path` must be the study's designs.json, got {str(path)!r} (not found)")
         designs = json.loads(path.read_text())
     missing = [noise_key(r) for r in noise_levels
                if not all(searched_as_here(designs.get(noise_key(r), {}).get(name, {}), amplitude_deg=amplitude_deg) for name in DESIGNED)]  # fmt: skip
     if missing:
+        advice = "run `f16-cloe study` first" if amplitude_deg == DEFAULT_AMPLITUDE_DEG else "search them at this budget (`search`, --search)"
         raise ValueError(f"`designs_path` has no full searches of the designed signals at R = {', '.join(missing)} and the budget of "
-                         f"`amplitude_deg` = {amplitude_deg:g}: run `f16-cloe study` first, or search them here (`search`)")  # fmt: skip
+                         f"`amplitude_deg` = {amplitude_deg:g} (--amplitude): {advice}")  # fmt: skip
     out.mkdir(parents=True, exist_ok=True)
     used = {noise_key(r): {name: designs[noise_key(r)][name] for name in DESIGNED} for r in noise_levels}
     record = out / "designs.json"
     flown = json.loads(record.read_text()) if record.exists() else {}
     changed = [key for key in used if key in flown and flown[key] != used[key]]
     if changed:
-        raise ValueError(f"`designs_path` holds other signals at R = {', '.join(changed)} than the rows in {str(out)!r} flew: use another `out_dir`")
+        source = "the search found" if search else "`designs_path` holds"
+        raise ValueError(f"{source} other signals at R = {', '.join(changed)} than the rows in {str(out)!r} flew: use another `out_dir`")
     write_text(record, json.dumps({**flown, **used}, indent=1))
     csv_path = out / "rows.csv"
 
@@ -325,7 +329,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     p.add_argument("--noise", type=float, nargs="+", default=list(NOISE_LEVELS), help="R = c I (default 0.01 0.1 0.5)")
     p.add_argument("--seeds", type=int, nargs=2, default=[20, 120], metavar=("START", "STOP"), help="held-out seeds START..STOP-1")
     p.add_argument("--seconds", type=float, default=100.0)
-    p.add_argument("--designs", default=str(DEFAULT_DESIGNS), help="the study's designs.json (default: the repository's)")
+    p.add_argument("--designs", default=None, help="the study's designs.json (default: the repository's; not with --search)")
     p.add_argument("--amplitude", type=float, default=DEFAULT_AMPLITUDE_DEG,
                    help="the budget: the default multi-sine's peak, deg, whose pooled RMS every signal gets (default 3: 1.567 deg RMS)")
     p.add_argument("--search", action="store_true", help="search the designed and tuned signals at this budget first (into OUT/search)")

@@ -3,8 +3,9 @@
 Issue #11 asks that no env step take longer than 1 ms. A seeded flight does the same work every
 time, so per step the least CPU time of repeated flights is the step's own cost
 (``f16-cloe bench identification --timing-repeats``), and what one flight's clock spends above it
-is the machine's: on a shared VM the thread's CPU clock counts host interruptions (steal time) as
-the thread's. This benchmark measures that floor directly. A *constant-work flight* is a 100 s
+is the machine's: the thread's CPU clock also counts time its code does not spend (interrupt
+handling is charged to the running thread, and a shared host's neighbours slow the same
+instructions). This benchmark measures that floor directly. A *constant-work flight* is a 100 s
 flight's number of steps (10,000 at 100 Hz), each step a compiled chain of floating-point
 operations calibrated to take ``work_us`` of CPU time and touching no memory, timed with the same
 clock as the grid's steps (``time.thread_time_ns``). Its work never changes, so every step over
@@ -14,13 +15,14 @@ what any code whose steps cost ``work_us`` would see here.
 Usage::
 
     python -m benchmarks.host_noise [--work-us 20 150 300 500] [--flights 40] [--workers 2]
-        [--out results/host_noise]
+        [--out results/host_noise] [--report-only]
 
 (or ``f16-cloe bench host-noise ...``). The flights of the work levels are interleaved (flight i
 of every level before flight i + 1 of any), so a slow phase of the machine falls on all of them;
 ``--workers 2`` flies two at once, as the identification grid does. Rows go to ``rows.csv`` as
-they arrive (a rerun flies only the missing ones); the table is printed and written to
-``report.md``. ``f16-cloe bench identification --host-probe`` flies one such flight after each
+they arrive (a rerun flies only the missing ones); the table of flights ``0 .. flights - 1`` is
+printed and written to ``report.md`` (``--report-only``: of every stored flight at the levels
+asked, flying nothing). ``f16-cloe bench identification --host-probe`` flies one such flight after each
 grid flight, at that flight's median step, in the same worker.
 """
 
@@ -66,7 +68,8 @@ def calibrate(work_us: float, *, repeats: int = 50) -> int:
     work_us : float
         The wanted CPU time of one step, microseconds (> 0).
     repeats : int
-        Timings of a 1 ms chain; the least is taken (the machine only ever adds time).
+        Timings of a 200,000-iteration chain (about 0.4 ms); the least is taken (the machine
+        only ever adds time).
 
     Returns
     -------
@@ -168,14 +171,14 @@ def format_report(summary: list[dict[str, Any]], command: str, started: str) -> 
     summary : list of dict
         :func:`summarise`'s rows.
     command, started : str
-        The command line and its start (UTC), for the header.
+        The command line and when it started (or "report only"), for the header.
 
     Returns
     -------
     str
         Markdown.
     """
-    lines = ["# Constant-work flights: the machine's share of a step's clock (issue #11)", "", f"Command: `{command}` (started {started})", "",
+    lines = ["# Constant-work flights: the machine's share of a step's clock (issue #11)", "", f"Command: `{command}` ({started})", "",
              "Each flight: 10,000 steps of fixed compiled work, timed on the thread's CPU clock; every step over its work is the machine's.", "",
              "| work per step (us) | flights | median step (us) | flights with a step over 1 ms | over 2 ms | 99.9th pct. of a step, median flight (us) | slowest step, median flight (us) | slowest step (us) |",
              "|---:|---:|---:|---:|---:|---:|---:|---:|"]  # fmt: skip
@@ -194,6 +197,7 @@ def run(
     workers: int = 2,
     backend: str = "local",
     address: str | None = None,
+    report_only: bool = False,
     command: str = "python -m benchmarks.host_noise",
     log: Callable[[str], None] = functools.partial(print, flush=True),
 ) -> list[dict[str, Any]]:
@@ -211,6 +215,9 @@ def run(
         Steps per flight.
     workers, backend, address
         Where the flights run (:func:`benchmarks.task_pool.run_tasks`; each worker is single-threaded).
+    report_only : bool
+        Fly nothing: rewrite ``report.md`` from every row of ``rows.csv`` at the ``work_us`` levels
+        and ``steps`` (however many flights each has; e.g. after runs of different ``flights``).
     command : str
         The command line, for the report.
     log : callable
@@ -219,7 +226,8 @@ def run(
     Returns
     -------
     list of dict
-        :func:`summarise` of every row.
+        :func:`summarise` of the rows of flights ``0 .. flights - 1`` (with ``report_only``: of every
+        row) at the ``work_us`` levels and ``steps``.
     """
     check_pool_arguments(workers, backend)
     if flights < 1 or steps < 1:
@@ -230,15 +238,16 @@ def run(
     out.mkdir(parents=True, exist_ok=True)
     csv_path = out / "rows.csv"
     rows = read_csv(csv_path, FIELDS) if csv_path.exists() else []
+    levels = list(dict.fromkeys(float(w) for w in work_us))  # each level once
     done = {(r["work_us"], r["flight"]) for r in rows if r["steps"] == steps}
-    todo = [(float(w), i, int(steps)) for i in range(flights) for w in work_us if (float(w), i) not in done]  # interleaved
-    started = time.strftime("%Y-%m-%d %H:%M UTC", time.gmtime())
+    todo = [] if report_only else [(w, i, int(steps)) for i in range(flights) for w in levels if (w, i) not in done]  # interleaved
+    started = "report only" if report_only else time.strftime("started %Y-%m-%d %H:%M UTC", time.gmtime())
     log(f"{len(done)} flights already in {csv_path}; flying {len(todo)} ({workers} worker(s))")
     for n, (task, row) in enumerate(run_tasks(_flight, todo, workers=workers, backend=backend, address=address, in_process=False), 1):
         rows.append(row)
         write_csv(csv_path, rows, FIELDS)
         log(f"[{n}/{len(todo)}] work {task[0]:g} us, flight {task[1]}: slowest step {row['step_max_us']:.0f} us")
-    summary = summarise([r for r in rows if r["steps"] == steps and r["work_us"] in set(map(float, work_us))])
+    summary = summarise([r for r in rows if r["steps"] == steps and r["work_us"] in levels and (report_only or r["flight"] < flights)])
     write_text(out / "report.md", format_report(summary, command, started))
     return summary
 
@@ -249,7 +258,8 @@ def main(argv: Sequence[str] | None = None) -> int:
     Parameters
     ----------
     argv : sequence of str, optional
-        ``[--work-us W ...] [--flights N] [--steps K] [--workers N] [--backend B] [--address A] [--out DIR]``
+        ``[--work-us W ...] [--flights N] [--steps K] [--workers N] [--backend B] [--address A] [--out DIR]
+        [--report-only]``
         (default ``sys.argv[1:]``).
 
     Returns
@@ -265,13 +275,14 @@ def main(argv: Sequence[str] | None = None) -> int:
     p.add_argument("--steps", type=int, default=STEPS, help="steps per flight (10,000: 100 s at 100 Hz)")
     add_pool_arguments(p, workers=2)
     p.add_argument("--out", default="results/host_noise")
+    p.add_argument("--report-only", action="store_true", help="rewrite report.md from every stored flight at these levels, flying nothing")
     args = p.parse_args(argv)
     try:
         summary = run(args.out, work_us=args.work_us, flights=args.flights, steps=args.steps, workers=args.workers, backend=args.backend,
-                      address=args.address, command=command)  # fmt: skip
+                      address=args.address, report_only=args.report_only, command=command)  # fmt: skip
     except ValueError as err:
         p.error(str(err))
-    print(format_report(summary, command, ""))
+    print((Path(args.out) / "report.md").read_text())
     return 0
 
 

@@ -308,8 +308,8 @@ def fly_run(
         Fly the run this many times in all and keep, per step, the least CPU time of the
         flights (``step_cost_*`` columns): a seeded flight does the same work every time (the
         repeats must give the same ``theta_hat``, or this raises), so the least time is the step's
-        own cost and the rest is the machine's (host interruptions of a shared VM count as the
-        thread's CPU time). 1: the single flight's CPU time.
+        own cost and the rest is the machine's (the thread's CPU clock also counts interrupts and
+        a shared host's slowdowns). 1: the single flight's CPU time.
     host_probe : bool
         After the flight, fly a constant-work flight in this worker (``probe_*`` columns;
         :func:`benchmarks.host_noise.constant_work_flight`): as many steps, each a fixed compiled
@@ -362,7 +362,7 @@ def fly_run(
         cost_us = np.minimum(cost_us, np.asarray(holder["timer"].cpu_ns, dtype=np.float64) / 1e3)
     final_guard = int(timer.cloe.estimator.n_guard[0])
     probe_us = np.full(1, np.nan)
-    if host_probe:
+    if host_probe and cpu_us.size:
         probe_work = float(np.median(cpu_us))
         probe_us = constant_work_flight(calibrate(probe_work), cpu_us.size)
     rows = []
@@ -388,7 +388,7 @@ def fly_run(
         used = cost_us[: min(k, cost_us.size)]
         row.update(timing_repeats=int(timing_repeats), step_cost_p999_us=float(np.percentile(used, 99.9)), step_cost_max_us=float(used.max()))
         used = probe_us[: min(k, probe_us.size)]
-        row.update(probe_work_us=probe_work if host_probe else math.nan, probe_cpu_p999_us=float(np.percentile(used, 99.9)), probe_cpu_max_us=float(used.max()))
+        row.update(probe_work_us=probe_work if np.isfinite(probe_us[0]) else math.nan, probe_cpu_p999_us=float(np.percentile(used, 99.9)), probe_cpu_max_us=float(used.max()))
         t0 = time.perf_counter()
         if row["scored"]:
             row.update(score_at(ep, k, crb_up_to(ep, k, noise_cov=noise_cov)))
@@ -779,7 +779,8 @@ def _host_probe_line(at: list[dict[str, Any]]) -> str:
     return (f"- the machine's share of the clock: a constant-work flight after each flight, in the same worker, every step a fixed compiled "
             f"chain of that flight's median step (median {_med(r['probe_work_us'] for r in probed):.0f} us): {over}/{len(probed)} of them "
             f"with a step over 1 ms of CPU (slowest {max(r['probe_cpu_max_us'] for r in probed):.0f} us, 99.9th percentile median "
-            f"{_med(r['probe_cpu_p999_us'] for r in probed):.0f} us), against {flights_over}/{len(probed)} of the flights themselves")  # fmt: skip
+            f"{_med(r['probe_cpu_p999_us'] for r in probed):.0f} us), against {flights_over}/{len(probed)} of the flights themselves"
+            + ("" if len(probed) == len(at) else f"; left out: {len(at) - len(probed)} of {len(at)} flights, not probed"))  # fmt: skip
 
 
 def _code_state() -> tuple[str, bytes]:

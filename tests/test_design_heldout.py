@@ -27,7 +27,7 @@ def test_compare_pairs_by_seed_and_scores_a_lost_flight_the_worst():
     rows += [_row(s, 34, 1.0, lost=True) for s in bench.SIGNALS]  # every signal lost: ties
     rows.append(_row("designed", 35, 1.0))  # a seed not every signal flew: left out
     rows.append(_row("designed", 30, 1.0, noise=0.1))  # another noise level: left out
-    rows.append(_row("designed", 31, 1.0, amplitude=6.0))  # another budget: left out
+    rows.append(_row("designed", 31, 100.0, amplitude=6.0))  # another budget: left out (it would lose seed 31 to every signal)
     c = bench.compare(rows, 0.5)
     assert c["n_seeds"] == 5
     assert c["signals"]["designed"]["median"] == 20.0 and c["signals"]["designed"]["lost"] == 1
@@ -123,3 +123,5 @@ def test_another_budget_searches_its_signals_and_compares_at_that_budget(tmp_pat
         bench.run(tmp_path, noise_levels=(0.1,), seeds=(20,), amplitude_deg=12.0, search=True, seconds=6.0, log=lambda line: None)
     with pytest.raises(ValueError, match="amplitude_deg"):
         bench.plan((0.1,), (20,), amplitude_deg=0.0)
+    with pytest.raises(ValueError, match="designs_path.*search"):
+        bench.run(tmp_path / "both", noise_levels=(0.1,), seeds=(20,), designs_path=bench.DEFAULT_DESIGNS, search=True)

@@ -31,12 +31,21 @@ def test_the_summary_counts_flights_with_a_step_over_the_budget():
 
 def test_a_run_writes_rows_as_they_arrive_and_resumes(tmp_path):
     lines = []
-    summary = bench.run(tmp_path, work_us=(5.0, 50.0), flights=2, steps=30, workers=1, log=lines.append)
-    assert [s["flights"] for s in summary] == [2, 2] and len(lines) == 5
+    summary = bench.run(tmp_path, work_us=(5.0, 50.0, 5.0), flights=2, steps=30, workers=1, log=lines.append)
+    assert [s["flights"] for s in summary] == [2, 2] and len(lines) == 5  # a level asked twice flies once
+    assert [line.split(":")[0] for line in lines[1:]] == [f"[{n}/4] work {w} us, flight {i}" for n, (i, w) in
+                                                          enumerate(((0, 5), (0, 50), (1, 5), (1, 50)), 1)]  # interleaved  # fmt: skip
     assert (tmp_path / "report.md").read_text().count("\n| ") == 3  # the header and two levels
     lines.clear()
     bench.run(tmp_path, work_us=(5.0, 50.0), flights=3, steps=30, workers=1, log=lines.append)
     assert lines[0] == f"4 flights already in {tmp_path / 'rows.csv'}; flying 2 (1 worker(s))"
+    lines.clear()
+    assert [s["flights"] for s in bench.run(tmp_path, work_us=(5.0,), flights=1, steps=30, log=lines.append)] == [1]  # flights 0 .. 0
+    assert [s["flights"] for s in bench.run(tmp_path, work_us=(5.0,), flights=1, steps=30, report_only=True, log=lines.append)] == [3]
+    assert "(report only)" in (tmp_path / "report.md").read_text()
+    lines.clear()
+    bench.run(tmp_path, work_us=(5.0,), flights=1, steps=20, workers=1, log=lines.append)  # another flight length: flown anew
+    assert lines[0] == f"0 flights already in {tmp_path / 'rows.csv'}; flying 1 (1 worker(s))"
     with pytest.raises(ValueError, match="work_us"):
         bench.run(tmp_path, work_us=(0.0,))
     with pytest.raises(ValueError, match="flights"):

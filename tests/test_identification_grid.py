@@ -304,7 +304,7 @@ def test_the_step_cost_verdict_counts_the_timed_flights_only():
 
 def test_a_grid_csv_from_before_the_timing_columns_reads_as_flown_once(tmp_path):
     (row,) = grid.fly_run("square", 0.1, 0, seconds=1.0, score_times=(1.0,))
-    new = ("timing_repeats", "step_cost_p999_us", "step_cost_max_us")
+    new = ("timing_repeats", "step_cost_p999_us", "step_cost_max_us", "probe_work_us", "probe_cpu_p999_us", "probe_cpu_max_us")
     old_fields = {k: v for k, v in grid.FIELDS.items() if k not in new}
     from benchmarks.csv_rows import write_csv
 
@@ -312,14 +312,16 @@ def test_a_grid_csv_from_before_the_timing_columns_reads_as_flown_once(tmp_path)
     write_csv(tmp_path / "grid.csv", [{k: row[k] for k in old_fields}], old_fields)
     (back,) = grid.read_rows(tmp_path / "grid.csv")
     assert back["timing_repeats"] == 1 and math.isnan(back["step_cost_max_us"]) and back["step_cpu_max_us"] == pytest.approx(row["step_cpu_max_us"])
+    assert math.isnan(back["probe_cpu_max_us"]) and "not measured" in grid._host_probe_line([back])  # no probe then
 
 
 def test_resuming_a_folder_with_another_configuration_flies_it(tmp_path, monkeypatch):
     # the resume key holds the estimator's configuration: a recursive run does not stand in for a global one
-    flown = []
+    flown, probed = [], []
 
     def fake_fly(reference, noise_cov, seed, *, seconds, score_times, identify="recursive", work_per_step=None, load_min_determined=0,
                  guard_threshold=None, timing_repeats=1, host_probe=False):  # fmt: skip
+        probed.append(host_probe)
         guard = grid._effective_guard(identify, guard_threshold)
         flown.append((identify, grid._effective_work(identify, work_per_step)) + ((load_min_determined,) if load_min_determined else ())
                      + ((guard,) if guard != grid.GUARD_THRESHOLD and identify == "global" else ()))  # fmt: skip
@@ -343,6 +345,9 @@ def test_resuming_a_folder_with_another_configuration_flies_it(tmp_path, monkeyp
     assert flown == [("recursive", 0), ("global", grid.WORK_PER_STEP), ("global", 300), ("global", grid.WORK_PER_STEP, 5),
                      ("global", grid.WORK_PER_STEP, math.inf)]  # fmt: skip
     assert len(grid.read_rows(tmp_path / "grid.csv")) == 5
+    assert not any(probed)
+    grid.run_grid(tmp_path / "probed", host_probe=True, **kw)  # the flag reaches the flight
+    assert probed[-1] is True
 
 
 def test_the_host_probe_flies_a_constant_work_flight_at_the_flights_median_step():
@@ -355,4 +360,5 @@ def test_the_host_probe_flies_a_constant_work_flight_at_the_flights_median_step(
             for v, s in ((500.0, 1500.0), (1100.0, 1200.0), (600.0, 700.0))]  # fmt: skip
     line = grid._host_probe_line(rows + [{"probe_cpu_max_us": math.nan, "step_cpu_max_us": 5000.0}])
     assert "1/3 of them with a step over 1 ms" in line and "against 2/3 of the flights themselves" in line and "slowest 1100 us" in line
+    assert "left out: 1 of 4 flights, not probed" in line
     assert "not measured" in grid._host_probe_line([plain])
