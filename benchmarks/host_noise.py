@@ -278,8 +278,8 @@ def main(argv: Sequence[str] | None = None) -> int:
     p.add_argument("--report-only", action="store_true", help="rewrite report.md from every stored flight at these levels, flying nothing")
     args = p.parse_args(argv)
     try:
-        summary = run(args.out, work_us=args.work_us, flights=args.flights, steps=args.steps, workers=args.workers, backend=args.backend,
-                      address=args.address, report_only=args.report_only, command=command)  # fmt: skip
+        run(args.out, work_us=args.work_us, flights=args.flights, steps=args.steps, workers=args.workers, backend=args.backend,
+            address=args.address, report_only=args.report_only, command=command)  # fmt: skip
     except ValueError as err:
         p.error(str(err))
     print((Path(args.out) / "report.md").read_text())

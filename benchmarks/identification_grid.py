@@ -361,7 +361,7 @@ def fly_run(
             raise RuntimeError(f"a repeat of the flight ({reference}, R={noise_cov:g}, seed {seed}) gave another theta_hat: not deterministic")
         cost_us = np.minimum(cost_us, np.asarray(holder["timer"].cpu_ns, dtype=np.float64) / 1e3)
     final_guard = int(timer.cloe.estimator.n_guard[0])
-    probe_us = np.full(1, np.nan)
+    probe_work, probe_us = math.nan, None
     if host_probe and cpu_us.size:
         probe_work = float(np.median(cpu_us))
         probe_us = constant_work_flight(calibrate(probe_work), cpu_us.size)
@@ -387,8 +387,11 @@ def fly_run(
         row.update(step_cpu_p999_us=float(np.percentile(used, 99.9)), step_cpu_max_us=float(used.max()))
         used = cost_us[: min(k, cost_us.size)]
         row.update(timing_repeats=int(timing_repeats), step_cost_p999_us=float(np.percentile(used, 99.9)), step_cost_max_us=float(used.max()))
-        used = probe_us[: min(k, probe_us.size)]
-        row.update(probe_work_us=probe_work if np.isfinite(probe_us[0]) else math.nan, probe_cpu_p999_us=float(np.percentile(used, 99.9)), probe_cpu_max_us=float(used.max()))
+        if probe_us is None:
+            row.update(probe_work_us=math.nan, probe_cpu_p999_us=math.nan, probe_cpu_max_us=math.nan)
+        else:
+            used = probe_us[: min(k, probe_us.size)]
+            row.update(probe_work_us=probe_work, probe_cpu_p999_us=float(np.percentile(used, 99.9)), probe_cpu_max_us=float(used.max()))
         t0 = time.perf_counter()
         if row["scored"]:
             row.update(score_at(ep, k, crb_up_to(ep, k, noise_cov=noise_cov)))

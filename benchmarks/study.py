@@ -345,10 +345,15 @@ def searched_as_here(record: dict, *, quick: bool = False, amplitude_deg: float 
     return record.get("quick") == quick and record.get("loop") == DESIGN_LOOP and _at_budget(record, amplitude_deg)
 
 
+def _budget_of(record: dict) -> float:
+    """The pooled RMS (deg) a search record was held to (one without a budget: the study's)."""
+    return record.get("budget_rms_deg", budget_rms_deg(DEFAULT_AMPLITUDE_DEG))
+
+
 def _at_budget(record: dict, amplitude_deg: float) -> bool:
-    """Whether a search record was held to the budget of ``amplitude_deg`` (one without a budget: the study's)."""
-    budget = record.get("budget_rms_deg", budget_rms_deg(DEFAULT_AMPLITUDE_DEG))
-    return abs(budget - budget_rms_deg(amplitude_deg)) <= 1e-9 * budget_rms_deg(amplitude_deg)
+    """Whether a search record was held to the budget of ``amplitude_deg``."""
+    budget = budget_rms_deg(amplitude_deg)
+    return abs(_budget_of(record) - budget) <= 1e-9 * budget
 
 
 def _search(args: tuple[str, float, bool, float]) -> dict[str, Any]:
@@ -432,7 +437,7 @@ def make_designs(
         raise ValueError(f"`out_dir` {str(out_dir)!r} holds {'full' if quick else 'quick'} searches in designs.json ({', '.join(other)}); "
                          f"a folder holds one kind: use another `out_dir` for a {'quick' if quick else 'full'} study")  # fmt: skip
     budget = budget_rms_deg(amplitude_deg)
-    elsewhere = sorted({f"{record.get('budget_rms_deg', budget_rms_deg(DEFAULT_AMPLITUDE_DEG)):.3f} deg" for named in designs.values() for record in named.values()
+    elsewhere = sorted({f"{_budget_of(record):.3f} deg" for named in designs.values() for record in named.values()
                         if record.get("loop") == DESIGN_LOOP and not _at_budget(record, amplitude_deg)})  # fmt: skip
     if elsewhere:
         raise ValueError(f"`out_dir` {str(out_dir)!r} holds searches at another budget ({', '.join(elsewhere)} RMS) than "

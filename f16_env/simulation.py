@@ -189,7 +189,8 @@ def termination_codes(status: np.ndarray, x: np.ndarray, envelope: np.ndarray) -
     """Each aircraft's termination as a code: 0 (flying on), the sum of ``2**j`` over the states
     ``j`` outside the envelope, or :data:`CODE_DIVERGED`; :func:`termination_texts` names them.
 
-    The vector env's compiled step computes the same codes row by row (``_termination_code``).
+    One code for both envs: the vector env's compiled step calls the same row function
+    (``_termination_code``) that this loops over.
 
     Parameters
     ----------
@@ -205,10 +206,17 @@ def termination_codes(status: np.ndarray, x: np.ndarray, envelope: np.ndarray) -
     int array (n,)
         The codes.
     """
-    status = np.asarray(status)
-    outside = np.abs(np.asarray(x, dtype=float)) > np.asarray(envelope, dtype=float)
-    codes = (outside * (1 << np.arange(N_STATE))).sum(axis=1)
-    return np.where(status == STATUS_DIVERGED, CODE_DIVERGED, np.where(status == STATUS_ENVELOPE, codes, 0))
+    status = np.asarray(status, dtype=np.int64)
+    x = np.ascontiguousarray(x, dtype=np.float64).reshape(status.shape[0], N_STATE)
+    codes = np.empty(status.shape[0], dtype=np.int64)
+    _termination_codes(status, x, np.asarray(envelope, dtype=np.float64), codes)
+    return codes
+
+
+@numba.njit(cache=True)
+def _termination_codes(status, x, envelope, out):
+    for i in range(status.shape[0]):
+        out[i] = _termination_code(status[i], x[i], envelope)
 
 
 def termination_texts(envelope: np.ndarray, names: tuple[str, ...] = STATE_NAMES, units: tuple[str, ...] = STATE_UNITS) -> np.ndarray:
